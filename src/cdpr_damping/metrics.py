@@ -1,0 +1,340 @@
+"""Performance metrics of one run, as in the paper's Table 3 (see ``SPEC.md``, *Metrics*).
+
+- ``N_s``: number of valve state changes (0->1 and 1->0), summed over all thrusters, on [0, T].
+- ``T_d`` per axis: earliest time after which ``|dx_j|`` stays within ``tol_j`` until the end.
+- gas: ``sum_i int u_i dt`` in thruster-seconds, and the impulse ``T_max`` times that in N s.
+- improvement per axis: ``100 (1 - RMS(dx_j closed loop) / RMS(dx_j open loop))`` in %.
+
+Solver status codes (diagnostics key ``"status"``) follow :data:`STATUS_CODES`; only code 0
+(optimal) counts as *certified*.
+
+JSON conventions of :meth:`Metrics.to_dict` (strict JSON, no ``Infinity`` or ``NaN``):
+
+- ``T_d`` is a list of floats in s, with ``null`` for an axis that never settles; the parallel
+  list ``T_d_settled`` of booleans says which, and ``T`` (s) gives the "> T" bound.
+- ``improvement`` is ``null`` for the open-loop reference itself (else a list of % per axis).
+- solver statistics are ``null`` when the log has no solver diagnostics.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cdpr_damping.runlog import RunLog
+
+__all__ = [
+    "STATUS_CODES",
+    "DEFAULT_TOL_PLANAR",
+    "DEFAULT_TOL_SPATIAL",
+    "Metrics",
+    "switch_counts",
+    "switch_count",
+    "gas",
+    "impulse",
+    "damping_time",
+    "damping_times",
+    "rms",
+    "rms_improvement",
+    "solver_statistics",
+    "evaluate",
+]
+
+#: Status code convention of the per-step diagnostics ``"status"`` (int).
+STATUS_CODES: dict[str, int] = {"optimal": 0, "time_limit": 1, "node_limit": 2, "error": 3}
+
+#: Settling bands of the paper: 1 mm, 1 mm, 5 mrad for the planar pose (y, z, theta).
+DEFAULT_TOL_PLANAR: tuple[float, ...] = (1e-3, 1e-3, 5e-3)
+#: The same bands for a spatial pose (x, y, z in m, then three angles in rad).
+DEFAULT_TOL_SPATIAL: tuple[float, ...] = (1e-3, 1e-3, 1e-3, 5e-3, 5e-3, 5e-3)
+
+_SOLVE_TIME_KEYS = ("solve_time", "solve_time_s")
+_STATUS_KEYS = ("status", "status_code")
+
+
+def _check_valves(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[np.ndarray, ...]:
+    times = np.asarray(valve_times, dtype=float)
+    states = np.asarray(valve_states)
+    if states.ndim != 2 or times.ndim != 1 or len(times) != len(states) + 1:
+        raise ValueError(
+            f"valve_times must have shape (M+1,) and valve_states (M, n_a); "
+            f"got {times.shape} and {states.shape}"
+        )
+    if np.any(np.diff(times) < 0):
+        raise ValueError("valve_times must be non-decreasing")
+    if not np.isin(states, (0, 1)).all():
+        raise ValueError("valve_states must hold only 0 (closed) and 1 (open)")
+    return times, states.astype(np.int8)
+
+
+def switch_counts(
+    valve_times: np.ndarray, valve_states: np.ndarray, initial: Sequence[int] | None = None
+) -> np.ndarray:
+    """Number of valve state changes of each thruster on ``[valve_times[0], valve_times[-1]]``.
+
+    Parameters
+    ----------
+    valve_times : ndarray, shape (M + 1,)
+        Breakpoints of the piecewise-constant commands in s, non-decreasing.
+    valve_states : ndarray, shape (M, n_a)
+        Command (0 closed, 1 open) on each segment ``[valve_times[j], valve_times[j+1])``.
+    initial : sequence of int, shape (n_a,), optional
+        Valve states just before the first breakpoint. Default: all closed, so a valve open on
+        the first segment counts one change at t = 0.
+
+    Returns
+    -------
+    ndarray of int, shape (n_a,)
+        Changes 0->1 and 1->0 per thruster. Equal consecutive rows are no change; segments of
+        zero duration are ignored (they do not exist in time).
+    """
+    times, states = _check_valves(valve_times, valve_states)
+    states = states[np.diff(times) > 0]
+    n_a = valve_states.shape[1]
+    start = np.zeros(n_a, np.int8) if initial is None else np.asarray(initial, np.int8)
+    if start.shape != (n_a,):
+        raise ValueError(f"initial must have shape ({n_a},), got {start.shape}")
+    seq = np.vstack([start[None, :], states])
+    return np.count_nonzero(np.diff(seq, axis=0), axis=0)
+
+
+def switch_count(
+    valve_times: np.ndarray, valve_states: np.ndarray, initial: Sequence[int] | None = None
+) -> int:
+    """``N_s``: valve state changes summed over all thrusters (see :func:`switch_counts`)."""
+    return int(switch_counts(valve_times, valve_states, initial).sum())
+
+
+def gas(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[float, np.ndarray]:
+    """Open-valve time ``sum_i int u_i dt``, exact from the breakpoints.
+
+    Returns
+    -------
+    thruster_seconds : float
+        Total over all thrusters, in s (thruster-seconds).
+    per_thruster : ndarray, shape (n_a,)
+        Open time of each thruster in s.
+    """
+    times, states = _check_valves(valve_times, valve_states)
+    per_thruster = np.diff(times) @ states.astype(float)
+    return float(per_thruster.sum()), per_thruster
+
+
+def impulse(valve_times: np.ndarray, valve_states: np.ndarray, T_max: float = 2.0) -> float:
+    """Total thrust impulse in N s: ``T_max`` (N, thrust of an open valve) times :func:`gas`."""
+    return T_max * gas(valve_times, valve_states)[0]
+
+
+def damping_time(t: np.ndarray, dx: np.ndarray, tol: float) -> float:
+    """``T_d``: earliest time after which ``|dx| <= tol`` holds until the end of the run.
+
+    Parameters
+    ----------
+    t : ndarray, shape (K,)
+        Sample times in s, increasing.
+    dx : ndarray, shape (K,)
+        Deviation of one axis (m or rad).
+    tol : float
+        Half-width of the settling band, same unit as ``dx``.
+
+    Returns
+    -------
+    float
+        Time in s. The signal is taken linear between samples: if sample ``k`` is the last one
+        outside the band, ``T_d`` is where the segment from ``dx[k]`` to ``dx[k+1]`` crosses the
+        band edge ``sign(dx[k]) tol`` (the signed signal is interpolated, so a segment crossing
+        zero is handled correctly). ``0.0`` if every sample is inside the band; ``math.inf``
+        ("> T") if the last sample is outside.
+    """
+    t = np.asarray(t, dtype=float)
+    dx = np.asarray(dx, dtype=float)
+    if t.ndim != 1 or dx.shape != t.shape:
+        raise ValueError(f"t and dx must have the same shape (K,); got {t.shape}, {dx.shape}")
+    outside = np.flatnonzero(np.abs(dx) > tol)
+    if outside.size == 0:
+        return 0.0
+    k = int(outside[-1])
+    if k == len(t) - 1:
+        return math.inf
+    edge = math.copysign(tol, dx[k])
+    s = (edge - dx[k]) / (dx[k + 1] - dx[k])
+    return float(t[k] + s * (t[k + 1] - t[k]))
+
+
+def damping_times(t: np.ndarray, dx: np.ndarray, tol: Sequence[float] | np.ndarray) -> np.ndarray:
+    """:func:`damping_time` of each column of ``dx`` (K, n) with bands ``tol`` (n,); s."""
+    dx = np.asarray(dx, dtype=float)
+    tol = np.broadcast_to(np.asarray(tol, dtype=float), dx.shape[1:])
+    return np.array([damping_time(t, dx[:, j], tol[j]) for j in range(dx.shape[1])])
+
+
+def rms(t: np.ndarray, signal: np.ndarray) -> np.ndarray | float:
+    """Root mean square ``sqrt(1/T int s^2 dt)`` over ``[t[0], t[-1]]``, trapezoid on the grid.
+
+    ``signal`` has shape (K,) (returns a float) or (K, n) (returns shape (n,)); unit of signal.
+    """
+    t = np.asarray(t, dtype=float)
+    s = np.asarray(signal, dtype=float)
+    if len(t) < 2 or s.shape[0] != len(t):
+        raise ValueError("rms needs at least two samples and len(signal) == len(t)")
+    value = np.sqrt(np.trapezoid(s**2, t, axis=0) / (t[-1] - t[0]))
+    return float(value) if np.ndim(value) == 0 else value
+
+
+def rms_improvement(
+    t: np.ndarray, dx_closed: np.ndarray, dx_open: np.ndarray
+) -> np.ndarray | float:
+    """Improvement ``100 (1 - RMS(dx_closed) / RMS(dx_open))`` in %, per axis, on grid ``t``."""
+    return 100.0 * (1.0 - np.asarray(rms(t, dx_closed)) / np.asarray(rms(t, dx_open)))
+
+
+def solver_statistics(diagnostics: dict[str, np.ndarray]) -> dict[str, float] | None:
+    """Median and max solve time (s) and share of steps certified optimal (status 0).
+
+    Reads the keys ``"solve_time"`` (s) and ``"status"`` (see :data:`STATUS_CODES`); returns
+    ``None`` when neither is present. NaN solve times (steps without a solve) are ignored.
+    """
+    times = next((diagnostics[k] for k in _SOLVE_TIME_KEYS if k in diagnostics), None)
+    status = next((diagnostics[k] for k in _STATUS_KEYS if k in diagnostics), None)
+    if times is None and status is None:
+        return None
+    stats: dict[str, float] = {}
+    if times is not None and np.isfinite(times).any():
+        stats["solve_time_median"] = float(np.nanmedian(times))
+        stats["solve_time_max"] = float(np.nanmax(times))
+        stats["n_solves"] = int(np.isfinite(times).sum())
+    if status is not None and len(status):
+        stats["share_optimal"] = float(np.mean(np.asarray(status) == STATUS_CODES["optimal"]))
+    return stats or None
+
+
+def _frozen(a: Any, dtype: type = float) -> np.ndarray:
+    a = np.array(a, dtype=dtype)
+    a.flags.writeable = False
+    return a
+
+
+def _json_list(a: np.ndarray) -> list[float | None]:
+    return [float(v) if np.isfinite(v) else None for v in a]
+
+
+@dataclass(frozen=True, eq=False)
+class Metrics:
+    """Metrics of one run (one row of the paper's Table 3).
+
+    Attributes
+    ----------
+    controller, robot : str
+        Names from the run log.
+    T : float
+        End time of the run in s (``T_d`` is "> T" when infinite).
+    N_s : int
+        Valve state changes summed over thrusters; ``N_s_per_thruster`` shape (n_a,).
+    T_d : ndarray, shape (n,)
+        Damping time per axis in s, ``inf`` if never settled; ``tol`` the bands (m, rad).
+    gas_s : float
+        Open-valve time in thruster-seconds; ``gas_per_thruster`` (n_a,) in s.
+    gas_Ns : float
+        Impulse ``T_max gas_s`` in N s, with ``T_max`` in N.
+    improvement : ndarray, shape (n,), or None
+        RMS improvement over the open loop per axis in %; ``None`` for the open loop itself.
+    solver : dict or None
+        ``solve_time_median``, ``solve_time_max`` (s), ``n_solves``, ``share_optimal`` (0..1).
+    """
+
+    controller: str
+    robot: str
+    T: float
+    N_s: int
+    N_s_per_thruster: np.ndarray
+    T_d: np.ndarray
+    tol: np.ndarray
+    gas_s: float
+    gas_per_thruster: np.ndarray
+    gas_Ns: float
+    T_max: float
+    improvement: np.ndarray | None
+    solver: dict[str, float] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Strict-JSON-friendly dict; see the module docstring for the conventions."""
+        return {
+            "controller": self.controller,
+            "robot": self.robot,
+            "T": self.T,
+            "N_s": self.N_s,
+            "N_s_per_thruster": [int(v) for v in self.N_s_per_thruster],
+            "T_d": _json_list(self.T_d),
+            "T_d_settled": [bool(np.isfinite(v)) for v in self.T_d],
+            "tol": [float(v) for v in self.tol],
+            "gas_s": self.gas_s,
+            "gas_per_thruster": [float(v) for v in self.gas_per_thruster],
+            "gas_Ns": self.gas_Ns,
+            "T_max": self.T_max,
+            "improvement": None if self.improvement is None else _json_list(self.improvement),
+            "solver": None if self.solver is None else dict(self.solver),
+        }
+
+
+def evaluate(
+    log: RunLog,
+    open_loop: RunLog,
+    tol: Sequence[float] | float | None = None,
+    T_max: float = 2.0,
+) -> Metrics:
+    """Compute the :class:`Metrics` of ``log`` against the open-loop reference ``open_loop``.
+
+    Parameters
+    ----------
+    log, open_loop : RunLog
+        The run and the uncontrolled run from the same initial disturbance and duration T.
+    tol : sequence of float, shape (n,), or float, optional
+        Settling bands per axis (m, rad). Default :data:`DEFAULT_TOL_PLANAR` for n = 3 and
+        :data:`DEFAULT_TOL_SPATIAL` for n = 6.
+    T_max : float
+        Thrust of an open valve in N (for the impulse ``gas_Ns``).
+
+    Returns
+    -------
+    Metrics
+        ``improvement`` is ``None`` when ``log`` is the reference (same object or same
+        controller name).
+    """
+    dx = log.dx
+    n = dx.shape[1]
+    if tol is None:
+        defaults = {3: DEFAULT_TOL_PLANAR, 6: DEFAULT_TOL_SPATIAL}
+        if n not in defaults:
+            raise ValueError(f"no default settling bands for n = {n}; pass tol")
+        tol = defaults[n]
+    tol_arr = np.broadcast_to(np.asarray(tol, dtype=float), (n,))
+    if open_loop.dx.shape[1] != n:
+        raise ValueError("log and open_loop have different pose dimensions")
+    if not math.isclose(log.t_end, open_loop.t_end, rel_tol=1e-9, abs_tol=1e-9):
+        raise ValueError(f"runs of different length: T = {log.t_end} and {open_loop.t_end}")
+    is_reference = log is open_loop or log.controller == open_loop.controller
+    improvement = None
+    if not is_reference:
+        improvement = _frozen(
+            100.0 * (1.0 - np.asarray(rms(log.t, dx)) / np.asarray(rms(open_loop.t, open_loop.dx)))
+        )
+    gas_s, gas_per = gas(log.valve_times, log.valve_states)
+    return Metrics(
+        controller=log.controller,
+        robot=log.robot,
+        T=log.t_end,
+        N_s=switch_count(log.valve_times, log.valve_states),
+        N_s_per_thruster=_frozen(switch_counts(log.valve_times, log.valve_states), int),
+        T_d=_frozen(damping_times(log.t, dx, tol_arr)),
+        tol=_frozen(tol_arr),
+        gas_s=gas_s,
+        gas_per_thruster=_frozen(gas_per),
+        gas_Ns=T_max * gas_s,
+        T_max=float(T_max),
+        improvement=improvement,
+        solver=solver_statistics(log.diagnostics),
+    )
