@@ -1,0 +1,240 @@
+"""Tables, JSON files and figures of the metrics, laid out like the paper's Table 3, Figs. 4-5."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: the figures are only written to files
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cdpr_damping.metrics import (  # noqa: E402
+    DEFAULT_TOL_PLANAR,
+    DEFAULT_TOL_SPATIAL,
+    STATUS_CODES,
+    Metrics,
+    damping_times,
+    switch_count,
+)
+from cdpr_damping.runlog import RunLog  # noqa: E402
+
+__all__ = ["axis_labels", "format_table", "to_json", "plot_deviations", "plot_valves"]
+
+OPEN_LOOP = "open-loop"
+JSON_FORMAT = "cdpr-damping-metrics-1"
+
+
+def axis_labels(n: int) -> list[str]:
+    """Names of the pose axes: (y, z, theta) for n = 3, (x, y, z, phi, theta, psi) for n = 6."""
+    if n == 3:
+        return ["y", "z", "theta"]
+    if n == 6:
+        return ["x", "y", "z", "phi", "theta", "psi"]
+    return [f"q{j + 1}" for j in range(n)]
+
+
+def _is_angle(n: int) -> list[bool]:
+    """Which pose axes are angles (plotted in mrad) rather than positions (in mm)."""
+    return {3: [False, False, True], 6: [False] * 3 + [True] * 3}.get(n, [False] * n)
+
+
+def _default_tol(n: int) -> np.ndarray:
+    return np.asarray({3: DEFAULT_TOL_PLANAR, 6: DEFAULT_TOL_SPATIAL}.get(n, (np.nan,) * n))
+
+
+def _fmt_td(value: float, T: float) -> str:
+    return f"{value:.3f}" if math.isfinite(value) else f"> {T:.3f}"
+
+
+def _fmt_pct(value: float | None) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.1f}"
+
+
+def _layout(groups: list[tuple[str, int]] | None, header: list[str], rows: list[list[str]]) -> str:
+    """Columns right-aligned (names left-aligned) under an optional row of group labels.
+
+    ``groups`` lists ``(label, span)`` pairs covering the columns; a label is centred over its
+    span.
+    """
+    table = [header] + rows
+    widths = [max(len(r[c]) for r in table) for c in range(len(header))]
+    if groups:  # widen the last column of a span whose label does not fit
+        start = 0
+        for label, span in groups:
+            room = sum(widths[start : start + span]) + 2 * (span - 1)
+            widths[start + span - 1] += max(0, len(label) - room)
+            start += span
+    lines = []
+    if groups:
+        start, cells = 0, []
+        for label, span in groups:
+            cells.append(label.center(sum(widths[start : start + span]) + 2 * (span - 1)))
+            start += span
+        lines.append("  ".join(cells).rstrip())
+    for i, r in enumerate(table):
+        cells = [r[0].ljust(widths[0])] + [r[c].rjust(widths[c]) for c in range(1, len(r))]
+        lines.append("  ".join(cells).rstrip())
+        if i == 0:
+            lines.append("-" * (sum(widths) + 2 * (len(widths) - 1)))
+    return "\n".join(lines)
+
+
+def format_table(metrics: Sequence[Metrics], T: float) -> str:
+    """Text table like the paper's Table 3, one row per controller.
+
+    Columns: ``N_s`` | ``T_d`` [s] per axis ("> T" if never settled) | gas [s] (thruster-seconds)
+    and [N s] (impulse) | improvement per axis in % ("-" for the open loop). A solver block
+    (median / max solve time in ms, share of steps certified optimal) follows when any run has
+    solver statistics. ``T`` is the run duration in s.
+    """
+    if not metrics:
+        return "(no runs)"
+    axes = axis_labels(len(metrics[0].T_d))
+    n = len(axes)
+    groups = [("", 1), ("", 1), ("T_d [s]", n), ("gas", 2), ("Improvement [%]", n)]
+    header = ["controller", "N_s"] + axes + ["[s]", "[N s]"] + axes
+    rows = []
+    for m in metrics:
+        imp = [None] * n if m.improvement is None else list(m.improvement)
+        rows.append(
+            [m.controller, str(m.N_s)]
+            + [_fmt_td(v, T) for v in m.T_d]
+            + [f"{m.gas_s:.3f}", f"{m.gas_Ns:.3f}"]
+            + [_fmt_pct(v) for v in imp]
+        )
+    text = _layout(groups, header, rows)
+    solved = [m for m in metrics if m.solver]
+    if solved:
+        s_header = ["controller", "solves", "median [ms]", "max [ms]", "certified optimal [%]"]
+        s_rows = []
+        for m in solved:
+            s = m.solver or {}
+            keys = ("solve_time_median", "solve_time_max")
+            ms = [f"{1e3 * s[k]:.2f}" if k in s else "-" for k in keys]
+            share = f"{100 * s['share_optimal']:.1f}" if "share_optimal" in s else "-"
+            s_rows.append([m.controller, str(s.get("n_solves", "-"))] + ms + [share])
+        text += "\n\nSolver statistics\n" + _layout(
+            [("", 2), ("solve time", 2), ("", 1)], s_header, s_rows
+        )
+    return text
+
+
+def to_json(
+    metrics: Sequence[Metrics], path: str | Path, extra: dict[str, Any] | None = None
+) -> Path:
+    """Write the metrics to ``path`` as strict JSON (conventions: :meth:`Metrics.to_dict`).
+
+    The file holds ``{"format", "conventions", "metrics": [...], "extra"}``; ``extra`` must be
+    JSON-serialisable (scenario, command line, ...). Returns the path written.
+    """
+    path = Path(path)
+    doc = {
+        "format": JSON_FORMAT,
+        "conventions": {
+            "units": "T_d and T in s, gas_s in thruster-seconds, gas_Ns in N s, improvement in %, "
+            "solve times in s, share_optimal in 0..1, tol in m and rad",
+            "T_d": "null where the axis never settles (T_d_settled false): report as '> T'",
+            "improvement": "null for the open-loop reference itself",
+            "status_codes": dict(STATUS_CODES),
+        },
+        "metrics": [m.to_dict() for m in metrics],
+        "extra": extra,
+    }
+    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def _style(log: RunLog, index: int) -> dict[str, Any]:
+    if log.controller == OPEN_LOOP:
+        return {"color": "0.6", "ls": "--", "lw": 1.2, "zorder": 1}
+    return {"color": f"C{index}", "ls": "-", "lw": 1.4, "zorder": 3}
+
+
+def plot_deviations(
+    logs: Sequence[RunLog],
+    path: str | Path,
+    tol: Sequence[float] | None = None,
+    title: str = "Deviation from the equilibrium pose",
+) -> Path:
+    """Figure like the paper's Fig. 4: one subplot per axis of ``dx`` against time.
+
+    Positions in mm, angles in mrad; one line per log (the open loop grey and dashed), the
+    settling bands ``tol`` (m, rad; default 1 mm and 5 mrad) shaded, and each controller's
+    ``T_d`` marked by a dotted vertical line. Returns the PNG path written.
+    """
+    path = Path(path)
+    n = logs[0].dx.shape[1]
+    tol_arr = _default_tol(n) if tol is None else np.broadcast_to(np.asarray(tol, float), (n,))
+    angle = _is_angle(n)
+    names = axis_labels(n)
+    fig, axes = plt.subplots(n, 1, sharex=True, figsize=(9, 2.1 * n + 0.8), squeeze=False)
+    axes = axes[:, 0]
+    for i, log in enumerate(logs):
+        style = _style(log, i)
+        t_d = damping_times(log.t, log.dx, tol_arr) if log.controller != OPEN_LOOP else None
+        for j, ax in enumerate(axes):
+            ax.plot(log.t, 1e3 * log.dx[:, j], label=log.controller if j == 0 else None, **style)
+            if t_d is not None and math.isfinite(t_d[j]) and t_d[j] > 0:
+                ax.axvline(t_d[j], color=style["color"], ls=":", lw=1.0, zorder=2)
+    for j, ax in enumerate(axes):
+        unit = "mrad" if angle[j] else "mm"
+        sym = "\\" + names[j] if names[j] in ("theta", "phi", "psi") else names[j]
+        ax.set_ylabel(f"$\\Delta {sym}$ [{unit}]")
+        if np.isfinite(tol_arr[j]):
+            band = 1e3 * tol_arr[j]
+            label = "settling band" if j == 0 else None
+            ax.axhspan(-band, band, color="gold", alpha=0.3, lw=0, zorder=0, label=label)
+            ax.text(1.005, 0.5, f"±{band:g} {unit}", transform=ax.transAxes, fontsize=8,
+                    color="darkgoldenrod", va="center")  # fmt: skip
+        ax.axhline(0.0, color="k", lw=0.5, zorder=0)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=9, ncol=len(logs) + 1)
+    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlim(0.0, max(log.t_end for log in logs))
+    fig.suptitle(f"{title} (dotted: damping time $T_d$)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return path
+
+
+def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
+    """Figure like the paper's Fig. 5: valve commands of each controller, exact switch instants.
+
+    One panel per controller (open-loop logs are skipped), thrusters T1..T_na offset vertically,
+    drawn as ``steps-post`` traces of ``valve_times`` / ``valve_states`` with the open intervals
+    filled; the panel title gives ``N_s``. Returns the PNG path written.
+    """
+    path = Path(path)
+    runs = [(i, log) for i, log in enumerate(logs) if log.controller != OPEN_LOOP]
+    runs = runs or list(enumerate(logs))
+    size = (9, 1.8 * len(runs) + 1.6)
+    fig, axes = plt.subplots(len(runs), 1, sharex=True, figsize=size, squeeze=False)
+    for (i, log), ax in zip(runs, axes[:, 0], strict=True):
+        n_a = log.n_thrusters
+        color = f"C{i}"
+        for k in range(n_a):
+            base = 1.5 * (n_a - 1 - k)
+            u = np.append(log.valve_states[:, k], log.valve_states[-1, k]).astype(float)
+            ax.fill_between(log.valve_times, base, base + u, step="post", color=color, alpha=0.35)
+            ax.plot(log.valve_times, base + u, drawstyle="steps-post", color=color, lw=0.8)
+        ax.set_yticks([1.5 * (n_a - 1 - k) + 0.5 for k in range(n_a)])
+        ax.set_yticklabels([f"T{k + 1}" for k in range(n_a)])
+        ax.set_ylim(-0.3, 1.5 * (n_a - 1) + 1.3)
+        ax.set_ylabel("valve $u_i$\n(0 closed, 1 open)", fontsize=8)
+        n_s = switch_count(log.valve_times, log.valve_states)
+        ax.set_title(f"{log.controller}:  $N_s$ = {n_s}", fontsize=10)
+        ax.grid(True, axis="x", alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 0].set_xlim(0.0, max(float(log.valve_times[-1]) for _, log in runs))
+    fig.suptitle("On-off thruster commands")
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return path
