@@ -194,11 +194,13 @@ def plot_deviations(
                     color="darkgoldenrod", va="center")  # fmt: skip
         ax.axhline(0.0, color="k", lw=0.5, zorder=0)
         ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=9, ncol=len(logs) + 1)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.955), fontsize=9,
+               ncol=len(labels), frameon=False)  # fmt: skip
     axes[-1].set_xlabel("time [s]")
     axes[-1].set_xlim(0.0, max(log.t_end for log in logs))
     fig.suptitle(f"{title} (dotted: damping time $T_d$)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return path
