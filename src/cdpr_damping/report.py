@@ -20,7 +20,8 @@ from cdpr_damping.metrics import (  # noqa: E402
     STATUS_CODES,
     Metrics,
     damping_times,
-    switch_count,
+    gas,
+    switch_counts,
 )
 from cdpr_damping.runlog import RunLog  # noqa: E402
 
@@ -190,7 +191,7 @@ def plot_deviations(
             band = 1e3 * tol_arr[j]
             label = "settling band" if j == 0 else None
             ax.axhspan(-band, band, color="gold", alpha=0.3, lw=0, zorder=0, label=label)
-            ax.text(1.005, 0.5, f"±{band:g} {unit}", transform=ax.transAxes, fontsize=8,
+            ax.text(1.005, 0.0, f"±{band:g} {unit}", transform=ax.get_yaxis_transform(), fontsize=8,
                     color="darkgoldenrod", va="center")  # fmt: skip
         ax.axhline(0.0, color="k", lw=0.5, zorder=0)
         ax.grid(True, alpha=0.3)
@@ -211,7 +212,8 @@ def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
 
     One panel per controller (open-loop logs are skipped), thrusters T1..T_na offset vertically,
     drawn as ``steps-post`` traces of ``valve_times`` / ``valve_states`` with the open intervals
-    filled; the panel title gives ``N_s``. Returns the PNG path written.
+    filled; the panel title gives ``N_s`` and the gas (thruster-seconds), the right margin the
+    switches and open time of each thruster. Returns the PNG path written.
     """
     path = Path(path)
     runs = [(i, log) for i, log in enumerate(logs) if log.controller != OPEN_LOOP]
@@ -221,22 +223,27 @@ def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
     for (i, log), ax in zip(runs, axes[:, 0], strict=True):
         n_a = log.n_thrusters
         color = f"C{i}"
+        n_sw = switch_counts(log.valve_times, log.valve_states)
+        open_s = gas(log.valve_times, log.valve_states)[1]
         for k in range(n_a):
             base = 1.5 * (n_a - 1 - k)
             u = np.append(log.valve_states[:, k], log.valve_states[-1, k]).astype(float)
             ax.fill_between(log.valve_times, base, base + u, step="post", color=color, alpha=0.35)
             ax.plot(log.valve_times, base + u, drawstyle="steps-post", color=color, lw=0.8)
+            note = f"{n_sw[k]} sw, {open_s[k]:.2f} s open"
+            ax.text(1.005, base + 0.5, note, transform=ax.get_yaxis_transform(), fontsize=7,
+                    va="center")  # fmt: skip
         ax.set_yticks([1.5 * (n_a - 1 - k) + 0.5 for k in range(n_a)])
         ax.set_yticklabels([f"T{k + 1}" for k in range(n_a)])
         ax.set_ylim(-0.3, 1.5 * (n_a - 1) + 1.3)
         ax.set_ylabel("valve $u_i$\n(0 closed, 1 open)", fontsize=8)
-        n_s = switch_count(log.valve_times, log.valve_states)
-        ax.set_title(f"{log.controller}:  $N_s$ = {n_s}", fontsize=10)
+        title = f"{log.controller}:  $N_s$ = {n_sw.sum()},  gas = {open_s.sum():.2f} s"
+        ax.set_title(title, fontsize=10)
         ax.grid(True, axis="x", alpha=0.3)
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 0].set_xlim(0.0, max(float(log.valve_times[-1]) for _, log in runs))
     fig.suptitle("On-off thruster commands")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 0.93, 1))
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return path
