@@ -1,0 +1,122 @@
+"""Nonlinear dynamics of the platform (paper eq. 5-13), reference implementation.
+
+``state = [x, xdot]`` (pose and pose rates, SI). This module follows the paper's
+Lagrangian form ``M(x) xddot + C(x, xdot) xdot + G = W(x) [tau; u]`` literally; the simulator
+integrates the same model with compiled Newton-Euler kernels (:mod:`cdpr_damping._kernels`),
+and the tests check that both agree.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .kinematics import (
+    W_cx,
+    cable_length_rates,
+    cable_lengths,
+    euler_rate_matrix,
+    generalized_wrench_matrix,
+    rotation_matrix,
+    thruster_wrench_matrix,
+)
+from .robot import Robot
+
+__all__ = [
+    "cable_tensions",
+    "coriolis_vector",
+    "energy",
+    "gravity_term",
+    "mass_matrix",
+    "state_derivative",
+]
+
+
+def cable_tensions(robot: Robot, x: np.ndarray, xdot: np.ndarray | None = None,
+                   l2: np.ndarray | None = None) -> np.ndarray:
+    """Cable tensions of eq. 13 in N, clipped at zero (a cable never pushes).
+
+    ``tau_i = max(k_s,i / l2_i (l1_i - l2_i) + f_c,i dl1_i/dt, 0)``; ``l2`` defaults to the
+    robot's free lengths and ``xdot`` to zero.
+    """
+    l2 = robot.l2 if l2 is None else np.asarray(l2, dtype=float)
+    tau = robot.k_s / l2 * (cable_lengths(robot, x) - l2)
+    if xdot is not None:
+        tau = tau + robot.f_c * cable_length_rates(robot, x, xdot)
+    return np.maximum(tau, 0.0)
+
+
+def _inertia_world(robot: Robot, x: np.ndarray) -> np.ndarray:
+    if robot.kind == "planar":
+        return robot.inertia_body
+    R = rotation_matrix(robot, x)
+    return R @ robot.inertia_body @ R.T
+
+
+def mass_matrix(robot: Robot, x: np.ndarray) -> np.ndarray:
+    """M(x) of eq. 10: ``diag(m I, S^T I_f S)``, shape (n, n), with I_f the world inertia."""
+    d = robot.d
+    S = euler_rate_matrix(robot, x)
+    M = np.zeros((robot.n, robot.n))
+    M[:d, :d] = robot.mass * np.eye(d)
+    M[d:, d:] = S.T @ _inertia_world(robot, x) @ S
+    return M
+
+
+def coriolis_vector(robot: Robot, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
+    """``C(x, xdot) xdot`` of eq. 11, shape (n,): ``[0; S^T (I_f Sdot thdot + w x I_f w)]``.
+
+    I_f is the world-frame inertia, whose rate is accounted for through ``w x I_f w`` (Euler's
+    equation in the world frame: ``d(I_f w)/dt = I_f wdot + w x I_f w``).
+    """
+    out = np.zeros(robot.n)
+    if robot.kind == "planar":
+        return out
+    th, thd = x[3:], xdot[3:]
+    S = euler_rate_matrix(robot, x)
+    from .kinematics import euler_rate_matrix_derivatives
+
+    dS = euler_rate_matrix_derivatives(x)
+    S_dot = np.tensordot(thd, dS, axes=1)
+    If = _inertia_world(robot, x)
+    w = S @ thd
+    out[3:] = S.T @ (If @ (S_dot @ thd) + np.cross(w, If @ w))
+    del th
+    return out
+
+
+def gravity_term(robot: Robot) -> np.ndarray:
+    """G of eq. 9: ``[-m g; 0]`` with g the gravity vector (so ``G_z = +m * 9.81``)."""
+    G = np.zeros(robot.n)
+    G[: robot.d] = -robot.mass * robot.gravity_vector
+    return G
+
+
+def state_derivative(robot: Robot, state: np.ndarray, thrust: np.ndarray | None = None,
+                     l2: np.ndarray | None = None) -> np.ndarray:
+    """Time derivative of ``state = [x, xdot]`` under thrusts ``thrust`` (N, one per thruster).
+
+    Solves eq. 9 for ``xddot`` with the tensions of eq. 13 and the thruster wrench of eq. 1-2
+    (``thrust = T_max * u`` for binary valve commands, eq. 3).
+    """
+    n = robot.n
+    state = np.asarray(state, dtype=float)
+    x, xdot = state[:n], state[n:]
+    tau = cable_tensions(robot, x, xdot, l2)
+    Q = W_cx(robot, x) @ tau - gravity_term(robot) - coriolis_vector(robot, x, xdot)
+    if thrust is not None and robot.n_a:
+        Wa = generalized_wrench_matrix(robot, x, thruster_wrench_matrix(robot, x))
+        Q = Q + Wa @ np.asarray(thrust, dtype=float)
+    xddot = np.linalg.solve(mass_matrix(robot, x), Q)
+    return np.concatenate([xdot, xddot])
+
+
+def energy(robot: Robot, state: np.ndarray, l2: np.ndarray | None = None) -> float:
+    """Total mechanical energy in J: kinetic + gravity + elastic energy of the taut cables."""
+    n = robot.n
+    x, xdot = np.asarray(state[:n], float), np.asarray(state[n:], float)
+    l2 = robot.l2 if l2 is None else l2
+    kinetic = 0.5 * xdot @ mass_matrix(robot, x) @ xdot
+    stretch = np.maximum(cable_lengths(robot, x) - l2, 0.0)
+    elastic = 0.5 * np.sum(robot.k_s / l2 * stretch**2)
+    potential = robot.mass * robot.gravity * x[robot.d - 1]
+    return float(kinetic + elastic + potential)

@@ -1,0 +1,149 @@
+"""Linear model about the equilibrium (paper eq. 22-25) and its zero-order-hold discretisation.
+
+State ``x = [dx, dxdot]`` (deviation of the pose from x_e and its rate, SI), input ``u`` the
+binary valve commands (one per thruster, 0 or 1), output ``y = dx``::
+
+    M dxddot + D_x dxdot + K_x dx = W_ax u          (eq. 22, D_x = 0 unless cable damping is on)
+    A = [[0, I], [-M^-1 K_x, -M^-1 D_x]],  B = [[0], [M^-1 W_ax]],  C = [I, 0],  D = 0  (eq. 24)
+    x[k+1] = Ad x[k] + Bd u[k]                      (eq. 25, zero-order hold at Ts)
+
+Names follow python-control: ``A, B, C, D, dt`` (``dt = 0`` continuous, ``dt > 0`` discrete).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.linalg
+
+from .dynamics import mass_matrix
+from .kinematics import W_ax
+from .robot import Robot
+from .statics import damping_matrix, stiffness_matrix
+
+__all__ = ["LinearModel", "StateSpace", "c2d", "linearize", "modal_analysis"]
+
+
+@dataclass(frozen=True)
+class StateSpace:
+    """A state-space model ``(A, B, C, D)``; ``dt = 0`` continuous, ``dt > 0`` discrete (s)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float = 0.0
+
+    @property
+    def nstates(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def ninputs(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def noutputs(self) -> int:
+        return self.C.shape[0]
+
+    def isctime(self) -> bool:
+        return self.dt == 0.0
+
+    def to_control(self):
+        """This model as a :class:`control.StateSpace` (needs the ``control`` extra)."""
+        try:
+            import control
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise ImportError("exporting to python-control needs it installed: "
+                              "pip install \"cdpr-damping[control]\"  (or pip install control)"
+                              ) from exc
+        return control.StateSpace(self.A, self.B, self.C, self.D, self.dt)
+
+
+def c2d(sys: StateSpace, Ts: float, method: str = "zoh") -> StateSpace:
+    """Discretise a continuous model at period ``Ts`` (s) with a zero-order hold (eq. 25).
+
+    Exact for piecewise-constant inputs: ``Ad = e^{A Ts}``, ``Bd = int_0^Ts e^{A s} ds B``,
+    computed with one matrix exponential of the augmented matrix ``[[A, B], [0, 0]]``.
+    """
+    if method != "zoh":
+        raise ValueError(f"unknown discretisation method {method!r}; only 'zoh' is provided")
+    if not sys.isctime():
+        raise ValueError("c2d needs a continuous-time model (dt = 0)")
+    if not Ts > 0:
+        raise ValueError(f"sampling period Ts must be positive, got {Ts!r}")
+    nx, nu = sys.nstates, sys.ninputs
+    aug = np.zeros((nx + nu, nx + nu))
+    aug[:nx, :nx] = sys.A
+    aug[:nx, nx:] = sys.B
+    E = scipy.linalg.expm(aug * Ts)
+    return StateSpace(E[:nx, :nx], E[:nx, nx:], sys.C.copy(), sys.D.copy(), float(Ts))
+
+
+@dataclass(frozen=True)
+class LinearModel(StateSpace):
+    """The linearised CDPR of eq. 22-24, with its physical matrices.
+
+    Attributes
+    ----------
+    M, K_x, D_x : ndarray, shape (n, n)
+        Mass (kg, kg m^2), stiffness and linearised cable damping matrices at x_e.
+    W_ax : ndarray, shape (n, n_a)
+        Generalised force of each open valve (N, N m), eq. 12 / 30-31.
+    x_e : ndarray, shape (n,)
+        Equilibrium pose the model is linearised about.
+    """
+
+    M: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    K_x: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    D_x: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    W_ax: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    x_e: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def c2d(self, Ts: float, method: str = "zoh") -> LinearModel:
+        """Zero-order-hold discretisation at ``Ts`` s (eq. 25), keeping the physical matrices."""
+        d = c2d(self, Ts, method)
+        return replace(self, A=d.A, B=d.B, dt=d.dt)
+
+    @property
+    def Ad(self) -> np.ndarray:
+        if self.isctime():
+            raise ValueError("Ad is defined for a discretised model: call .c2d(Ts) first")
+        return self.A
+
+    @property
+    def Bd(self) -> np.ndarray:
+        if self.isctime():
+            raise ValueError("Bd is defined for a discretised model: call .c2d(Ts) first")
+        return self.B
+
+
+def linearize(robot: Robot, cable_damping: bool = False) -> LinearModel:
+    """Continuous linear model of ``robot`` about its equilibrium (eq. 22-24).
+
+    Parameters
+    ----------
+    cable_damping : bool
+        Include the linearised cable damping ``D_x`` (the paper neglects it; default off).
+    """
+    n = robot.n
+    x_e = robot.x_e
+    M = mass_matrix(robot, x_e)
+    K = stiffness_matrix(robot)
+    Dx = damping_matrix(robot) if cable_damping else np.zeros((n, n))
+    Wax = W_ax(robot, x_e)
+    Minv = np.linalg.inv(M)
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ K, -Minv @ Dx]])
+    B = np.vstack([np.zeros((n, robot.n_a)), Minv @ Wax])
+    C = np.hstack([np.eye(n), np.zeros((n, n))])
+    D = np.zeros((n, robot.n_a))
+    return LinearModel(A=A, B=B, C=C, D=D, dt=0.0, M=M, K_x=K, D_x=Dx, W_ax=Wax, x_e=x_e)
+
+
+def modal_analysis(M: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Undamped natural frequencies (Hz, ascending) and mass-normalised mode shapes (columns)
+    of ``M q'' + K q = 0``."""
+    Ks = 0.5 * (K + K.T)
+    w2, modes = scipy.linalg.eigh(Ks, M)
+    return np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi), modes
