@@ -151,6 +151,11 @@ def test_gas_hand_sequence():
     assert impulse(VT, VS, T_max=2.0) == pytest.approx(5.6)
 
 
+def test_run_without_valve_commands():
+    empty = np.zeros((0, 4), np.int8)
+    assert switch_count(np.zeros(0), empty) == 0 and gas(np.zeros(0), empty)[0] == 0.0
+
+
 def test_valve_validation():
     with pytest.raises(ValueError):
         gas(VT[:-1], VS)
@@ -228,5 +233,8 @@ def test_evaluate_spatial_and_errors():
 def test_solver_statistics_conventions():
     assert STATUS_CODES == {"optimal": 0, "time_limit": 1, "node_limit": 2, "error": 3}
     assert solver_statistics({}) is None
+    # the simulator logs floats with NaN where a step reported nothing: ignored
+    status = np.array([0.0, np.nan, 1.0, 0.0, 0.0, np.nan])
+    assert solver_statistics({"status": status}) == {"share_optimal": 0.75}
     stats = solver_statistics({"solve_time": np.array([np.nan, 0.002, 0.004])})
     assert stats == {"solve_time_median": 0.003, "solve_time_max": 0.004, "n_solves": 2}

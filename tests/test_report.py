@@ -118,6 +118,8 @@ def test_plot_deviations_spatial_and_single(tmp_path):
     log6 = synthetic_log("MPC", 2.0, [0.0, T], np.zeros((1, 8)), n=6)
     assert plot_deviations([log6], tmp_path / "six.png").stat().st_size > 10_000
     assert plot_valves([log6], tmp_path / "six_valves.png").exists()
+    no_commands = synthetic_log("idle", 0.1, np.zeros(0), np.zeros((0, 4)))
+    assert plot_valves([no_commands], tmp_path / "idle.png").exists()
 
 
 def test_end_to_end_table_from_logs(logs):

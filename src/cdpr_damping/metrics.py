@@ -28,21 +28,11 @@ import numpy as np
 from cdpr_damping.runlog import RunLog
 
 __all__ = [
-    "STATUS_CODES",
-    "DEFAULT_TOL_PLANAR",
-    "DEFAULT_TOL_SPATIAL",
-    "Metrics",
-    "switch_counts",
-    "switch_count",
-    "gas",
-    "impulse",
-    "damping_time",
-    "damping_times",
-    "rms",
-    "rms_improvement",
-    "solver_statistics",
+    "STATUS_CODES", "DEFAULT_TOL_PLANAR", "DEFAULT_TOL_SPATIAL", "default_tol", "Metrics",
     "evaluate",
-]
+    "switch_counts", "switch_count", "gas", "impulse", "damping_time", "damping_times",
+    "rms", "rms_improvement", "solver_statistics",
+]  # fmt: skip
 
 #: Status code convention of the per-step diagnostics ``"status"`` (int).
 STATUS_CODES: dict[str, int] = {"optimal": 0, "time_limit": 1, "node_limit": 2, "error": 3}
@@ -56,13 +46,22 @@ _SOLVE_TIME_KEYS = ("solve_time", "solve_time_s")
 _STATUS_KEYS = ("status", "status_code")
 
 
+def default_tol(n: int) -> tuple[float, ...]:
+    """Paper's settling bands for a pose of dimension n = 3 (planar) or 6 (spatial), m and rad."""
+    defaults = {3: DEFAULT_TOL_PLANAR, 6: DEFAULT_TOL_SPATIAL}
+    if n not in defaults:
+        raise ValueError(f"no default settling bands for n = {n}; pass tol")
+    return defaults[n]
+
+
 def _check_valves(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[np.ndarray, ...]:
     times = np.asarray(valve_times, dtype=float)
     states = np.asarray(valve_states)
+    if states.ndim == 2 and len(states) == 0 and times.size <= 1:  # a run with no commands
+        times = np.zeros(1)
     if states.ndim != 2 or times.ndim != 1 or len(times) != len(states) + 1:
         raise ValueError(
-            f"valve_times must have shape (M+1,) and valve_states (M, n_a); "
-            f"got {times.shape} and {states.shape}"
+            f"need valve_times (M+1,), valve_states (M, n_a): {times.shape}, {states.shape}"
         )
     if np.any(np.diff(times) < 0):
         raise ValueError("valve_times must be non-decreasing")
@@ -74,23 +73,13 @@ def _check_valves(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[np
 def switch_counts(
     valve_times: np.ndarray, valve_states: np.ndarray, initial: Sequence[int] | None = None
 ) -> np.ndarray:
-    """Number of valve state changes of each thruster on ``[valve_times[0], valve_times[-1]]``.
+    """Valve state changes (0->1 and 1->0) of each thruster, shape (n_a,), on the breakpoints.
 
-    Parameters
-    ----------
-    valve_times : ndarray, shape (M + 1,)
-        Breakpoints of the piecewise-constant commands in s, non-decreasing.
-    valve_states : ndarray, shape (M, n_a)
-        Command (0 closed, 1 open) on each segment ``[valve_times[j], valve_times[j+1])``.
-    initial : sequence of int, shape (n_a,), optional
-        Valve states just before the first breakpoint. Default: all closed, so a valve open on
-        the first segment counts one change at t = 0.
-
-    Returns
-    -------
-    ndarray of int, shape (n_a,)
-        Changes 0->1 and 1->0 per thruster. Equal consecutive rows are no change; segments of
-        zero duration are ignored (they do not exist in time).
+    ``valve_times`` (M+1,) are the breakpoints in s, non-decreasing; ``valve_states`` (M, n_a)
+    the command (0 closed, 1 open) on ``[valve_times[j], valve_times[j+1])``. ``initial``
+    (n_a,) is the state before the first breakpoint, default all closed: a valve open on the
+    first segment counts one change at t = 0. Equal consecutive rows are no change; segments of
+    zero duration are ignored (they do not exist in time).
     """
     times, states = _check_valves(valve_times, valve_states)
     states = states[np.diff(times) > 0]
@@ -196,7 +185,7 @@ def solver_statistics(diagnostics: dict[str, np.ndarray]) -> dict[str, float] | 
     """Median and max solve time (s) and share of steps certified optimal (status 0).
 
     Reads the keys ``"solve_time"`` (s) and ``"status"`` (see :data:`STATUS_CODES`); returns
-    ``None`` when neither is present. NaN solve times (steps without a solve) are ignored.
+    ``None`` when neither is present. NaN entries (steps without a solve) are ignored.
     """
     times = next((diagnostics[k] for k in _SOLVE_TIME_KEYS if k in diagnostics), None)
     status = next((diagnostics[k] for k in _STATUS_KEYS if k in diagnostics), None)
@@ -207,8 +196,10 @@ def solver_statistics(diagnostics: dict[str, np.ndarray]) -> dict[str, float] | 
         stats["solve_time_median"] = float(np.nanmedian(times))
         stats["solve_time_max"] = float(np.nanmax(times))
         stats["n_solves"] = int(np.isfinite(times).sum())
-    if status is not None and len(status):
-        stats["share_optimal"] = float(np.mean(np.asarray(status) == STATUS_CODES["optimal"]))
+    status = np.asarray(status if status is not None else [], dtype=float)
+    status = status[np.isfinite(status)]  # NaN: a step that reported no status
+    if status.size:
+        stats["share_optimal"] = float(np.mean(status == STATUS_CODES["optimal"]))
     return stats or None
 
 
@@ -286,32 +277,16 @@ def evaluate(
     tol: Sequence[float] | float | None = None,
     T_max: float = 2.0,
 ) -> Metrics:
-    """Compute the :class:`Metrics` of ``log`` against the open-loop reference ``open_loop``.
+    """:class:`Metrics` of ``log`` against ``open_loop``, the uncontrolled run of the same T.
 
-    Parameters
-    ----------
-    log, open_loop : RunLog
-        The run and the uncontrolled run from the same initial disturbance and duration T.
-    tol : sequence of float, shape (n,), or float, optional
-        Settling bands per axis (m, rad). Default :data:`DEFAULT_TOL_PLANAR` for n = 3 and
-        :data:`DEFAULT_TOL_SPATIAL` for n = 6.
-    T_max : float
-        Thrust of an open valve in N (for the impulse ``gas_Ns``).
-
-    Returns
-    -------
-    Metrics
-        ``improvement`` is ``None`` when ``log`` is the reference (same object or same
-        controller name).
+    ``tol`` gives the settling bands per axis (m, rad), shape (n,) or a scalar; default
+    :func:`default_tol`. ``T_max`` is the thrust of an open valve in N (for ``gas_Ns``).
+    ``improvement`` is ``None`` when ``log`` is the reference (same object or same controller
+    name). Raises ``ValueError`` if the pose dimensions or the durations T differ.
     """
     dx = log.dx
     n = dx.shape[1]
-    if tol is None:
-        defaults = {3: DEFAULT_TOL_PLANAR, 6: DEFAULT_TOL_SPATIAL}
-        if n not in defaults:
-            raise ValueError(f"no default settling bands for n = {n}; pass tol")
-        tol = defaults[n]
-    tol_arr = np.broadcast_to(np.asarray(tol, dtype=float), (n,))
+    tol_arr = np.broadcast_to(np.asarray(default_tol(n) if tol is None else tol, float), (n,))
     if open_loop.dx.shape[1] != n:
         raise ValueError("log and open_loop have different pose dimensions")
     if not math.isclose(log.t_end, open_loop.t_end, rel_tol=1e-9, abs_tol=1e-9):

@@ -15,11 +15,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cdpr_damping.metrics import (  # noqa: E402
-    DEFAULT_TOL_PLANAR,
-    DEFAULT_TOL_SPATIAL,
     STATUS_CODES,
     Metrics,
     damping_times,
+    default_tol,
     gas,
     switch_counts,
 )
@@ -46,7 +45,7 @@ def _is_angle(n: int) -> list[bool]:
 
 
 def _default_tol(n: int) -> np.ndarray:
-    return np.asarray({3: DEFAULT_TOL_PLANAR, 6: DEFAULT_TOL_SPATIAL}.get(n, (np.nan,) * n))
+    return np.asarray(default_tol(n) if n in (3, 6) else (np.nan,) * n)
 
 
 def _fmt_td(value: float, T: float) -> str:
@@ -207,6 +206,14 @@ def plot_deviations(
     return path
 
 
+def _valve_trace(log: RunLog, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Breakpoints and states of thruster k for ``steps-post`` (last state repeated at the end)."""
+    if len(log.valve_states) == 0:  # no command at all: closed over the run
+        return np.array([0.0, log.t_end]), np.zeros(2)
+    u = log.valve_states[:, k].astype(float)
+    return np.asarray(log.valve_times, float), np.append(u, u[-1])
+
+
 def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
     """Figure like the paper's Fig. 5: valve commands of each controller, exact switch instants.
 
@@ -227,9 +234,9 @@ def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
         open_s = gas(log.valve_times, log.valve_states)[1]
         for k in range(n_a):
             base = 1.5 * (n_a - 1 - k)
-            u = np.append(log.valve_states[:, k], log.valve_states[-1, k]).astype(float)
-            ax.fill_between(log.valve_times, base, base + u, step="post", color=color, alpha=0.35)
-            ax.plot(log.valve_times, base + u, drawstyle="steps-post", color=color, lw=0.8)
+            x, u = _valve_trace(log, k)
+            ax.fill_between(x, base, base + u, step="post", color=color, alpha=0.35)
+            ax.plot(x, base + u, drawstyle="steps-post", color=color, lw=0.8)
             note = f"{n_sw[k]} sw, {open_s[k]:.2f} s open"
             ax.text(1.005, base + 0.5, note, transform=ax.get_yaxis_transform(), fontsize=7,
                     va="center")  # fmt: skip
@@ -241,7 +248,7 @@ def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
         ax.set_title(title, fontsize=10)
         ax.grid(True, axis="x", alpha=0.3)
     axes[-1, 0].set_xlabel("time [s]")
-    axes[-1, 0].set_xlim(0.0, max(float(log.valve_times[-1]) for _, log in runs))
+    axes[-1, 0].set_xlim(0.0, max(log.t_end for _, log in runs))
     fig.suptitle("On-off thruster commands")
     fig.tight_layout(rect=(0, 0, 0.93, 1))
     fig.savefig(path, dpi=150)
