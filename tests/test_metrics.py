@@ -81,6 +81,13 @@ def test_damping_time_never_settles_is_inf():
     assert damping_time(t, dx, TOL) == math.inf
 
 
+def test_damping_time_nan_counts_as_outside():
+    t = np.linspace(0, 1, 11)
+    dx = np.zeros(11)
+    dx[-1] = np.nan
+    assert damping_time(t, dx, TOL) == math.inf
+
+
 def test_damping_times_per_axis_tolerances():
     t = np.linspace(0, 1, 11)
     dx = np.zeros((11, 2))

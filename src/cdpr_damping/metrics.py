@@ -42,9 +42,6 @@ DEFAULT_TOL_PLANAR: tuple[float, ...] = (1e-3, 1e-3, 5e-3)
 #: The same bands for a spatial pose (x, y, z in m, then three angles in rad).
 DEFAULT_TOL_SPATIAL: tuple[float, ...] = (1e-3, 1e-3, 1e-3, 5e-3, 5e-3, 5e-3)
 
-_SOLVE_TIME_KEYS = ("solve_time", "solve_time_s")
-_STATUS_KEYS = ("status", "status_code")
-
 
 def default_tol(n: int) -> tuple[float, ...]:
     """Paper's settling bands for a pose of dimension n = 3 (planar) or 6 (spatial), m and rad."""
@@ -101,12 +98,8 @@ def switch_count(
 def gas(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[float, np.ndarray]:
     """Open-valve time ``sum_i int u_i dt``, exact from the breakpoints.
 
-    Returns
-    -------
-    thruster_seconds : float
-        Total over all thrusters, in s (thruster-seconds).
-    per_thruster : ndarray, shape (n_a,)
-        Open time of each thruster in s.
+    Returns ``(thruster_seconds, per_thruster)``: the total over all thrusters in s
+    (thruster-seconds) and the open time of each thruster, shape (n_a,), in s.
     """
     times, states = _check_valves(valve_times, valve_states)
     per_thruster = np.diff(times) @ states.astype(float)
@@ -121,29 +114,19 @@ def impulse(valve_times: np.ndarray, valve_states: np.ndarray, T_max: float = 2.
 def damping_time(t: np.ndarray, dx: np.ndarray, tol: float) -> float:
     """``T_d``: earliest time after which ``|dx| <= tol`` holds until the end of the run.
 
-    Parameters
-    ----------
-    t : ndarray, shape (K,)
-        Sample times in s, increasing.
-    dx : ndarray, shape (K,)
-        Deviation of one axis (m or rad).
-    tol : float
-        Half-width of the settling band, same unit as ``dx``.
-
-    Returns
-    -------
-    float
-        Time in s. The signal is taken linear between samples: if sample ``k`` is the last one
-        outside the band, ``T_d`` is where the segment from ``dx[k]`` to ``dx[k+1]`` crosses the
-        band edge ``sign(dx[k]) tol`` (the signed signal is interpolated, so a segment crossing
-        zero is handled correctly). ``0.0`` if every sample is inside the band; ``math.inf``
-        ("> T") if the last sample is outside.
+    ``t`` (K,) are the sample times in s, ``dx`` (K,) the deviation of one axis (m or rad),
+    ``tol`` the half-width of the band in the unit of ``dx`` (on the edge counts as inside; NaN
+    as outside). Returns a time in s. The signal is taken linear between samples: if sample
+    ``k`` is the last one outside the band, ``T_d`` is where the segment from ``dx[k]`` to
+    ``dx[k+1]`` crosses the band edge ``sign(dx[k]) tol`` (the signed signal is interpolated,
+    so a segment through zero is handled correctly). ``0.0`` if every sample is inside the
+    band; ``math.inf`` ("> T") if the last sample is outside.
     """
     t = np.asarray(t, dtype=float)
     dx = np.asarray(dx, dtype=float)
     if t.ndim != 1 or dx.shape != t.shape:
         raise ValueError(f"t and dx must have the same shape (K,); got {t.shape}, {dx.shape}")
-    outside = np.flatnonzero(np.abs(dx) > tol)
+    outside = np.flatnonzero(~(np.abs(dx) <= tol))
     if outside.size == 0:
         return 0.0
     k = int(outside[-1])
@@ -178,7 +161,8 @@ def rms_improvement(
     t: np.ndarray, dx_closed: np.ndarray, dx_open: np.ndarray
 ) -> np.ndarray | float:
     """Improvement ``100 (1 - RMS(dx_closed) / RMS(dx_open))`` in %, per axis, on grid ``t``."""
-    return 100.0 * (1.0 - np.asarray(rms(t, dx_closed)) / np.asarray(rms(t, dx_open)))
+    value = 100.0 * (1.0 - np.asarray(rms(t, dx_closed)) / np.asarray(rms(t, dx_open)))
+    return float(value) if np.ndim(value) == 0 else value
 
 
 def solver_statistics(diagnostics: dict[str, np.ndarray]) -> dict[str, float] | None:
@@ -187,8 +171,7 @@ def solver_statistics(diagnostics: dict[str, np.ndarray]) -> dict[str, float] | 
     Reads the keys ``"solve_time"`` (s) and ``"status"`` (see :data:`STATUS_CODES`); returns
     ``None`` when neither is present. NaN entries (steps without a solve) are ignored.
     """
-    times = next((diagnostics[k] for k in _SOLVE_TIME_KEYS if k in diagnostics), None)
-    status = next((diagnostics[k] for k in _STATUS_KEYS if k in diagnostics), None)
+    times, status = diagnostics.get("solve_time"), diagnostics.get("status")
     if times is None and status is None:
         return None
     stats: dict[str, float] = {}
