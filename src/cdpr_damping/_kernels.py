@@ -8,7 +8,7 @@ With ``NUMBA_DISABLE_JIT=1`` they run as plain Python.
 Parameters are packed in one float array ``P`` by :func:`pack_params` so that the kernels take
 a fixed, small signature:
 
-``P = [kind, n_c, n_a, m, g, I (9), A (n_c*3), B (n_c*3), k_s/l2 (n_c), l2 (n_c), f_c (n_c),
+``P = [kind, n_c, n_a, m, g, I (9), I^-1 (9), A (n_c*3), B (n_c*3), k_s/l2 (n_c), l2 (n_c), f_c (n_c),
        thruster pos (n_a*3), thruster dir (n_a*3)]``
 """
 
@@ -21,7 +21,7 @@ from numba import njit
 
 __all__ = ["pack_params", "rhs", "rk4_span", "tensions"]
 
-_HDR = 14  # kind, n_c, n_a, m, g, I(9)
+_HDR = 23  # kind, n_c, n_a, m, g, I (9), I^-1 (9)
 
 
 def pack_params(kind: str, mass: float, inertia: np.ndarray, gravity: float,
@@ -42,43 +42,10 @@ def pack_params(kind: str, mass: float, inertia: np.ndarray, gravity: float,
         inertia3[:] = inertia
     return np.concatenate([
         [0.0 if kind == "planar" else 1.0, n_c, n_a, mass, gravity], inertia3.ravel(),
+        (np.linalg.inv(inertia3) if kind == "spatial" else np.zeros((3, 3))).ravel(),
         pad(anchors), pad(attachments), np.asarray(k_s) / np.asarray(l2), l2, f_c,
         pad(t_pos) if n_a else np.zeros(0), pad(t_dir) if n_a else np.zeros(0),
     ])
-
-
-@njit(cache=True)
-def _rot(P, s, R, S, Sdot):
-    """Rotation R, Euler-rate matrix S and its time derivative, for the state s (spatial)."""
-    phi, th, psi = s[3], s[4], s[5]
-    dphi, dth = s[9], s[10]
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(th), math.sin(th)
-    cp, sp = math.cos(psi), math.sin(psi)
-    R[0, 0] = ct * cp
-    R[0, 1] = -ct * sp
-    R[0, 2] = st
-    R[1, 0] = cf * sp + sf * st * cp
-    R[1, 1] = cf * cp - sf * st * sp
-    R[1, 2] = -sf * ct
-    R[2, 0] = sf * sp - cf * st * cp
-    R[2, 1] = sf * cp + cf * st * sp
-    R[2, 2] = cf * ct
-    S[0, 0] = 1.0
-    S[0, 1] = 0.0
-    S[0, 2] = st
-    S[1, 0] = 0.0
-    S[1, 1] = cf
-    S[1, 2] = -sf * ct
-    S[2, 0] = 0.0
-    S[2, 1] = sf
-    S[2, 2] = cf * ct
-    Sdot[:, :] = 0.0
-    Sdot[0, 2] = ct * dth
-    Sdot[1, 1] = -sf * dphi
-    Sdot[1, 2] = -cf * ct * dphi + sf * st * dth
-    Sdot[2, 1] = cf * dphi
-    Sdot[2, 2] = -sf * ct * dphi - cf * st * dth
 
 
 @njit(cache=True)
@@ -141,7 +108,8 @@ def _spatial(P, s, thrust, out, tau):
     n_a = int(P[2])
     m = P[3]
     g = P[4]
-    Ib = P[5:14].reshape(3, 3)
+    oI = 5
+    oJ = 14  # inverse of the body inertia
     oA = _HDR
     oB = oA + 3 * n_c
     oK = oB + 3 * n_c
@@ -149,62 +117,95 @@ def _spatial(P, s, thrust, out, tau):
     oF = oL + n_c
     oTp = oF + n_c
     oTd = oTp + 3 * n_a
-    R = np.empty((3, 3))
-    S = np.empty((3, 3))
-    Sd = np.empty((3, 3))
-    _rot(P, s, R, S, Sd)
-    thd = s[9:12]
-    w = S @ thd
-    F = np.zeros(3)
-    F[2] = -m * g
-    N = np.zeros(3)
-    r = np.empty(3)
-    L = np.empty(3)
+    phi, th, psi = s[3], s[4], s[5]
+    dphi, dth, dpsi = s[9], s[10], s[11]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(th), math.sin(th)
+    cp, sp = math.cos(psi), math.sin(psi)
+    # R = Rx(phi) Ry(theta) Rz(psi)
+    r00, r01, r02 = ct * cp, -ct * sp, st
+    r10, r11, r12 = cf * sp + sf * st * cp, cf * cp - sf * st * sp, -sf * ct
+    r20, r21, r22 = sf * sp - cf * st * cp, sf * cp + cf * st * sp, cf * ct
+    # omega = S(angles) angle rates (world frame), eq. 8
+    w0 = dphi + st * dpsi
+    w1 = cf * dth - sf * ct * dpsi
+    w2 = sf * dth + cf * ct * dpsi
+    F0, F1, F2 = 0.0, 0.0, -m * g
+    N0, N1, N2 = 0.0, 0.0, 0.0
     for i in range(n_c):
-        b = P[oB + 3 * i: oB + 3 * i + 3]
-        for k in range(3):
-            r[k] = R[k, 0] * b[0] + R[k, 1] * b[1] + R[k, 2] * b[2]
-            L[k] = P[oA + 3 * i + k] - s[k] - r[k]
-        ln = math.sqrt(L[0] * L[0] + L[1] * L[1] + L[2] * L[2])
+        b0, b1, b2 = P[oB + 3 * i], P[oB + 3 * i + 1], P[oB + 3 * i + 2]
+        x0 = r00 * b0 + r01 * b1 + r02 * b2
+        x1 = r10 * b0 + r11 * b1 + r12 * b2
+        x2 = r20 * b0 + r21 * b1 + r22 * b2
+        L0 = P[oA + 3 * i] - s[0] - x0
+        L1 = P[oA + 3 * i + 1] - s[1] - x1
+        L2 = P[oA + 3 * i + 2] - s[2] - x2
+        ln = math.sqrt(L0 * L0 + L1 * L1 + L2 * L2)
         # velocity of the attachment point: pdot + w x r
-        v0 = s[6] + w[1] * r[2] - w[2] * r[1]
-        v1 = s[7] + w[2] * r[0] - w[0] * r[2]
-        v2 = s[8] + w[0] * r[1] - w[1] * r[0]
-        ldot = -(L[0] * v0 + L[1] * v1 + L[2] * v2) / ln
+        v0 = s[6] + w1 * x2 - w2 * x1
+        v1 = s[7] + w2 * x0 - w0 * x2
+        v2 = s[8] + w0 * x1 - w1 * x0
+        ldot = -(L0 * v0 + L1 * v1 + L2 * v2) / ln
         t = P[oK + i] * (ln - P[oL + i]) + P[oF + i] * ldot
         if t < 0.0:
             t = 0.0
         tau[i] = t
-        f0, f1, f2 = t * L[0] / ln, t * L[1] / ln, t * L[2] / ln
-        F[0] += f0
-        F[1] += f1
-        F[2] += f2
-        N[0] += r[1] * f2 - r[2] * f1
-        N[1] += r[2] * f0 - r[0] * f2
-        N[2] += r[0] * f1 - r[1] * f0
+        f0, f1, f2 = t * L0 / ln, t * L1 / ln, t * L2 / ln
+        F0 += f0
+        F1 += f1
+        F2 += f2
+        N0 += x1 * f2 - x2 * f1
+        N1 += x2 * f0 - x0 * f2
+        N2 += x0 * f1 - x1 * f0
     for j in range(n_a):
         if thrust[j] != 0.0:
-            pb = P[oTp + 3 * j: oTp + 3 * j + 3]
-            db = P[oTd + 3 * j: oTd + 3 * j + 3]
-            a = R @ pb
-            e = R @ db * thrust[j]
-            F += e
-            N[0] += a[1] * e[2] - a[2] * e[1]
-            N[1] += a[2] * e[0] - a[0] * e[2]
-            N[2] += a[0] * e[1] - a[1] * e[0]
-    If = R @ Ib @ R.T
-    Iw = If @ w
-    gyro = np.empty(3)
-    gyro[0] = w[1] * Iw[2] - w[2] * Iw[1]
-    gyro[1] = w[2] * Iw[0] - w[0] * Iw[2]
-    gyro[2] = w[0] * Iw[1] - w[1] * Iw[0]
-    wdot = np.linalg.solve(If, N - gyro)
-    thdd = np.linalg.solve(S, wdot - Sd @ thd)
+            p0, p1, p2 = P[oTp + 3 * j], P[oTp + 3 * j + 1], P[oTp + 3 * j + 2]
+            d0, d1, d2 = P[oTd + 3 * j], P[oTd + 3 * j + 1], P[oTd + 3 * j + 2]
+            a0 = r00 * p0 + r01 * p1 + r02 * p2
+            a1 = r10 * p0 + r11 * p1 + r12 * p2
+            a2 = r20 * p0 + r21 * p1 + r22 * p2
+            e0 = (r00 * d0 + r01 * d1 + r02 * d2) * thrust[j]
+            e1 = (r10 * d0 + r11 * d1 + r12 * d2) * thrust[j]
+            e2 = (r20 * d0 + r21 * d1 + r22 * d2) * thrust[j]
+            F0 += e0
+            F1 += e1
+            F2 += e2
+            N0 += a1 * e2 - a2 * e1
+            N1 += a2 * e0 - a0 * e2
+            N2 += a0 * e1 - a1 * e0
+    # Euler's equation in the body frame: I_b wb' = N_b - wb x I_b wb
+    wb0 = r00 * w0 + r10 * w1 + r20 * w2
+    wb1 = r01 * w0 + r11 * w1 + r21 * w2
+    wb2 = r02 * w0 + r12 * w1 + r22 * w2
+    Nb0 = r00 * N0 + r10 * N1 + r20 * N2
+    Nb1 = r01 * N0 + r11 * N1 + r21 * N2
+    Nb2 = r02 * N0 + r12 * N1 + r22 * N2
+    h0 = P[oI] * wb0 + P[oI + 1] * wb1 + P[oI + 2] * wb2
+    h1 = P[oI + 3] * wb0 + P[oI + 4] * wb1 + P[oI + 5] * wb2
+    h2 = P[oI + 6] * wb0 + P[oI + 7] * wb1 + P[oI + 8] * wb2
+    q0 = Nb0 - (wb1 * h2 - wb2 * h1)
+    q1 = Nb1 - (wb2 * h0 - wb0 * h2)
+    q2 = Nb2 - (wb0 * h1 - wb1 * h0)
+    ab0 = P[oJ] * q0 + P[oJ + 1] * q1 + P[oJ + 2] * q2
+    ab1 = P[oJ + 3] * q0 + P[oJ + 4] * q1 + P[oJ + 5] * q2
+    ab2 = P[oJ + 6] * q0 + P[oJ + 7] * q1 + P[oJ + 8] * q2
+    # world angular acceleration, minus Sdot thdot, then S^-1 (closed form, det S = cos theta)
+    v0 = r00 * ab0 + r01 * ab1 + r02 * ab2 - ct * dth * dpsi
+    v1 = (r10 * ab0 + r11 * ab1 + r12 * ab2
+          - (-sf * dphi * dth + (-cf * ct * dphi + sf * st * dth) * dpsi))
+    v2 = (r20 * ab0 + r21 * ab1 + r22 * ab2
+          - (cf * dphi * dth + (-sf * ct * dphi - cf * st * dth) * dpsi))
+    y1 = cf * v1 + sf * v2
+    y2 = (-sf * v1 + cf * v2) / ct
+    y0 = v0 - st * y2
     for k in range(6):
         out[k] = s[6 + k]
-    for k in range(3):
-        out[6 + k] = F[k] / m
-        out[9 + k] = thdd[k]
+    out[6] = F0 / m
+    out[7] = F1 / m
+    out[8] = F2 / m
+    out[9] = y0
+    out[10] = y1
+    out[11] = y2
 
 
 @njit(cache=True)
