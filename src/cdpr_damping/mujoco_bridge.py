@@ -1,0 +1,269 @@
+"""MuJoCo model of a robot, as an independent cross-check (and yardstick) of our simulator.
+
+The platform is one body with three slide joints and (spatial) three hinge joints, or (planar)
+slide y, slide z and a hinge about x; one spatial tendon per cable from the frame anchor (a world
+site) to the platform attachment (a body site), with
+
+* ``stiffness = k_s / l2`` and ``springlength = "0 l2"``: MuJoCo's two-value spring length is a
+  dead band, the spring force is zero for lengths in ``[0, l2]`` and ``k (l - l2)`` above ``l2``,
+  so the cable pulls only when stretched (paper eq. 13);
+* ``damping = f_c``: MuJoCo applies ``-f_c dl/dt`` along the tendon at every length, also on a
+  slack cable, where eq. 13 clips the tension at zero. The two models agree only while every
+  cable is taut; :func:`compare_open_loop` reports the smallest tension so that callers can check.
+
+Joint coordinates are measured from the body's reference position, which is the world origin
+with the body frame aligned with the world frame: ``qpos`` is the absolute pose ``x``
+(planar ``[y, z, theta]``; spatial ``[x, y, z, phi, theta, psi]``, XYZ Euler angles, because
+successive hinges of one body compose intrinsically, ``R = Rx(phi) Ry(theta) Rz(psi)``, and the
+slides come first so that they move along world axes). ``qvel`` is then ``xdot``.
+
+Thrusters are modelled as body forces applied through ``xfrc_applied`` (see
+:meth:`MujocoRobot.set_thrust`); the open loop leaves them at zero.
+
+MuJoCo is an optional dependency: ``pip install "cdpr-damping[mujoco]"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .robot import Robot
+
+__all__ = ["MujocoRobot", "MujocoRun", "import_mujoco", "mjcf", "planar_mjcf", "run_open_loop"]
+
+_HINT = 'MuJoCo is not installed; install it with: pip install "cdpr-damping[mujoco]"'
+
+
+def import_mujoco():
+    """Import and return the ``mujoco`` module, or raise ImportError with the install hint."""
+    try:
+        import mujoco
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError(_HINT) from exc
+    return mujoco
+
+
+def _fmt(values) -> str:
+    return " ".join(repr(float(v)) for v in np.ravel(values))
+
+
+def _to3(v: np.ndarray, kind: str) -> np.ndarray:
+    """A point of the robot's Cartesian space as a MuJoCo 3-D point (planar: (0, y, z))."""
+    v = np.asarray(v, dtype=float)
+    return np.array([0.0, v[0], v[1]]) if kind == "planar" else v
+
+
+def mjcf(robot: Robot, timestep: float = 1e-3, integrator: str = "RK4") -> str:
+    """MJCF text of ``robot`` (planar or spatial); see the module docstring for the mapping."""
+    kind = robot.kind
+    inertia = np.asarray(robot.inertia_body, dtype=float)
+    if kind == "planar":
+        izz = float(inertia.ravel()[0])
+        # Only the component about x (the plane normal) acts; the others are set equal to it,
+        # which satisfies the triangle inequality MuJoCo checks and never enters the dynamics.
+        inertial = (f'<inertial pos="0 0 0" mass="{robot.mass!r}" '
+                    f'diaginertia="{_fmt([izz, izz, izz])}"/>')
+        joints = [
+            '<joint name="y" type="slide" axis="0 1 0"/>',
+            '<joint name="z" type="slide" axis="0 0 1"/>',
+            '<joint name="theta" type="hinge" axis="1 0 0"/>',
+        ]
+    else:
+        full = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2],
+                inertia[1, 2]]
+        inertial = (f'<inertial pos="0 0 0" mass="{robot.mass!r}" '
+                    f'fullinertia="{_fmt(full)}"/>')
+        joints = [
+            '<joint name="x" type="slide" axis="1 0 0"/>',
+            '<joint name="y" type="slide" axis="0 1 0"/>',
+            '<joint name="z" type="slide" axis="0 0 1"/>',
+            '<joint name="phi" type="hinge" axis="1 0 0"/>',
+            '<joint name="theta" type="hinge" axis="0 1 0"/>',
+            '<joint name="psi" type="hinge" axis="0 0 1"/>',
+        ]
+    # joint defaults: no armature, damping, stiffness, limits (the MuJoCo defaults, made explicit)
+    anchors = "\n".join(
+        f'    <site name="A{i}" pos="{_fmt(_to3(a, kind))}" size="0.01"/>'
+        for i, a in enumerate(robot.anchors))
+    attach = "\n".join(
+        f'      <site name="B{i}" pos="{_fmt(_to3(b, kind))}" size="0.01"/>'
+        for i, b in enumerate(robot.attachments))
+    tendons = "\n".join(
+        f'    <spatial name="cable{i}" stiffness="{float(k / l2)!r}" damping="{float(fc)!r}" '
+        f'springlength="0 {float(l2)!r}">\n'
+        f'      <site site="A{i}"/>\n      <site site="B{i}"/>\n    </spatial>'
+        for i, (k, l2, fc) in enumerate(zip(robot.k_s, robot.l2, robot.f_c, strict=True)))
+    joint_xml = "\n".join("      " + j for j in joints)
+    return f"""<mujoco model="{robot.name}">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{float(timestep)!r}" integrator="{integrator}" gravity="0 0 {-robot.gravity!r}">
+    <flag contact="disable"/>
+  </option>
+  <default>
+    <joint armature="0" damping="0" stiffness="0" frictionloss="0" limited="false"/>
+  </default>
+  <worldbody>
+{anchors}
+    <body name="platform" pos="0 0 0">
+{joint_xml}
+      {inertial}
+{attach}
+    </body>
+  </worldbody>
+  <tendon>
+{tendons}
+  </tendon>
+</mujoco>
+"""
+
+
+def planar_mjcf(robot: Robot, timestep: float = 1e-3, integrator: str = "RK4") -> str:
+    """MJCF text of the planar ``robot`` (slide y, slide z, hinge about x)."""
+    if robot.kind != "planar":
+        raise ValueError(f"planar_mjcf needs a planar robot, {robot.name!r} is {robot.kind}")
+    return mjcf(robot, timestep, integrator)
+
+
+@dataclass
+class MujocoRun:
+    """Samples of a MuJoCo run: times (s), absolute pose (K, n), rates (K, n), tensions (K, n_c).
+
+    ``tension`` is the spring force plus the tendon damping force as MuJoCo applies it (it may
+    be negative on a slack cable, where eq. 13 would give zero).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    xdot: np.ndarray
+    tension: np.ndarray
+
+
+class MujocoRobot:
+    """A robot compiled into MuJoCo, stepped from Python like a plant under a controller.
+
+    Parameters
+    ----------
+    robot : Robot
+    timestep : float
+        MuJoCo step in s (default 1 ms).
+    integrator : str
+        MuJoCo integrator (default ``"RK4"``, the scheme of our simulator).
+    """
+
+    def __init__(self, robot: Robot, timestep: float = 1e-3, integrator: str = "RK4"):
+        self.mujoco = import_mujoco()
+        self.robot = robot
+        self.xml = mjcf(robot, timestep, integrator)
+        self.model = self.mujoco.MjModel.from_xml_string(self.xml)
+        self.data = self.mujoco.MjData(self.model)
+        self.timestep = float(timestep)
+        self._body = self.mujoco.mj_name2id(self.model, self.mujoco.mjtObj.mjOBJ_BODY,
+                                            "platform")
+
+    @property
+    def n(self) -> int:
+        return self.robot.n
+
+    def reset(self, dx0: np.ndarray, xdot0: np.ndarray | None = None) -> None:
+        """Start at pose ``x_e + dx0`` with rates ``xdot0`` (default 0), time 0."""
+        n = self.n
+        dx0 = np.asarray(dx0, dtype=float)
+        if dx0.shape != (n,):
+            raise ValueError(f"initial deviation must have shape ({n},), got {dx0.shape}")
+        self.mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = self.robot.x_e + dx0
+        self.data.qvel[:] = 0.0 if xdot0 is None else np.asarray(xdot0, dtype=float)
+        self.mujoco.mj_forward(self.model, self.data)
+
+    @property
+    def t(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def pose(self) -> np.ndarray:
+        """Absolute pose x (m, rad)."""
+        return self.data.qpos.copy()
+
+    @property
+    def rates(self) -> np.ndarray:
+        """Pose rates xdot."""
+        return self.data.qvel.copy()
+
+    @property
+    def tensions(self) -> np.ndarray:
+        """Cable forces of the current state (N): ``k (l - l2)^+ + f_c dl/dt``.
+
+        Valid after a step or :meth:`reset` (they use the last computed tendon lengths).
+        """
+        m, d = self.model, self.data
+        stretch = np.maximum(d.ten_length - m.tendon_lengthspring[:, 1], 0.0)
+        return m.tendon_stiffness * stretch + m.tendon_damping * d.ten_velocity
+
+    def set_thrust(self, thrust: np.ndarray) -> None:
+        """Apply constant thruster forces (N, one per thruster) until changed.
+
+        The force of thruster j acts along its body-frame direction at its body-frame position;
+        it is written as a world-frame force and torque about the body origin G in
+        ``xfrc_applied`` from the current orientation (held over the following steps, so a
+        rotating platform sees the direction of the instant of the call).
+        """
+        r = self.robot
+        thrust = np.asarray(thrust, dtype=float)
+        R = self.data.xmat[self._body].reshape(3, 3)
+        F = np.zeros(3)
+        N = np.zeros(3)
+        for j in range(r.n_a):
+            if thrust[j] == 0.0:
+                continue
+            p = R @ _to3(r.thruster_positions[j], r.kind)
+            f = R @ _to3(r.thruster_directions[j], r.kind) * thrust[j]
+            F += f
+            N += np.cross(p, f)
+        self.data.xfrc_applied[self._body, :3] = F
+        self.data.xfrc_applied[self._body, 3:] = N
+
+    def step(self, duration: float) -> None:
+        """Advance by ``duration`` s (a whole number of MuJoCo steps)."""
+        nstep = int(round(duration / self.timestep))
+        if abs(nstep * self.timestep - duration) > 1e-9 * max(1.0, duration):
+            raise ValueError(f"duration {duration} is not a multiple of the step "
+                             f"{self.timestep}")
+        self.mujoco.mj_step(self.model, self.data, nstep)
+
+    def run(self, dx0: np.ndarray, t_end: float, Ts: float = 0.01,
+            xdot0: np.ndarray | None = None, record_tension: bool = True) -> MujocoRun:
+        """Open-loop run to ``t_end`` from ``x_e + dx0``, sampled every ``Ts`` from Python."""
+        self.reset(dx0, xdot0)
+        K = int(round(t_end / Ts))
+        if abs(K * Ts - t_end) > 1e-9:
+            raise ValueError(f"t_end={t_end} must be a multiple of Ts={Ts}")
+        nstep = int(round(Ts / self.timestep))
+        if abs(nstep * self.timestep - Ts) > 1e-12:
+            raise ValueError(f"Ts={Ts} must be a multiple of the step {self.timestep}")
+        n, n_c = self.n, self.robot.n_c
+        x = np.empty((K + 1, n))
+        xd = np.empty((K + 1, n))
+        tau = np.empty((K + 1, n_c)) if record_tension else np.empty((0, n_c))
+        m, d, mj_step = self.model, self.data, self.mujoco.mj_step
+        x[0] = d.qpos
+        xd[0] = d.qvel
+        if record_tension:
+            tau[0] = self.tensions
+        for k in range(1, K + 1):
+            mj_step(m, d, nstep)
+            x[k] = d.qpos
+            xd[k] = d.qvel
+            if record_tension:
+                # ten_length/ten_velocity of the last stage; recompute at the sampled state
+                self.mujoco.mj_fwdPosition(m, d)
+                self.mujoco.mj_fwdVelocity(m, d)
+                tau[k] = self.tensions
+        return MujocoRun(t=np.arange(K + 1) * Ts, x=x, xdot=xd, tension=tau)
+
+
+def run_open_loop(robot: Robot, dx0: np.ndarray, t_end: float, Ts: float = 0.01,
+                  timestep: float = 1e-3, integrator: str = "RK4") -> MujocoRun:
+    """One open-loop MuJoCo run of ``robot`` (see :meth:`MujocoRobot.run`)."""
+    return MujocoRobot(robot, timestep, integrator).run(dx0, t_end, Ts)
