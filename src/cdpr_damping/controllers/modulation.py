@@ -1,0 +1,127 @@
+"""Modulators: continuous thrusts to on-off valve commands (paper eq. 20 and Sec. 4.1).
+
+A modulator turns the allocated thrust vector ``t`` (N, ``0 <= t_i <= T_max_i``) into the
+:class:`~cdpr_damping.controllers.base.ValveCommand` of the coming sampling period ``Ts``. It is
+called once per period (the controller's sampling period is also the PWM carrier period, as in
+``shared/SPEC.md``: 100 Hz).
+
+* :class:`PWM`: duty cycle ``d_i = t_i / T_max_i``; valve i is open on ``[0, d_i Ts)``. The
+  closing edge is sent to the simulator as an exact instant inside the period, so the mean thrust
+  over the period is exactly ``t_i``.
+* :class:`SchmittTrigger`: valve i opens when ``t_i`` rises above ``on`` (N), closes when it falls
+  below ``off`` (N) and otherwise keeps its state; the output is held for the whole period.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from .base import ValveCommand
+
+__all__ = ["Modulator", "PWM", "SchmittTrigger"]
+
+
+@runtime_checkable
+class Modulator(Protocol):
+    """What :class:`~cdpr_damping.controllers.two_stage.TwoStageController` needs of a
+    modulator."""
+
+    def reset(self, n_a: int, T_max: np.ndarray | float, Ts: float) -> None:
+        """Prepare for ``n_a`` thrusters of thrust ``T_max`` (N) sampled every ``Ts`` s and
+        clear any internal state."""
+        ...
+
+    def __call__(self, t_thrust: np.ndarray) -> ValveCommand:
+        """Valve command for one period from the thrusts ``t_thrust`` (N), shape (n_a,)."""
+        ...
+
+
+class _Base:
+    """Storage of the sizes common to the modulators."""
+
+    def __init__(self) -> None:
+        self.n_a = 0
+        self.T_max = np.zeros(0)
+        self.Ts = 0.0
+
+    def _configure(self, n_a: int | None, T_max: np.ndarray | float | None,
+                   Ts: float | None) -> None:
+        if n_a is not None:
+            self.n_a = int(n_a)
+        if T_max is not None:
+            T = np.broadcast_to(np.asarray(T_max, dtype=float), (self.n_a,)).copy()
+            if np.any(T <= 0):
+                raise ValueError(f"T_max must be positive, got {T_max!r}")
+            self.T_max = T
+        if Ts is not None:
+            if not Ts > 0:
+                raise ValueError(f"Ts must be positive, got {Ts!r}")
+            self.Ts = float(Ts)
+
+    def _check(self, t_thrust: np.ndarray) -> np.ndarray:
+        t = np.asarray(t_thrust, dtype=float)
+        if self.Ts <= 0:
+            raise RuntimeError(f"call {type(self).__name__}.reset(n_a, T_max, Ts) first")
+        if t.shape != (self.n_a,):
+            raise ValueError(f"expected {self.n_a} thrusts, got shape {t.shape}")
+        return t
+
+
+class PWM(_Base):
+    """Pulse-width modulation with a carrier period equal to the sampling period ``Ts``.
+
+    Valve i is open for the first ``d_i Ts`` seconds of the period, with the duty cycle
+    ``d_i = clip(t_i / T_max_i, 0, 1)``; the edge is exact (not rounded to any grid), so the
+    impulse of thruster i over the period is ``T_max_i d_i Ts = t_i Ts``.
+    """
+
+    def reset(self, n_a: int | None = None, T_max: np.ndarray | float | None = None,
+              Ts: float | None = None) -> None:
+        """Set the sizes (arguments left ``None`` keep their previous value)."""
+        self._configure(n_a, T_max, Ts)
+
+    def duty(self, t_thrust: np.ndarray) -> np.ndarray:
+        """Duty cycles ``clip(t / T_max, 0, 1)``, shape (n_a,)."""
+        return np.clip(self._check(t_thrust) / self.T_max, 0.0, 1.0)
+
+    def __call__(self, t_thrust: np.ndarray) -> ValveCommand:
+        return ValveCommand.from_duty(self.duty(t_thrust), self.Ts)
+
+
+class SchmittTrigger(_Base):
+    """Hysteresis on each thrust: open above ``on``, closed below ``off``, else unchanged.
+
+    Parameters
+    ----------
+    on, off : float
+        Upper and lower thresholds on the thrust t_i in N (paper Sec. 4.1: 0.3 N and 0.1 N),
+        ``0 <= off <= on``. The comparisons are strict (``t_i > on`` opens, ``t_i < off``
+        closes), as in the paper. The valves start closed.
+    """
+
+    def __init__(self, on: float = 0.3, off: float = 0.1):
+        super().__init__()
+        if not 0.0 <= off <= on:
+            raise ValueError(f"need 0 <= off <= on, got on={on!r}, off={off!r}")
+        self.on = float(on)
+        self.off = float(off)
+        self.state = np.zeros(0, dtype=np.int8)
+
+    def reset(self, n_a: int | None = None, T_max: np.ndarray | float | None = None,
+              Ts: float | None = None) -> None:
+        """Close every valve (clear the hysteresis state); arguments left ``None`` keep their
+        previous value."""
+        self._configure(n_a, T_max, Ts)
+        self.state = np.zeros(self.n_a, dtype=np.int8)
+
+    def update(self, t_thrust: np.ndarray) -> np.ndarray:
+        """Advance the trigger by one sample; returns the valve states (0/1, int8)."""
+        t = self._check(t_thrust)
+        self.state = np.where(t > self.on, 1, np.where(t < self.off, 0, self.state)
+                              ).astype(np.int8)
+        return self.state.copy()
+
+    def __call__(self, t_thrust: np.ndarray) -> ValveCommand:
+        return ValveCommand.from_states(self.update(t_thrust), self.Ts)

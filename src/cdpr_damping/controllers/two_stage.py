@@ -1,0 +1,262 @@
+"""Two-stage controller: velocity feedback, thrust allocation, modulation (paper Sec. 3.1, 4.1).
+
+1. **Velocity feedback** (eq. 14): the desired generalised "friction" wrench is
+   ``f = -K_f xdot`` (N and N m for the planar robot; K_f in N s/m and N m s/rad).
+2. **Dead zone** (Sec. 4.1): if ``|f_j| <= dead_zone_j`` for *every* component j, all thrusts
+   are zero. The paper writes ``f <= [0.05, 0.05, 0.05]``; a signed comparison would switch the
+   thrusters off for any wrench with negative components, so it is read on absolute values.
+3. **Allocation** (eq. 15-19), see :func:`allocate`.
+4. **Modulation** (eq. 20): a :class:`~cdpr_damping.controllers.modulation.Modulator` (PWM or
+   Schmitt trigger) turns the thrusts into valve commands.
+
+Units of the allocation. The paper's eq. 12 folds T_max into ``W_ax`` (force per *open valve*,
+as used with the binary ``u``) but then solves ``W_ax t = f`` with ``t`` in newtons,
+``0 <= t_i <= T_max`` (eq. 15-19), which is dimensionally consistent only with the *unit-thrust*
+matrix. This module therefore allocates with ``W_t = W_ax / T_max`` (generalised wrench per
+newton of thrust, column i divided by T_max_i), so that ``t`` is in newtons and
+``W_t t = f``. The duty cycle of the PWM is then ``t_i / T_max_i``.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from ..kinematics import W_ax
+from .base import ValveCommand
+from .modulation import PWM, Modulator, SchmittTrigger
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..linear import LinearModel
+    from ..robot import Robot
+
+__all__ = [
+    "TwoStageController",
+    "allocate",
+    "positive_null_vector",
+    "two_stage_pwm",
+    "two_stage_schmitt",
+]
+
+Allocation = Literal["auto", "null-space", "lsq"]
+
+#: Reference gains of ``shared/SPEC.md`` (planar robot, SI).
+K_F_REF = (1000.0, 1000.0, 1000.0)  # N s/m, N s/m, N m s/rad
+DEAD_ZONE_REF = (0.05, 0.05, 0.05)  # N, N, N m
+
+
+def positive_null_vector(W_t: np.ndarray, tol: float | None = None) -> np.ndarray | None:
+    """The null-space vector N of ``W_t`` if the redundancy is one and N is strictly positive.
+
+    Parameters
+    ----------
+    W_t : ndarray, shape (n, n_a)
+        Unit-thrust generalised wrench matrix.
+    tol : float, optional
+        Singular values below ``tol`` count as zero (default: numpy's ``matrix_rank`` rule).
+
+    Returns
+    -------
+    ndarray, shape (n_a,), or None
+        N with ``W_t N = 0``, its sign chosen so that ``N > 0``, scaled so that ``max N = 1``
+        (``[1, 1, 1, 1]`` for the reference planar robot); ``None`` when ``n_a - rank != 1`` or
+        the null-space vector has components of both signs or a zero component.
+    """
+    W = np.asarray(W_t, dtype=float)
+    n_a = W.shape[1]
+    _, s, Vt = np.linalg.svd(W)
+    if tol is None:
+        tol = (s.max() if s.size else 0.0) * max(W.shape) * np.finfo(float).eps
+    rank = int(np.sum(s > tol))
+    if n_a - rank != 1:
+        return None
+    N = Vt[-1]
+    N = N * np.sign(N[np.argmax(np.abs(N))])
+    N = N / N.max()
+    if N.min() <= 1e-9:
+        return None
+    return N
+
+
+def _saturate(t: np.ndarray, T_max: np.ndarray) -> tuple[np.ndarray, float]:
+    """Eq. 19: ``t' = beta t`` with ``beta = min(1, min_i T_max_i / t_i)`` over ``t_i > 0``."""
+    pos = t > 0
+    beta = float(min(1.0, np.min(T_max[pos] / t[pos]))) if pos.any() else 1.0
+    return np.minimum(beta * t, T_max), beta
+
+
+def allocate(W_t: np.ndarray, f: np.ndarray, T_max: np.ndarray | float,
+             method: Allocation = "auto") -> tuple[np.ndarray, float]:
+    """Thrusts ``t`` (N) producing the generalised wrench ``f`` within ``0 <= t <= T_max``.
+
+    Parameters
+    ----------
+    W_t : ndarray, shape (n, n_a)
+        Generalised wrench per newton of thrust (``W_ax / T_max``, see the module docstring).
+    f : ndarray, shape (n,)
+        Desired generalised wrench (N, N m).
+    T_max : float or ndarray, shape (n_a,)
+        Thrust of each open valve in N.
+    method : {"auto", "null-space", "lsq"}
+        ``"null-space"``: the paper's eq. 16-19, valid when the redundancy ``n_a - rank(W_t)`` is
+        one and the null-space vector N is strictly positive (:func:`positive_null_vector`):
+        ``t = W_t^+ f + lambda N`` with ``lambda = -min_i (W_t^+ f)_i / N_i``, so the smallest
+        thrust is zero and all are non-negative, then ``t' = beta t`` with
+        ``beta = min(1, min_i T_max_i / t_i)`` (eq. 19; the paper's ``T_max / max_i t_i`` for
+        equal T_max), which keeps the direction of the wrench ``W_t t' = beta f``.
+        ``"lsq"``: any other layout: the bounded least-squares problem
+        ``min ||W_t t - f||^2 + mu^2 ||t||^2`` s.t. ``0 <= t <= T_max``
+        (:func:`scipy.optimize.lsq_linear`, ``mu = 1e-6 ||W_t||_2``, a tiny regularisation that
+        makes the solution unique and picks the least thrust). When ``f`` is out of reach this
+        returns the closest reachable wrench, whose direction may differ from ``f``.
+        ``"auto"`` (default): ``"null-space"`` when it applies, else ``"lsq"``.
+
+    Returns
+    -------
+    t : ndarray, shape (n_a,)
+        Thrusts in N, ``0 <= t <= T_max`` (after the saturation scaling).
+    beta : float
+        Scaling factor in (0, 1]: eq. 19 for ``"null-space"``; for ``"lsq"``, the fraction of
+        ``f`` delivered along its direction, ``clip(f . W_t t / |f|^2, 0, 1)`` (1 when f = 0),
+        a diagnostic only.
+    """
+    W = np.asarray(W_t, dtype=float)
+    f = np.asarray(f, dtype=float)
+    n, n_a = W.shape
+    if f.shape != (n,):
+        raise ValueError(f"f must have shape ({n},), got {f.shape}")
+    T = np.broadcast_to(np.asarray(T_max, dtype=float), (n_a,))
+    if method not in ("auto", "null-space", "lsq"):
+        raise ValueError(f"unknown allocation method {method!r}")
+    N = positive_null_vector(W) if method != "lsq" else None
+    if method == "null-space" and N is None:
+        raise ValueError("the null-space allocation needs a redundancy of one and a strictly "
+                         "positive null-space vector; use method='lsq'")
+    if N is not None:
+        t0 = np.linalg.pinv(W) @ f  # eq. 16 (minimum-norm solution)
+        k = int(np.argmin(t0 / N))
+        t = t0 - (t0[k] / N[k]) * N  # eq. 17-18
+        t[k] = 0.0
+        return _saturate(np.maximum(t, 0.0), T)
+    mu = 1e-6 * np.linalg.norm(W, 2)
+    A = np.vstack([W, mu * np.eye(n_a)])
+    b = np.concatenate([f, np.zeros(n_a)])
+    t = np.clip(lsq_linear(A, b, bounds=(np.zeros(n_a), T), method="bvls").x, 0.0, T)
+    ff = float(f @ f)
+    beta = 1.0 if ff == 0.0 else float(np.clip(f @ (W @ t) / ff, 0.0, 1.0))
+    return t, beta
+
+
+class TwoStageController:
+    """Velocity feedback + thrust allocation + modulation (paper Sec. 3.1, Fig. 2).
+
+    Parameters
+    ----------
+    K_f : array_like
+        Velocity-feedback gain of eq. 14: a vector (the diagonal) or an (n, n) matrix, in SI
+        (N s/m for translations, N m s/rad for rotations).
+    dead_zone : float or array_like
+        Thresholds on ``|f_j|`` (N, N m): when every component is within its threshold all
+        thrusts are zero (0 disables the dead zone).
+    modulator : Modulator
+        :class:`~cdpr_damping.controllers.modulation.PWM` or
+        :class:`~cdpr_damping.controllers.modulation.SchmittTrigger` (or any object with the
+        same two methods).
+    name : str, optional
+        Name logged with the run (default ``"two-stage-<Modulator class>"``).
+    allocation : {"auto", "null-space", "lsq"}
+        Allocation method passed to :func:`allocate`.
+    at_current_pose : bool
+        False (default): the wrench matrix is evaluated once, at the equilibrium pose x_e (as
+        the paper's linear model, eq. 30). True: recomputed at every sample at the measured pose
+        ``x_e + dx``.
+
+    Notes
+    -----
+    After each :meth:`step`, ``last_f`` (N, N m) and ``last_t`` (N) hold the desired wrench and
+    the allocated thrusts. The command's ``info`` carries ``beta`` (eq. 19) and ``dead_zone``
+    (1.0 when the dead zone zeroed the thrusts).
+    """
+
+    def __init__(self, K_f: np.ndarray, dead_zone: np.ndarray | float, modulator: Modulator,
+                 name: str | None = None, allocation: Allocation = "auto",
+                 at_current_pose: bool = False):
+        K = np.asarray(K_f, dtype=float)
+        if K.ndim == 1:
+            K = np.diag(K)
+        if K.ndim != 2 or K.shape[0] != K.shape[1]:
+            raise ValueError(f"K_f must be a vector or a square matrix, got shape {K.shape}")
+        dz = np.asarray(dead_zone, dtype=float)
+        if np.any(dz < 0):
+            raise ValueError(f"dead_zone must be non-negative, got {dead_zone!r}")
+        if allocation not in ("auto", "null-space", "lsq"):
+            raise ValueError(f"unknown allocation method {allocation!r}")
+        self.K_f = K
+        self.dead_zone = dz
+        self.modulator = modulator
+        self.allocation: Allocation = allocation
+        self.at_current_pose = bool(at_current_pose)
+        self.name = name or f"two-stage-{type(modulator).__name__}"
+        self.robot: Robot | None = None
+        self.W_t = np.zeros((0, 0))
+        self.last_f = np.zeros(0)
+        self.last_t = np.zeros(0)
+
+    def _unit_thrust_matrix(self, x: np.ndarray) -> np.ndarray:
+        assert self.robot is not None
+        return W_ax(self.robot, x) / self.robot.T_max
+
+    def reset(self, robot: Robot, model: LinearModel, Ts: float) -> None:
+        """Check the sizes, evaluate ``W_t`` at x_e and reset the modulator."""
+        n = robot.n
+        if self.K_f.shape != (n, n):
+            raise ValueError(f"K_f must be {n}x{n} for robot {robot.name!r}, "
+                             f"got {self.K_f.shape}")
+        self.dead_zone = np.broadcast_to(self.dead_zone, (n,)).copy()
+        self.robot = robot
+        self.Ts = float(Ts)
+        self.W_t = self._unit_thrust_matrix(robot.x_e)
+        self.last_f = np.zeros(n)
+        self.last_t = np.zeros(robot.n_a)
+        self.modulator.reset(robot.n_a, robot.T_max, Ts)
+
+    def thrusts(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, bool]:
+        """Stages 1-3 for the state ``[dx, xdot]``: returns ``(f, t, beta, in_dead_zone)``."""
+        if self.robot is None:
+            raise RuntimeError("call reset() before step()")
+        robot = self.robot
+        n = robot.n
+        state = np.asarray(state, dtype=float)
+        f = -self.K_f @ state[n:]  # eq. 14
+        if np.all(np.abs(f) <= self.dead_zone):
+            return f, np.zeros(robot.n_a), 1.0, True
+        W = self._unit_thrust_matrix(robot.x_e + state[:n]) if self.at_current_pose else self.W_t
+        t, beta = allocate(W, f, robot.T_max, self.allocation)
+        return f, t, beta, False
+
+    def step(self, t: float, state: np.ndarray) -> ValveCommand:
+        f, thrust, beta, dz = self.thrusts(state)
+        self.last_f, self.last_t = f, thrust
+        cmd = self.modulator(thrust)
+        info = {**cmd.info, "beta": beta, "dead_zone": float(dz)}
+        return ValveCommand(cmd.open_at, cmd.close_at, info)
+
+
+def two_stage_pwm(K_f: np.ndarray = K_F_REF, dead_zone: np.ndarray | float = DEAD_ZONE_REF,
+                  name: str = "PWM", **kwargs) -> TwoStageController:
+    """Two-stage controller with PWM, reference gains of ``shared/SPEC.md`` by default.
+
+    ``K_f = diag(1000 N s/m, 1000 N s/m, 1000 N m s/rad)``, dead zone (0.05 N, 0.05 N,
+    0.05 N m); extra keyword arguments go to :class:`TwoStageController`.
+    """
+    return TwoStageController(K_f, dead_zone, PWM(), name=name, **kwargs)
+
+
+def two_stage_schmitt(K_f: np.ndarray = K_F_REF, dead_zone: np.ndarray | float = DEAD_ZONE_REF,
+                      on: float = 0.3, off: float = 0.1, name: str = "ST",
+                      **kwargs) -> TwoStageController:
+    """Two-stage controller with a Schmitt trigger (on above ``on`` N, off below ``off`` N),
+    reference gains of ``shared/SPEC.md`` by default (see :func:`two_stage_pwm`)."""
+    return TwoStageController(K_f, dead_zone, SchmittTrigger(on, off), name=name, **kwargs)
