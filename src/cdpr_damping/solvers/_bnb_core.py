@@ -1,0 +1,353 @@
+"""Compiled kernels of the ``bnb`` backend (numba ``@njit(cache=True)``).
+
+Everything here also runs as plain Python with ``NUMBA_DISABLE_JIT=1`` (slowly).
+
+Notation (see :mod:`cdpr_damping.solvers.bnb` for the derivation)::
+
+    H = W W' + R + d I,  R PSD (dropped),  d <= lambda_min(H)
+    relaxation  P(x) = 1/2 |W'x|^2 + eps/2 |x|^2 + c'x,   c = f + (d - eps)/2,
+    which equals J(x) - 1/2 x'Rx <= J(x) on binary x, and its Lagrange dual
+    g(lam) = -1/2 |lam|^2 + sum_i phi_i(c_i + w_i' lam)  (w_i = row i of W),
+    phi(s) = min_{x in [0,1]} (s x + eps/2 x^2), or s x_i + eps/2 x_i for a fixed x_i.
+
+Any ``lam`` gives a valid lower bound ``g(lam)``; a semismooth Newton method maximises it.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numba
+import numpy as np
+from numba import njit
+
+__all__ = ["bnb_search", "local_search", "objective_nb"]
+
+# status codes returned by bnb_search
+ST_OPTIMAL = 0
+ST_TIME = 1
+ST_NODES = 2
+
+
+@njit(cache=True)
+def _now() -> float:
+    with numba.objmode(t="float64"):
+        t = time.perf_counter()
+    return t
+
+
+@njit(cache=True)
+def objective_nb(H, f, x):
+    """1/2 x'Hx + f'x for a 0/1 vector x (skips zero entries)."""
+    n = x.shape[0]
+    v = 0.0
+    for i in range(n):
+        if x[i] != 0.0:
+            acc = 0.5 * H[i, i] + f[i]
+            for j in range(i):
+                if x[j] != 0.0:
+                    acc += H[i, j]
+            v += acc
+    return v
+
+
+@njit(cache=True)
+def local_search(H, f, x, max_moves, two_flip):
+    """Best-improvement 1-flip (then 2-flip) descent from the binary plan ``x`` (in place).
+
+    Returns the objective of the final plan. Flipping ``i`` changes J by
+    ``(1 - 2 x_i) g_i + H_ii / 2`` with ``g = Hx + f``; flipping ``i`` and ``j`` by the sum
+    of both plus ``(1 - 2x_i)(1 - 2x_j) H_ij``.
+    """
+    n = x.shape[0]
+    g = f.copy()
+    for i in range(n):
+        if x[i] != 0.0:
+            for j in range(n):
+                g[j] += H[j, i]
+    val = objective_nb(H, f, x)
+    dlt = np.empty(n)
+    for _ in range(max_moves):
+        best = -1e-12 * max(1.0, abs(val))
+        bi = -1
+        for i in range(n):
+            si = 1.0 - 2.0 * x[i]
+            dlt[i] = si * g[i] + 0.5 * H[i, i]
+            if dlt[i] < best:
+                best = dlt[i]
+                bi = i
+        bj = -1
+        if bi < 0 and two_flip:
+            for i in range(n):
+                si = 1.0 - 2.0 * x[i]
+                for j in range(i + 1, n):
+                    d2 = dlt[i] + dlt[j] + si * (1.0 - 2.0 * x[j]) * H[i, j]
+                    if d2 < best:
+                        best = d2
+                        bi = i
+                        bj = j
+        if bi < 0:
+            break
+        for idx in (bi, bj):
+            if idx < 0:
+                continue
+            si = 1.0 - 2.0 * x[idx]
+            x[idx] = 1.0 - x[idx]
+            for j in range(n):
+                g[j] += si * H[j, idx]
+        val += best
+    return objective_nb(H, f, x)
+
+
+@njit(cache=True)
+def _dual_eval(W, c, eps, fixed, lam, s, x, z):
+    """Evaluate dual g(lam) and primal P(x(lam)); fills s = c + W lam, x = x(lam), z = W'x."""
+    n, k = W.shape
+    g = 0.0
+    for j in range(k):
+        g -= 0.5 * lam[j] * lam[j]
+    cx = 0.0
+    xx = 0.0
+    for i in range(n):
+        si = c[i]
+        for j in range(k):
+            si += W[i, j] * lam[j]
+        s[i] = si
+        fi = fixed[i]
+        if fi == 1:
+            xi = 1.0
+            g += si + 0.5 * eps
+        elif fi == 0:
+            xi = 0.0
+        elif si >= 0.0:
+            xi = 0.0
+        elif si <= -eps:
+            xi = 1.0
+            g += si + 0.5 * eps
+        else:
+            xi = -si / eps
+            g -= 0.5 * si * si / eps
+        x[i] = xi
+        cx += c[i] * xi
+        xx += xi * xi
+    for j in range(k):
+        z[j] = 0.0
+    for i in range(n):
+        xi = x[i]
+        if xi != 0.0:
+            for j in range(k):
+                z[j] += W[i, j] * xi
+    zz = 0.0
+    for j in range(k):
+        zz += z[j] * z[j]
+    P = 0.5 * zz + 0.5 * eps * xx + cx
+    return g, P
+
+
+@njit(cache=True)
+def _newton_dir(W, eps, fixed, s, r, d):
+    """Newton direction d = (I + W_A'W_A/eps)^{-1} r via Woodbury, A = fractional free set."""
+    n, k = W.shape
+    m = 0
+    for i in range(n):
+        if fixed[i] < 0 and -eps < s[i] < 0.0:
+            m += 1
+    for j in range(k):
+        d[j] = r[j]
+    if m == 0:
+        return
+    A = np.empty(m, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        if fixed[i] < 0 and -eps < s[i] < 0.0:
+            A[m] = i
+            m += 1
+    WA = np.empty((m, k))
+    for a in range(m):
+        for j in range(k):
+            WA[a, j] = W[A[a], j]
+    M = WA @ WA.T
+    for a in range(m):
+        M[a, a] += eps
+    y = np.linalg.solve(M, WA @ r)
+    d -= WA.T @ y
+
+
+@njit(cache=True)
+def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
+               max_newton, branch_rule, block, x_best, x_root, lam_root, stats):
+    """Depth-first branch and bound with dual Newton bounds.
+
+    Parameters are documented in :class:`cdpr_damping.solvers.bnb.BnBSolver`. Outputs:
+    ``x_best`` (incumbent), ``x_root`` (root relaxed solution), ``lam_root`` (root dual),
+    ``stats = [objective, bound, status, nodes, root_bound, newton_iters]``.
+    """
+    n, k = W.shape
+    # ---- incumbents from the candidate plans (zeros, warm start, shifted plan) ----------
+    ub = np.inf
+    xc = np.empty(n)
+    for r in range(cands.shape[0]):
+        for i in range(n):
+            xc[i] = 1.0 if cands[r, i] >= 0.5 else 0.0
+        v = local_search(H, f, xc, 4 * n, True)
+        if v < ub:
+            ub = v
+            x_best[:] = xc
+    # ---- search state ---------------------------------------------------------------------
+    cap = n + 2
+    st_fix = np.empty((cap, n), dtype=np.int8)
+    st_lam = np.empty((cap, k))
+    st_nb = np.empty(cap)
+    sp = 0
+    st_fix[0, :] = -1
+    st_lam[0, :] = lam0
+    st_nb[0] = -np.inf
+    sp = 1
+    s = np.empty(n)
+    x = np.empty(n)
+    z = np.empty(k)
+    r = np.empty(k)
+    d = np.empty(k)
+    lam = np.empty(k)
+    lam_t = np.empty(k)
+    fixed = np.empty(n, dtype=np.int8)
+    lb_closed = np.inf       # min bound over closed (pruned) parts of the tree
+    status = ST_OPTIMAL
+    nodes = 0
+    newton_total = 0
+    root_bound = -np.inf
+    cur_nb = np.inf          # bound of a node interrupted by the deadline
+    while sp > 0:
+        if _now() > deadline:
+            status = ST_TIME
+            break
+        if nodes >= max_nodes:
+            status = ST_NODES
+            break
+        cur_nb = np.inf
+        sp -= 1
+        fixed[:] = st_fix[sp]
+        lam[:] = st_lam[sp]
+        nb = st_nb[sp]
+        tol = max(atol, rtol * abs(ub))
+        if nb >= ub - tol:
+            lb_closed = min(lb_closed, nb)
+            continue
+        nodes += 1
+        cur_nb = nb
+        # ---- bound: maximise the dual from the parent's multipliers ----------------------
+        g, P = _dual_eval(W, c, eps, fixed, lam, s, x, z)
+        best_g = g
+        pruned = False
+        timed = False
+        for it in range(max_newton):
+            tol = max(atol, rtol * abs(ub))
+            if best_g >= ub - tol:
+                pruned = True
+                break
+            if P < ub - tol and it > 0:
+                break           # relaxation is below the incumbent: cannot prune, branch
+            if P - best_g <= 1e-9 * max(1.0, abs(P)):
+                break           # converged
+            for j in range(k):
+                r[j] = z[j] - lam[j]
+            _newton_dir(W, eps, fixed, s, r, d)
+            slope = 0.0
+            for j in range(k):
+                slope += r[j] * d[j]
+            t = 1.0
+            ok = False
+            for _ls in range(30):
+                for j in range(k):
+                    lam_t[j] = lam[j] + t * d[j]
+                g_t, P_t = _dual_eval(W, c, eps, fixed, lam_t, s, x, z)
+                if g_t >= best_g + 1e-4 * t * slope:
+                    ok = True
+                    break
+                t *= 0.5
+            newton_total += 1
+            if not ok:
+                g, P = _dual_eval(W, c, eps, fixed, lam, s, x, z)
+                break
+            lam[:] = lam_t
+            g = g_t
+            P = P_t
+            best_g = g
+            if (it & 3) == 3 and _now() > deadline:
+                timed = True
+                break
+        if nodes == 1:
+            root_bound = best_g
+            x_root[:] = x
+            lam_root[:] = lam
+        if pruned:
+            lb_closed = min(lb_closed, best_g)
+            cur_nb = np.inf
+            continue
+        nb_child = max(nb, best_g)
+        # ---- incumbent from rounding the relaxed solution -------------------------------
+        for i in range(n):
+            xc[i] = 1.0 if x[i] >= 0.5 else 0.0
+        v = objective_nb(H, f, xc)
+        if v < ub + 1e-9 * max(1.0, abs(ub)):
+            v = local_search(H, f, xc, 2 * n, False)
+            if v < ub:
+                ub = v
+                x_best[:] = xc
+        if timed:
+            cur_nb = nb_child
+            status = ST_TIME
+            break
+        tol = max(atol, rtol * abs(ub))
+        if nb_child >= ub - tol:
+            lb_closed = min(lb_closed, nb_child)
+            cur_nb = np.inf
+            continue
+        # ---- branching variable -----------------------------------------------------------
+        bi = -1
+        if branch_rule == 0:          # first fractional in time order
+            for i in range(n):
+                if fixed[i] < 0 and 1e-9 < x[i] < 1.0 - 1e-9:
+                    bi = i
+                    break
+        else:                         # most fractional in the earliest block with one
+            bestf = 0.0
+            for i in range(n):
+                if fixed[i] < 0 and 1e-9 < x[i] < 1.0 - 1e-9:
+                    fr = min(x[i], 1.0 - x[i])
+                    if fr > bestf:
+                        bestf = fr
+                        bi = i
+                if bi >= 0 and (i + 1) % block == 0:
+                    break
+        if bi < 0:
+            for i in range(n):
+                if fixed[i] < 0:
+                    bi = i
+                    break
+        if bi < 0:
+            # leaf: the plan is fully fixed and was evaluated exactly above
+            lb_closed = min(lb_closed, objective_nb(H, f, xc))
+            cur_nb = np.inf
+            continue
+        first = 1 if x[bi] >= 0.5 else 0
+        # push the other child first so that the rounded direction is explored first
+        for child in (1 - first, first):
+            st_fix[sp, :] = fixed
+            st_fix[sp, bi] = child
+            st_lam[sp, :] = lam
+            st_nb[sp] = nb_child
+            sp += 1
+        cur_nb = np.inf
+    # ---- proven bound ---------------------------------------------------------------------
+    lb = min(lb_closed, ub)
+    if status != ST_OPTIMAL:
+        lb = min(lb, cur_nb)
+        for q in range(sp):
+            lb = min(lb, st_nb[q])
+    stats[0] = ub
+    stats[1] = lb
+    stats[2] = status
+    stats[3] = nodes
+    stats[4] = root_bound
+    stats[5] = newton_total

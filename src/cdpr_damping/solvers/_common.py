@@ -1,0 +1,273 @@
+"""Shared pieces of the binary-QP solver backends: result type, errors, validation.
+
+Every backend solves the same problem,
+
+.. math::
+
+    \\min_{x \\in \\{0, 1\\}^n} \\; J(x) = \\tfrac12 x^\\top H x + f^\\top x,
+
+with ``H`` symmetric positive semidefinite. ``J`` has no constant term (in the MPC the
+state-dependent constant ``x0' ... x0`` is left out), so ``J(0) = 0`` and the optimum is
+``<= 0``. Objective values are in the cost units of the MPC (dimensionless weights times
+squared state deviations).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "DEFAULT_ATOL",
+    "DEFAULT_RTOL",
+    "MIQPSolver",
+    "STATUSES",
+    "Solution",
+    "SolverNotInstalledError",
+    "objective",
+    "optimality_tolerance",
+    "validate_H",
+    "validate_f",
+    "validate_warm_start",
+]
+
+#: Relative optimality tolerance: a plan is certified optimal when
+#: ``objective - bound <= DEFAULT_RTOL * max(1, |objective|)`` (see :func:`optimality_tolerance`).
+DEFAULT_RTOL: float = 1e-6
+#: Absolute floor of the optimality tolerance, in cost units (the ``1`` in ``max(1, |J|)``
+#: times :data:`DEFAULT_RTOL`).
+DEFAULT_ATOL: float = 1e-6
+
+#: The statuses a :class:`Solution` can carry.
+STATUSES: tuple[str, ...] = ("optimal", "time_limit", "node_limit", "error")
+
+
+def optimality_tolerance(obj: float, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL) -> float:
+    """Allowed gap ``objective - bound`` for a plan to count as optimal.
+
+    Parameters
+    ----------
+    obj : float
+        Objective of the incumbent plan (cost units).
+    rtol : float
+        Relative tolerance.
+    atol : float
+        Absolute tolerance (cost units), used when ``|obj| < atol / rtol``.
+
+    Returns
+    -------
+    float
+        ``max(atol, rtol * |obj|)``; with the defaults ``1e-6 * max(1, |obj|)``.
+    """
+    return max(atol, rtol * abs(obj))
+
+
+class SolverNotInstalledError(ImportError):
+    """A known backend was asked for but its Python package is not installed."""
+
+
+@dataclass
+class Solution:
+    """Result of one binary-QP solve.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,)
+        The best plan found, entries exactly 0.0 or 1.0. Always feasible (every binary vector
+        is), also when the solver ran out of time.
+    objective : float
+        ``J(x) = 1/2 x'Hx + f'x`` recomputed from ``x`` (cost units, no constant term).
+    bound : float
+        A proven lower bound on the optimal ``J`` (cost units); ``-inf`` when the solver
+        proved nothing.
+    status : str
+        ``"optimal"`` (certified within the solver's tolerance), ``"time_limit"``,
+        ``"node_limit"`` or ``"error"`` (the plan is then only a fallback, e.g. the warm start
+        or zeros).
+    solve_time : float
+        Wall-clock time of the solve, s.
+    nodes : int
+        Branch-and-bound nodes processed (0 for solvers that do not report them).
+    solver : str
+        Name of the backend.
+    info : dict
+        Backend-specific extras (e.g. raw status codes).
+    """
+
+    x: NDArray[np.float64]
+    objective: float
+    bound: float
+    status: str
+    solve_time: float
+    nodes: int
+    solver: str
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def gap(self) -> float:
+        """Relative optimality gap ``(objective - bound) / max(1, |objective|)``.
+
+        Dimensionless, ``>= 0`` up to round-off; ``inf`` when no bound is known. The
+        denominator has the floor 1 (cost unit) because near equilibrium the optimum is close
+        to 0 and a purely relative gap would be meaningless.
+        """
+        if not np.isfinite(self.bound):
+            return float("inf")
+        return max(0.0, (self.objective - self.bound) / max(1.0, abs(self.objective)))
+
+    @property
+    def certified(self) -> bool:
+        """True when the plan is proven optimal (status ``"optimal"``)."""
+        return self.status == "optimal"
+
+
+def objective(H: NDArray[np.float64], f: NDArray[np.float64], x: NDArray[np.float64]) -> float:
+    """Return ``1/2 x'Hx + f'x`` (cost units)."""
+    return float(0.5 * x @ (H @ x) + f @ x)
+
+
+def validate_H(H: ArrayLike, *, sym_tol: float = 1e-9) -> NDArray[np.float64]:
+    """Check and return ``H`` as a C-contiguous float64 symmetric matrix.
+
+    Raises
+    ------
+    ValueError
+        If ``H`` is not a finite square symmetric 2-D array (relative asymmetry above
+        ``sym_tol``). Tiny asymmetry is removed by symmetrising.
+    """
+    H = np.asarray(H, dtype=np.float64)
+    if H.ndim != 2 or H.shape[0] != H.shape[1]:
+        raise ValueError(f"H must be a square 2-D array, got shape {H.shape}")
+    if H.shape[0] == 0:
+        raise ValueError("H must have at least one row and column")
+    if not np.all(np.isfinite(H)):
+        raise ValueError("H contains non-finite entries (nan or inf)")
+    scale = max(1.0, float(np.max(np.abs(H))))
+    asym = float(np.max(np.abs(H - H.T)))
+    if asym > sym_tol * scale:
+        raise ValueError(f"H must be symmetric: max |H - H'| = {asym:.3g}")
+    return np.ascontiguousarray(0.5 * (H + H.T))
+
+
+def validate_f(f: ArrayLike, n: int) -> NDArray[np.float64]:
+    """Check and return the linear term ``f`` as a float64 vector of length ``n``.
+
+    Raises
+    ------
+    ValueError
+        On wrong shape or non-finite entries.
+    """
+    f = np.asarray(f, dtype=np.float64)
+    if f.ndim == 2 and 1 in f.shape:
+        f = f.reshape(-1)
+    if f.shape != (n,):
+        raise ValueError(f"f must have shape ({n},) to match H, got {f.shape}")
+    if not np.all(np.isfinite(f)):
+        raise ValueError("f contains non-finite entries (nan or inf)")
+    return np.ascontiguousarray(f)
+
+
+def validate_warm_start(x0: ArrayLike | None, n: int) -> NDArray[np.float64] | None:
+    """Check a warm start and round it to a binary vector (entries >= 0.5 become 1).
+
+    Raises
+    ------
+    ValueError
+        On wrong shape or non-finite entries.
+    """
+    if x0 is None:
+        return None
+    x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
+    if x0.shape != (n,):
+        raise ValueError(f"warm_start must have shape ({n},), got {x0.shape}")
+    if not np.all(np.isfinite(x0)):
+        raise ValueError("warm_start contains non-finite entries")
+    return (x0 >= 0.5).astype(np.float64)
+
+
+def validate_time_limit(time_limit: float | None) -> float | None:
+    """Check a time limit (s): ``None`` (no limit) or a positive finite number."""
+    if time_limit is None:
+        return None
+    t = float(time_limit)
+    if not np.isfinite(t) or t <= 0.0:
+        if t == float("inf"):
+            return None
+        raise ValueError(f"time_limit must be a positive number of seconds, got {time_limit!r}")
+    return t
+
+
+class MIQPSolver:
+    """Base class of a reusable solver for a fixed ``H``.
+
+    Subclasses precompute everything that depends on ``H`` in ``__init__`` and implement
+    :meth:`_solve`. :meth:`solve` validates inputs, times the call and recomputes the
+    objective from the returned plan.
+
+    Parameters
+    ----------
+    H : array_like, shape (n, n)
+        Symmetric positive semidefinite Hessian (cost units).
+    **options
+        Backend options; see each backend.
+    """
+
+    name: str = "base"
+
+    def __init__(self, H: ArrayLike, **options: Any) -> None:
+        self.H = validate_H(H)
+        self.n = self.H.shape[0]
+        self.options = dict(options)
+
+    def solve(
+        self,
+        f: ArrayLike,
+        time_limit: float | None = None,
+        warm_start: ArrayLike | None = None,
+    ) -> Solution:
+        """Minimise ``1/2 x'Hx + f'x`` over binary ``x``.
+
+        Parameters
+        ----------
+        f : array_like, shape (n,)
+            Linear term (cost units).
+        time_limit : float, optional
+            Wall-clock budget, s. ``None``: no limit.
+        warm_start : array_like, shape (n,), optional
+            A candidate plan (rounded to binary) used as first incumbent / MIP start.
+
+        Returns
+        -------
+        Solution
+        """
+        t0 = time.perf_counter()
+        f = validate_f(f, self.n)
+        tl = validate_time_limit(time_limit)
+        ws = validate_warm_start(warm_start, self.n)
+        sol = self._solve(f, tl, ws, t0)
+        x = np.where(np.asarray(sol.x, dtype=np.float64) >= 0.5, 1.0, 0.0)
+        sol.x = x
+        sol.objective = objective(self.H, f, x)
+        sol.bound = float(min(sol.bound, sol.objective)) if np.isfinite(sol.bound) else sol.bound
+        sol.solve_time = time.perf_counter() - t0
+        sol.solver = self.name
+        return sol
+
+    def _solve(
+        self,
+        f: NDArray[np.float64],
+        time_limit: float | None,
+        warm_start: NDArray[np.float64] | None,
+        t0: float,
+    ) -> Solution:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget any state kept between calls (no-op for stateless backends)."""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(n={self.n}, options={self.options})"

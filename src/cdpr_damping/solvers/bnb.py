@@ -1,0 +1,210 @@
+"""The package's own exact branch and bound for binary QPs (default backend ``"bnb"``).
+
+Problem: ``min J(x) = 1/2 x'Hx + f'x`` over ``x in {0,1}^n``, ``H`` symmetric PSD.
+
+Algorithm
+---------
+*Precomputed once per H* (:class:`BnBSolver` constructor):
+
+1. Diagonal shift. For binary ``x``, ``x_i^2 = x_i``, so with ``d = lambda_min(H)`` (minus a
+   round-off margin) ``J(x) = 1/2 x'(H - dI)x + (f + d/2)'x``: same binary optimum, but every
+   box relaxation is tighter. For the MPC Hessians ``H = 2(G'QG + rI)`` this is ``d = 2r``.
+2. Low-rank factor. ``H - dI = W W' + R`` from the eigen-decomposition, keeping the
+   eigenvalues above ``rank_tol * lambda_max`` in ``W`` (n x k; k = 120 for the MPC, the
+   number of pose outputs over the horizon); the PSD remainder ``R`` is dropped from the
+   relaxations (this only weakens them, never invalidates them).
+3. A small proximal part ``eps`` of the shift is kept in the relaxation so that its dual is
+   smooth: ``P(x) = 1/2|W'x|^2 + eps/2|x|^2 + c'x`` with ``c = f + (d - eps)/2``; on binary
+   ``x`` this equals ``J(x) - 1/2 x'Rx <= J(x)``.
+
+*Node bound.* With some variables fixed, ``min_{box} P`` has the Lagrange dual (``z = W'x``)
+
+    ``g(lam) = -1/2|lam|^2 + sum_i phi_i(c_i + w_i'lam)``,  ``phi(s) = min_{x in [0,1]} s x + eps/2 x^2``
+
+(``phi_i(s) = s + eps/2`` for ``x_i`` fixed to 1, ``0`` for fixed to 0), a concave C^1
+function of only ``k`` variables. *Every* ``lam`` gives a valid lower bound, so the bound is
+exact and safe whatever the convergence. It is maximised by a semismooth Newton method
+(Hessian ``-(I + W_A'W_A/eps)`` with ``A`` the fractional variables, inverted by Woodbury in
+``|A| x |A|``), with Armijo backtracking, warm-started from the parent's multipliers. The
+iteration stops as soon as the node is pruned (``g >= UB - tol``), as soon as it provably
+cannot be pruned (the primal value ``P(x(lam)) < UB - tol``), or at convergence.
+
+*Search.* Depth first; branching on the most fractional variable of the earliest time step
+(block of ``block_size`` variables) that has one, the rounded direction first. Incumbents:
+zeros, the warm start, the previous plan shifted by one time step (two variants), all
+improved by 1-/2-flip local search, plus the rounding of every node relaxation improved by
+1-flip search. The root multipliers are warm-started from the previous sample's root
+relaxation shifted by one step.
+
+*Tolerances.* A node is pruned when its bound is ``>= UB - tol`` with
+``tol = max(atol, rtol |UB|)`` (defaults ``1e-6 * max(1, |UB|)``); when the tree is exhausted
+the result is ``"optimal"`` and ``bound`` is the minimum over the closed nodes' bounds. At the
+deadline the best plan is returned with status ``"time_limit"`` and ``bound`` the minimum
+over the open nodes' bounds.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import _bnb_core as core
+from ._common import DEFAULT_ATOL, DEFAULT_RTOL, MIQPSolver, Solution
+
+__all__ = ["BnBSolver"]
+
+_STATUS = {core.ST_OPTIMAL: "optimal", core.ST_TIME: "time_limit", core.ST_NODES: "node_limit"}
+
+
+class BnBSolver(MIQPSolver):
+    """Exact, anytime, deadline-safe branch and bound for a fixed ``H``.
+
+    Parameters
+    ----------
+    H : array_like, shape (n, n)
+        Symmetric positive semidefinite Hessian (cost units).
+    block_size : int, optional
+        Variables per time step (thrusters, ``n_a``), variables ordered time-step-major.
+        Used for branching order and for shifting the previous plan. Default 1.
+    prox : float, optional
+        Proximal weight ``eps`` kept in the relaxation (cost units). Default
+        ``prox_frac * d`` (``d`` the diagonal shift), or ``1e-3 * mean(diag H)`` when ``H``
+        is singular.
+    rank_tol : float, optional
+        Eigenvalues of ``H - dI`` below ``rank_tol * lambda_max`` go to the dropped PSD
+        remainder (default ``1e-9``; for the MPC Hessian this keeps the 120 non-flat ones).
+    prox_frac : float, optional
+        Default ``eps`` as a fraction of ``d`` (default 1.0). Smaller values tighten the
+        relaxation by at most ``(d - eps)/8`` per fractional variable but make the dual
+        Newton iteration stiffer; on the MPC instances the tightening was < 0.1 cost units
+        against relaxation gaps of 50-150, so the default keeps the full diagonal.
+    rtol, atol : float, optional
+        Optimality tolerances (defaults ``1e-6`` and ``1e-6`` cost units).
+    max_newton : int, optional
+        Newton iterations per node (default 40).
+    max_nodes : int, optional
+        Node limit (status ``"node_limit"`` when hit). Default unlimited.
+    branching : {"block", "first"}, optional
+        ``"block"``: most fractional variable of the earliest time step with one (default);
+        ``"first"``: first fractional variable in time order.
+    warm_shift : bool, optional
+        Use the previous call's plan shifted by one time step as an extra incumbent and the
+        previous root relaxation as the root warm start (default True). :meth:`reset`
+        forgets it.
+    threads : int, optional
+        Accepted for interface compatibility; the search is single threaded.
+    warmup : bool, optional
+        Compile the numba kernels at construction (default True), so that the first
+        :meth:`solve` is not slowed down by JIT compilation.
+    """
+
+    name = "bnb"
+
+    def __init__(
+        self,
+        H: ArrayLike,
+        block_size: int = 1,
+        prox: float | None = None,
+        rank_tol: float = 1e-9,
+        prox_frac: float = 1.0,
+        rtol: float = DEFAULT_RTOL,
+        atol: float = DEFAULT_ATOL,
+        max_newton: int = 40,
+        max_nodes: int | None = None,
+        branching: str = "block",
+        warm_shift: bool = True,
+        threads: int | None = None,
+        warmup: bool = True,
+        **options: Any,
+    ) -> None:
+        super().__init__(H, **options)
+        n = self.n
+        if not isinstance(block_size, int | np.integer) or block_size < 1:
+            raise ValueError(f"block_size must be a positive integer, got {block_size!r}")
+        if branching not in ("block", "first"):
+            raise ValueError(f"branching must be 'block' or 'first', got {branching!r}")
+        self.block_size = int(block_size)
+        self.rtol = float(rtol)
+        self.atol = float(atol)
+        self.max_newton = int(max_newton)
+        self.max_nodes = int(max_nodes) if max_nodes is not None else np.iinfo(np.int64).max
+        self.branch_rule = 1 if branching == "block" else 0
+        self.warm_shift = bool(warm_shift)
+
+        ev, V = np.linalg.eigh(self.H)
+        lam_max = max(float(ev[-1]), 0.0)
+        if ev[0] < -1e-9 * max(1.0, lam_max):
+            raise ValueError(f"H must be positive semidefinite (min eigenvalue {ev[0]:.3g})")
+        d = max(0.0, float(ev[0]) - 1e-12 * max(1.0, lam_max))
+        if prox is None:
+            eps = prox_frac * d if d > 1e-9 * max(1.0, lam_max) else 1e-3 * float(np.mean(np.diag(self.H)))
+            eps = max(eps, 1e-12 * max(1.0, lam_max))
+        else:
+            eps = float(prox)
+            if not eps > 0.0:
+                raise ValueError("prox must be positive")
+        keep = (ev - d) > rank_tol * max(1.0, lam_max)
+        self.shift = d
+        self.eps = eps
+        self.W = np.ascontiguousarray(V[:, keep] * np.sqrt(ev[keep] - d))
+        self.rank = int(keep.sum())
+        self._prev_x: NDArray[np.float64] | None = None
+        self._prev_root: NDArray[np.float64] | None = None
+        if warmup:
+            self.solve(np.zeros(n), time_limit=None)
+            self.reset()
+
+    # ------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the previous plan and root relaxation (e.g. after a state jump)."""
+        self._prev_x = None
+        self._prev_root = None
+
+    def _shift(self, x: NDArray[np.float64], fill: str) -> NDArray[np.float64]:
+        b = self.block_size
+        out = np.empty_like(x)
+        out[:-b] = x[b:]
+        out[-b:] = x[-b:] if fill == "repeat" else 0.0
+        return out
+
+    def _solve(
+        self,
+        f: NDArray[np.float64],
+        time_limit: float | None,
+        warm_start: NDArray[np.float64] | None,
+        t0: float,
+    ) -> Solution:
+        n = self.n
+        cands = [np.zeros(n)]
+        if warm_start is not None:
+            cands.append(warm_start)
+        lam0 = np.zeros(self.rank)
+        if self.warm_shift and self._prev_x is not None:
+            cands.append(self._shift(self._prev_x, "repeat"))
+            cands.append(self._shift(self._prev_x, "zero"))
+        if self.warm_shift and self._prev_root is not None:
+            lam0 = self.W.T @ self._shift(self._prev_root, "repeat")
+        cands_arr = np.ascontiguousarray(np.array(cands, dtype=np.float64))
+        if time_limit is None:
+            deadline = np.inf
+        else:
+            deadline = t0 + time_limit - min(1.5e-4, 0.1 * time_limit)
+        c = f + 0.5 * (self.shift - self.eps)
+        x_best = np.zeros(n)
+        x_root = np.zeros(n)
+        lam_root = np.zeros(self.rank)
+        stats = np.zeros(6)
+        core.bnb_search(self.H, f, self.W, c, self.eps, cands_arr, lam0, deadline,
+                        self.max_nodes, self.rtol, self.atol, self.max_newton,
+                        self.branch_rule, self.block_size, x_best, x_root, lam_root, stats)
+        status = _STATUS[int(stats[2])]
+        self._prev_x = x_best.copy()
+        if stats[3] > 0:
+            self._prev_root = x_root.copy()
+        return Solution(x=x_best, objective=float(stats[0]), bound=float(stats[1]),
+                        status=status, solve_time=time.perf_counter() - t0,
+                        nodes=int(stats[3]), solver=self.name,
+                        info={"root_bound": float(stats[4]), "newton_iters": int(stats[5])})

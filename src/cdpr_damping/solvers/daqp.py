@@ -1,0 +1,103 @@
+"""DAQP backend: DAQP's own branch and bound over binary-flagged bounds.
+
+Install with ``pip install "cdpr-damping[daqp]"`` (or ``pip install daqp``).
+
+The problem is passed as simple bounds ``0 <= x <= 1`` (no general constraints) whose
+``sense`` flag is 16 (binary: one of the two bounds must hold with equality), which makes
+DAQP run its built-in branch and bound with the dual active-set QP solver on the nodes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._common import MIQPSolver, Solution
+
+import daqp as _daqp  # noqa: E402  (import error => backend not registered)
+
+__all__ = ["DaqpSolver"]
+
+_BINARY = 16  # DAQP sense flag for a binary constraint
+
+#: DAQP exit flags (``DAQP_EXIT_*`` in the C sources) mapped to :class:`Solution` statuses.
+_STATUS = {
+    1: "optimal",        # DAQP_EXIT_OPTIMAL
+    2: "optimal",        # DAQP_EXIT_SOFT_OPTIMAL
+    -4: "node_limit",    # DAQP_EXIT_ITERLIMIT
+    -7: "time_limit",    # DAQP_EXIT_TIMELIMIT
+}
+
+
+class DaqpSolver(MIQPSolver):
+    """DAQP mixed-integer QP solver for a fixed ``H``.
+
+    Parameters
+    ----------
+    H : array_like, shape (n, n)
+        Symmetric Hessian; DAQP wants it positive definite (for singular ``H`` its default
+        automatic proximal regularisation ``eps_prox < 0`` kicks in).
+    settings : dict, optional
+        Extra DAQP settings passed as keywords to ``daqp.solve`` (e.g. ``iter_limit``).
+    block_size, threads : optional
+        Accepted for interface compatibility; unused (DAQP is single threaded).
+
+    Notes
+    -----
+    The time limit is passed as DAQP's ``time_limit`` setting (s); DAQP checks it inside its
+    branch and bound every 32 nodes and inside its QP iterations. DAQP does not return a
+    proven lower bound when it stops early, so ``bound`` is ``-inf`` then; on a time limit
+    the returned plan is DAQP's iterate if binary, else the warm start or zeros. The warm
+    start is only used as that fallback (DAQP's MIQP has no MIP-start input).
+    Exit flags: 1, 2 -> ``"optimal"``, -7 -> ``"time_limit"``, -4 -> ``"node_limit"``,
+    others -> ``"error"``.
+    """
+
+    name = "daqp"
+
+    def __init__(
+        self,
+        H: ArrayLike,
+        settings: dict[str, Any] | None = None,
+        block_size: int | None = None,
+        threads: int | None = None,
+        **options: Any,
+    ) -> None:
+        super().__init__(H, **options)
+        n = self.n
+        self._A = np.zeros((0, n), dtype=np.float64)
+        self._bu = np.ones(n, dtype=np.float64)
+        self._bl = np.zeros(n, dtype=np.float64)
+        self._sense = np.full(n, _BINARY, dtype=np.int32)
+        self._settings = dict(settings or {})
+
+    def _solve(
+        self,
+        f: NDArray[np.float64],
+        time_limit: float | None,
+        warm_start: NDArray[np.float64] | None,
+        t0: float,
+    ) -> Solution:
+        kw = dict(self._settings)
+        if time_limit is not None:
+            kw["time_limit"] = float(time_limit)
+        x, fval, flag, info = _daqp.solve(self.H, f, self._A, self._bu.copy(), self._bl.copy(),
+                                          self._sense.copy(), **kw)
+        flag = int(flag)
+        status = _STATUS.get(flag, "error")
+        x = np.asarray(x, dtype=np.float64)
+        binary = x.shape == (self.n,) and bool(np.all(np.isfinite(x))) and bool(
+            np.all(np.minimum(np.abs(x), np.abs(x - 1.0)) <= 1e-6))
+        if status == "optimal" and binary:
+            bound = float(fval)
+        else:
+            bound = -np.inf
+            if status == "optimal":
+                status = "error"
+            if not binary:
+                x = warm_start.copy() if warm_start is not None else np.zeros(self.n)
+        return Solution(x=x, objective=np.nan, bound=bound, status=status, solve_time=0.0,
+                        nodes=int(info.get("nodes", 0)), solver=self.name,
+                        info={"exitflag": flag, "daqp_solve_time": float(info.get("solve_time", 0.0))})

@@ -1,0 +1,129 @@
+"""Gurobi backend (``gurobipy``): binary variables with a quadratic objective.
+
+Install with ``pip install "cdpr-damping[gurobi]"`` (or ``pip install gurobipy``). The pip
+licence of gurobipy limits model size; the MPC problems (160 binaries) fit.
+
+The model is built once per ``H`` (:class:`GurobiSolver`); each :meth:`solve` only changes
+the linear objective coefficients, the time limit and the MIP start.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._common import DEFAULT_RTOL, MIQPSolver, Solution
+
+import gurobipy as gp  # noqa: E402  (import error => backend not registered)
+from gurobipy import GRB  # noqa: E402
+
+__all__ = ["GurobiSolver"]
+
+_STATUS = {
+    GRB.OPTIMAL: "optimal",
+    GRB.TIME_LIMIT: "time_limit",
+    GRB.NODE_LIMIT: "node_limit",
+    GRB.SUBOPTIMAL: "time_limit",
+    GRB.INTERRUPTED: "time_limit",
+}
+
+
+class GurobiSolver(MIQPSolver):
+    """Gurobi MIQP solver for a fixed ``H``.
+
+    Parameters
+    ----------
+    H : array_like, shape (n, n)
+        Symmetric PSD Hessian.
+    threads : int, optional
+        Gurobi ``Threads`` (default 1, as on the embedded target).
+    mip_gap : float, optional
+        Relative gap ``MIPGap`` (default 1e-6, the package tolerance).
+    mip_gap_abs : float, optional
+        Absolute gap ``MIPGapAbs`` (cost units, default 1e-6).
+    params : dict, optional
+        Further Gurobi parameters, set verbatim (e.g. ``{"MIPFocus": 1}``).
+    block_size : int, optional
+        Accepted for interface compatibility; unused.
+
+    Notes
+    -----
+    Status mapping: ``OPTIMAL -> "optimal"``, ``TIME_LIMIT``/``SUBOPTIMAL``/``INTERRUPTED``
+    -> ``"time_limit"``, ``NODE_LIMIT -> "node_limit"``, anything else ``"error"``. When no
+    incumbent exists at the end (e.g. a very short time limit), the plan falls back to the
+    warm start or to zeros, both feasible.
+    """
+
+    name = "gurobi"
+
+    def __init__(
+        self,
+        H: ArrayLike,
+        threads: int = 1,
+        mip_gap: float = DEFAULT_RTOL,
+        mip_gap_abs: float = 1e-6,
+        params: dict[str, Any] | None = None,
+        block_size: int | None = None,
+        **options: Any,
+    ) -> None:
+        super().__init__(H, threads=threads, **options)
+        self._env = gp.Env(empty=True)
+        self._env.setParam("OutputFlag", 0)
+        self._env.start()
+        m = gp.Model(env=self._env)
+        m.Params.Threads = int(threads)
+        m.Params.MIPGap = float(mip_gap)
+        m.Params.MIPGapAbs = float(mip_gap_abs)
+        for k, v in (params or {}).items():
+            m.setParam(k, v)
+        self._x = m.addMVar(self.n, vtype=GRB.BINARY, name="u")
+        m.setObjective(0.5 * (self._x @ self.H @ self._x), GRB.MINIMIZE)
+        m.update()
+        self._model = m
+
+    def _solve(
+        self,
+        f: NDArray[np.float64],
+        time_limit: float | None,
+        warm_start: NDArray[np.float64] | None,
+        t0: float,
+    ) -> Solution:
+        m, x = self._model, self._x
+        x.Obj = f
+        m.Params.TimeLimit = float("inf") if time_limit is None else max(1e-4, time_limit)
+        m.NumStart = 0
+        if warm_start is not None:
+            x.Start = warm_start
+        else:
+            x.Start = np.full(self.n, GRB.UNDEFINED)
+        m.reset(0)
+        m.optimize()
+        st = m.Status
+        status = _STATUS.get(st, "error")
+        if m.SolCount > 0:
+            xs = np.asarray(x.X, dtype=np.float64)
+            try:
+                bound = float(m.ObjBound)
+            except (gp.GurobiError, AttributeError):
+                bound = -np.inf
+        else:
+            xs = warm_start.copy() if warm_start is not None else np.zeros(self.n)
+            bound = -np.inf
+            if status == "optimal":
+                status = "error"
+        try:
+            nodes = int(m.NodeCount)
+        except (gp.GurobiError, AttributeError):
+            nodes = 0
+        return Solution(x=xs, objective=np.nan, bound=bound, status=status, solve_time=0.0,
+                        nodes=nodes, solver=self.name,
+                        info={"grb_status": int(st), "runtime": float(m.Runtime)})
+
+    def __del__(self) -> None:  # release the licence token promptly
+        try:
+            self._model.dispose()
+            self._env.dispose()
+        except Exception:  # noqa: BLE001
+            pass
