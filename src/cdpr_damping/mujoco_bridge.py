@@ -17,14 +17,16 @@ with the body frame aligned with the world frame: ``qpos`` is the absolute pose 
 successive hinges of one body compose intrinsically, ``R = Rx(phi) Ry(theta) Rz(psi)``, and the
 slides come first so that they move along world axes). ``qvel`` is then ``xdot``.
 
-Thrusters are modelled as body forces applied through ``xfrc_applied`` (see
-:meth:`MujocoRobot.set_thrust`); the open loop leaves them at zero.
+Each thruster is a ``motor`` actuator on a site at its position, with its body-frame force
+direction as gear, so ``ctrl`` is the thrust in N (see :meth:`MujocoRobot.set_thrust`); the open
+loop leaves it at zero.
 
 MuJoCo is an optional dependency: ``pip install "cdpr-damping[mujoco]"``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,6 +97,12 @@ def mjcf(robot: Robot, timestep: float = 1e-3, integrator: str = "RK4") -> str:
         f'springlength="0 {float(l2)!r}">\n'
         f'      <site site="A{i}"/>\n      <site site="B{i}"/>\n    </spatial>'
         for i, (k, l2, fc) in enumerate(zip(robot.k_s, robot.l2, robot.f_c, strict=True)))
+    thruster_sites = "\n".join(
+        f'      <site name="T{j}" pos="{_fmt(_to3(p, kind))}" size="0.01"/>'
+        for j, p in enumerate(robot.thruster_positions))
+    motors = "\n".join(
+        f'    <motor name="thruster{j}" site="T{j}" gear="{_fmt(_to3(e, kind))} 0 0 0"/>'
+        for j, e in enumerate(robot.thruster_directions))
     joint_xml = "\n".join("      " + j for j in joints)
     return f"""<mujoco model="{robot.name}">
   <compiler angle="radian" autolimits="true"/>
@@ -110,11 +118,15 @@ def mjcf(robot: Robot, timestep: float = 1e-3, integrator: str = "RK4") -> str:
 {joint_xml}
       {inertial}
 {attach}
+{thruster_sites}
     </body>
   </worldbody>
   <tendon>
 {tendons}
   </tendon>
+  <actuator>
+{motors}
+  </actuator>
 </mujoco>
 """
 
@@ -159,8 +171,6 @@ class MujocoRobot:
         self.model = self.mujoco.MjModel.from_xml_string(self.xml)
         self.data = self.mujoco.MjData(self.model)
         self.timestep = float(timestep)
-        self._body = self.mujoco.mj_name2id(self.model, self.mujoco.mjtObj.mjOBJ_BODY,
-                                            "platform")
 
     @property
     def n(self) -> int:
@@ -175,6 +185,7 @@ class MujocoRobot:
         self.mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = self.robot.x_e + dx0
         self.data.qvel[:] = 0.0 if xdot0 is None else np.asarray(xdot0, dtype=float)
+        self.data.ctrl[:] = 0.0
         self.mujoco.mj_forward(self.model, self.data)
 
     @property
@@ -202,27 +213,16 @@ class MujocoRobot:
         return m.tendon_stiffness * stretch + m.tendon_damping * d.ten_velocity
 
     def set_thrust(self, thrust: np.ndarray) -> None:
-        """Apply constant thruster forces (N, one per thruster) until changed.
+        """Set the thruster forces (N, one per thruster), held until changed.
 
-        The force of thruster j acts along its body-frame direction at its body-frame position;
-        it is written as a world-frame force and torque about the body origin G in
-        ``xfrc_applied`` from the current orientation (held over the following steps, so a
-        rotating platform sees the direction of the instant of the call).
+        Each thruster is a MuJoCo ``motor`` on a site at its body-frame position, with the
+        force direction as gear, so the force turns with the platform at every RK4 stage, as in
+        our simulator.
         """
-        r = self.robot
         thrust = np.asarray(thrust, dtype=float)
-        R = self.data.xmat[self._body].reshape(3, 3)
-        F = np.zeros(3)
-        N = np.zeros(3)
-        for j in range(r.n_a):
-            if thrust[j] == 0.0:
-                continue
-            p = R @ _to3(r.thruster_positions[j], r.kind)
-            f = R @ _to3(r.thruster_directions[j], r.kind) * thrust[j]
-            F += f
-            N += np.cross(p, f)
-        self.data.xfrc_applied[self._body, :3] = F
-        self.data.xfrc_applied[self._body, 3:] = N
+        if thrust.shape != (self.robot.n_a,):
+            raise ValueError(f"thrust must have shape ({self.robot.n_a},), got {thrust.shape}")
+        self.data.ctrl[:] = thrust
 
     def step(self, duration: float) -> None:
         """Advance by ``duration`` s (a whole number of MuJoCo steps)."""
@@ -233,8 +233,15 @@ class MujocoRobot:
         self.mujoco.mj_step(self.model, self.data, nstep)
 
     def run(self, dx0: np.ndarray, t_end: float, Ts: float = 0.01,
-            xdot0: np.ndarray | None = None, record_tension: bool = True) -> MujocoRun:
-        """Open-loop run to ``t_end`` from ``x_e + dx0``, sampled every ``Ts`` from Python."""
+            xdot0: np.ndarray | None = None, record_tension: bool = True,
+            thrust: Callable[[float, np.ndarray, np.ndarray], np.ndarray] | None = None
+            ) -> MujocoRun:
+        """Run to ``t_end`` from ``x_e + dx0``, sampled every ``Ts`` from Python.
+
+        ``thrust(t, x, xdot)``, if given, is called at every sample and returns the thrusts (N)
+        held over the coming period (zero-order hold, like a controller); without it the run
+        is the open loop.
+        """
         self.reset(dx0, xdot0)
         K = int(round(t_end / Ts))
         if abs(K * Ts - t_end) > 1e-9:
@@ -252,6 +259,8 @@ class MujocoRobot:
         if record_tension:
             tau[0] = self.tensions
         for k in range(1, K + 1):
+            if thrust is not None:
+                self.set_thrust(thrust((k - 1) * Ts, x[k - 1], xd[k - 1]))
             mj_step(m, d, nstep)
             x[k] = d.qpos
             xd[k] = d.qvel

@@ -1,0 +1,141 @@
+"""Our simulator against an independent MuJoCo model of the same robots (mujoco_bridge).
+
+MuJoCo's tendon damping acts on a tendon at every length, also on a slack one, whereas the
+paper's eq. 13 clips the cable tension at zero; the two models are the same only while every
+cable stays taut. Every comparison below therefore also checks that the smallest tension along
+the run (our RunLog.tension, and MuJoCo's spring + damping force) stays positive.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+
+from cdpr_damping import mujoco_bridge  # noqa: E402
+from cdpr_damping.controllers.base import ValveCommand  # noqa: E402
+from cdpr_damping.robot import load_robot, shipped_robots  # noqa: E402
+from cdpr_damping.simulate import simulate  # noqa: E402
+
+pytestmark = pytest.mark.mujoco
+
+#: Reference initial deviation (SPEC.md, paper-table3): m, m, rad.
+DX0_PLANAR = np.array([0.030, -0.020, 0.050])
+#: Spatial deviation of similar size: 20 mm on each position axis, 20 mrad on each angle.
+DX0_SPATIAL = np.full(6, 0.020)
+TOL_M = 1e-5      # 0.01 mm
+TOL_RAD = 1e-5    # 0.01 mrad
+
+SPATIAL = [n for n in shipped_robots() if load_robot(n).kind == "spatial"]
+
+
+def _check_agreement(robot, log, run):
+    """Pose of our 1 ms log at MuJoCo's 10 ms samples, position and angle bounds."""
+    d = robot.d
+    assert np.allclose(log.t[::10], run.t)
+    err = np.abs(log.x[::10] - run.x)
+    assert err[:, :d].max() < TOL_M, f"position error {err[:, :d].max() * 1e3:.3g} mm"
+    assert err[:, d:].max() < TOL_RAD, f"angle error {err[:, d:].max() * 1e3:.3g} mrad"
+    # taut cables all along: otherwise MuJoCo's damping of a slack tendon makes a difference
+    assert log.tension.min() > 0.0
+    assert run.tension.min() > 0.0
+    return err
+
+
+def test_open_loop_matches_mujoco_planar():
+    robot = load_robot("planar-3c4t")
+    log = simulate(robot, None, DX0_PLANAR, t_end=6.0, Ts=0.01)
+    run = mujoco_bridge.MujocoRobot(robot, timestep=1e-3, integrator="RK4").run(
+        DX0_PLANAR, t_end=6.0, Ts=0.01)
+    _check_agreement(robot, log, run)
+    # the run is not trivial: the platform moves by centimetres
+    assert np.abs(run.x - robot.x_e).max() > 0.01
+
+
+@pytest.mark.skipif(not SPATIAL, reason="no spatial robot shipped")
+@pytest.mark.parametrize("name", SPATIAL)
+def test_open_loop_matches_mujoco_spatial(name):
+    robot = load_robot(name)
+    log = simulate(robot, None, DX0_SPATIAL, t_end=6.0, Ts=0.01)
+    run = mujoco_bridge.MujocoRobot(robot).run(DX0_SPATIAL, t_end=6.0, Ts=0.01)
+    _check_agreement(robot, log, run)
+
+
+@pytest.mark.parametrize("name", shipped_robots())
+def test_thrusters_match_mujoco(name):
+    """A valve pattern switching at sampling instants: same thruster wrench in both."""
+    robot = load_robot(name)
+    dx0 = DX0_PLANAR if robot.kind == "planar" else DX0_SPATIAL
+    Ts = 0.01
+
+    def pattern(t):
+        k = int(round(t / Ts))
+        return np.array([(k // (3 + j)) % 2 for j in range(robot.n_a)], dtype=float)
+
+    class Pattern:
+        name = "pattern"
+
+        def reset(self, robot, model, Ts):
+            self.Ts = Ts
+
+        def step(self, t, state):
+            return ValveCommand.from_states(pattern(t), self.Ts)
+
+    log = simulate(robot, Pattern(), dx0, t_end=2.0, Ts=Ts)
+    run = mujoco_bridge.MujocoRobot(robot).run(
+        dx0, t_end=2.0, Ts=Ts, thrust=lambda t, x, xd: pattern(t) * robot.T_max)
+    _check_agreement(robot, log, run)
+    open_loop = simulate(robot, None, dx0, t_end=2.0, Ts=Ts)
+    assert np.abs(log.x - open_loop.x).max() > 1e-4  # the thrusters did act
+
+
+@pytest.mark.parametrize("name", shipped_robots())
+def test_equilibrium_is_static_in_mujoco(name):
+    robot = load_robot(name)
+    run = mujoco_bridge.MujocoRobot(robot).run(np.zeros(robot.n), t_end=6.0, Ts=0.01)
+    assert np.abs(run.x - robot.x_e).max() < 1e-9
+    np.testing.assert_allclose(run.tension[0], robot.tau_e, rtol=1e-9)
+
+
+def test_mjcf_parameters():
+    robot = load_robot("planar-3c4t")
+    xml = mujoco_bridge.planar_mjcf(robot)
+    m = mujoco.MjModel.from_xml_string(xml)
+    assert m.opt.timestep == 1e-3
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    np.testing.assert_allclose(m.opt.gravity, [0.0, 0.0, -robot.gravity])
+    body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "platform")
+    assert m.body_mass[body] == pytest.approx(robot.mass)
+    assert m.body_inertia[body][0] == pytest.approx(robot.inertia_body[0, 0])
+    np.testing.assert_allclose(m.tendon_stiffness, robot.k_s / robot.l2)
+    np.testing.assert_allclose(m.tendon_damping, robot.f_c)
+    np.testing.assert_allclose(m.tendon_lengthspring, np.c_[np.zeros(robot.n_c), robot.l2])
+    assert m.nu == robot.n_a
+
+
+def test_dead_band_spring_only_pulls():
+    """springlength="0 l2": no spring force for a cable shorter than its free length."""
+    robot = load_robot("planar-3c4t")
+    sim = mujoco_bridge.MujocoRobot(robot)
+    sim.reset(np.array([0.0, 0.5, 0.0]))  # platform lifted: every cable slack
+    assert np.all(sim.data.ten_length < robot.l2)
+    assert np.abs(sim.data.qfrc_spring).max() == 0.0
+    # equilibrium: the spring force along each cable is the equilibrium tension
+    sim.reset(np.zeros(3))
+    np.testing.assert_allclose(sim.tensions, robot.tau_e, rtol=1e-9)
+
+
+def test_planar_mjcf_rejects_spatial():
+    if not SPATIAL:
+        pytest.skip("no spatial robot shipped")
+    with pytest.raises(ValueError, match="planar"):
+        mujoco_bridge.planar_mjcf(load_robot(SPATIAL[0]))
+
+
+def test_missing_mujoco_gives_install_hint(monkeypatch):
+    monkeypatch.setitem(sys.modules, "mujoco", None)  # makes `import mujoco` fail
+    with pytest.raises(ImportError, match=r'pip install "cdpr-damping\[mujoco\]"'):
+        mujoco_bridge.import_mujoco()
