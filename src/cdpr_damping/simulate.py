@@ -116,6 +116,9 @@ class Simulator:
             raise RuntimeError("call reset() before make_step()")
         t0 = self.t
         t1 = min(t0 + Ts, self.t_end)
+        k1 = round(t1 / self.dt_out)
+        if abs(t1 - k1 * self.dt_out) < 1e-9:  # snap to the grid: no drift over long runs
+            t1 = min(k1 * self.dt_out, self.t_end)
         n_a = self.robot.n_a
         open_at = np.asarray(command.open_at, dtype=float)
         close_at = np.asarray(command.close_at, dtype=float)
