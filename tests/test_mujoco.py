@@ -93,6 +93,37 @@ def test_thrusters_match_mujoco(name):
 
 
 @pytest.mark.parametrize("name", shipped_robots())
+def test_pwm_edges_inside_the_period_are_exact(name):
+    """PWM edges at 1.5, 3.5, ... 8.5 ms, between our 1 ms RK4 steps: our simulator splits the
+    period at each edge; MuJoCo with a 0.25 ms step has every edge on its grid. Rounding the
+    edges to the 1 ms grid instead moves the pose by about 0.3 mm to 2 mm (checked below), far
+    above the tolerance, so the agreement shows that the switching instants are resolved."""
+    robot = load_robot(name)
+    dx0 = DX0_PLANAR if robot.kind == "planar" else DX0_SPATIAL
+    Ts = 0.01
+    duty = np.resize([0.15, 0.35, 0.55, 0.85, 0.25, 0.45, 0.65, 0.75], robot.n_a)
+
+    class Pwm:
+        name = "pwm"
+
+        def reset(self, robot, model, Ts):
+            self.Ts = Ts
+
+        def step(self, t, state):
+            return ValveCommand.from_duty(duty, self.Ts)
+
+    log = simulate(robot, Pwm(), dx0, t_end=2.0, Ts=Ts)
+    sim = mujoco_bridge.MujocoRobot(robot, timestep=0.25e-3)
+    run = sim.run(dx0, t_end=2.0, Ts=Ts,
+                  valves=lambda t, x, xd: ValveCommand.from_duty(duty, Ts))
+    _check_agreement(robot, log, run)
+    rounded = np.round(duty * Ts / 1e-3) * 1e-3 / Ts
+    run_rounded = sim.run(dx0, t_end=2.0, Ts=Ts,
+                          valves=lambda t, x, xd: ValveCommand.from_duty(rounded, Ts))
+    assert np.abs(log.x[::10] - run_rounded.x)[:, : robot.d].max() > 1e-4
+
+
+@pytest.mark.parametrize("name", shipped_robots())
 def test_equilibrium_is_static_in_mujoco(name):
     robot = load_robot(name)
     run = mujoco_bridge.MujocoRobot(robot).run(np.zeros(robot.n), t_end=6.0, Ts=0.01)

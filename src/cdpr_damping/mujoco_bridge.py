@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .controllers.base import ValveCommand
 from .robot import Robot
 
 __all__ = ["MujocoRobot", "MujocoRun", "import_mujoco", "mjcf", "planar_mjcf", "run_open_loop"]
@@ -234,14 +235,21 @@ class MujocoRobot:
 
     def run(self, dx0: np.ndarray, t_end: float, Ts: float = 0.01,
             xdot0: np.ndarray | None = None, record_tension: bool = True,
-            thrust: Callable[[float, np.ndarray, np.ndarray], np.ndarray] | None = None
+            thrust: Callable[[float, np.ndarray, np.ndarray], np.ndarray] | None = None,
+            valves: Callable[[float, np.ndarray, np.ndarray], ValveCommand] | None = None,
             ) -> MujocoRun:
         """Run to ``t_end`` from ``x_e + dx0``, sampled every ``Ts`` from Python.
 
         ``thrust(t, x, xdot)``, if given, is called at every sample and returns the thrusts (N)
-        held over the coming period (zero-order hold, like a controller); without it the run
-        is the open loop.
+        held over the coming period (zero-order hold, like a controller). ``valves(t, x, xdot)``
+        instead returns a :class:`~cdpr_damping.controllers.base.ValveCommand` for the period
+        (ideal valves, thrust ``T_max`` while open); MuJoCo can switch a valve only between two
+        of its steps, so each step takes the valve states at its midpoint: the edges are exact
+        only when they fall on the step grid (choose the timestep accordingly). Without either,
+        the run is the open loop. ``x`` is the absolute pose.
         """
+        if thrust is not None and valves is not None:
+            raise ValueError("give thrust or valves, not both")
         self.reset(dx0, xdot0)
         K = int(round(t_end / Ts))
         if abs(K * Ts - t_end) > 1e-9:
@@ -259,9 +267,23 @@ class MujocoRobot:
         if record_tension:
             tau[0] = self.tensions
         for k in range(1, K + 1):
-            if thrust is not None:
-                self.set_thrust(thrust((k - 1) * Ts, x[k - 1], xd[k - 1]))
-            mj_step(m, d, nstep)
+            t0 = (k - 1) * Ts
+            if valves is not None:
+                cmd = valves(t0, x[k - 1], xd[k - 1])
+                mids = (np.arange(nstep) + 0.5) * self.timestep
+                states = np.array([cmd.states_at(tm) for tm in mids])
+                i = 0
+                while i < nstep:  # runs of equal valve states, one mj_step call each
+                    j = i + 1
+                    while j < nstep and np.array_equal(states[j], states[i]):
+                        j += 1
+                    d.ctrl[:] = states[i] * self.robot.T_max
+                    mj_step(m, d, j - i)
+                    i = j
+            else:
+                if thrust is not None:
+                    self.set_thrust(thrust(t0, x[k - 1], xd[k - 1]))
+                mj_step(m, d, nstep)
             x[k] = d.qpos
             xd[k] = d.qvel
             if record_tension:
