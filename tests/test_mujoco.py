@@ -131,6 +131,32 @@ def test_equilibrium_is_static_in_mujoco(name):
     np.testing.assert_allclose(run.tension[0], robot.tau_e, rtol=1e-9)
 
 
+@pytest.mark.parametrize("name", shipped_robots())
+def test_slack_cables_match_without_damping(name):
+    """With f_c = 0 MuJoCo's dead-band spring is eq. 13 exactly, slack cables included: a lift
+    of 12 cm leaves every cable slack for about a third of the run, and both still agree."""
+    import tomllib
+    from importlib import resources
+
+    from cdpr_damping.robot import robot_from_dict
+
+    path = resources.files("cdpr_damping") / "data" / "robots" / f"{name}.toml"
+    data = tomllib.loads(path.read_text())
+    data.setdefault("cable_defaults", {})["f_c"] = 0.0
+    for cable in data["cables"]:
+        cable.pop("f_c", None)
+    robot = robot_from_dict(data)
+    dx0 = np.zeros(robot.n)
+    dx0[robot.d - 1] = 0.12  # lift along z
+    dx0[robot.d] = 0.05      # and a turn
+    log = simulate(robot, None, dx0, t_end=3.0, Ts=0.01)
+    run = mujoco_bridge.MujocoRobot(robot).run(dx0, t_end=3.0, Ts=0.01)
+    assert (log.tension == 0.0).mean() > 0.1  # the slack regime is exercised
+    err = np.abs(log.x[::10] - run.x)
+    assert err[:, : robot.d].max() < TOL_M
+    assert err[:, robot.d:].max() < TOL_RAD
+
+
 def test_mjcf_parameters():
     robot = load_robot("planar-3c4t")
     xml = mujoco_bridge.planar_mjcf(robot)
