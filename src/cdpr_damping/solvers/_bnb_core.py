@@ -52,12 +52,12 @@ def objective_nb(H, f, x):
 
 
 @njit(cache=True)
-def local_search(H, f, x, max_moves, two_flip):
+def local_search(H, f, x, max_moves, two_flip, deadline):
     """Best-improvement 1-flip (then 2-flip) descent from the binary plan ``x`` (in place).
 
     Returns the objective of the final plan. Flipping ``i`` changes J by
     ``(1 - 2 x_i) g_i + H_ii / 2`` with ``g = Hx + f``; flipping ``i`` and ``j`` by the sum
-    of both plus ``(1 - 2x_i)(1 - 2x_j) H_ij``.
+    of both plus ``(1 - 2x_i)(1 - 2x_j) H_ij``. Stops at ``deadline`` (perf_counter s).
     """
     n = x.shape[0]
     g = f.copy()
@@ -67,7 +67,7 @@ def local_search(H, f, x, max_moves, two_flip):
                 g[j] += H[j, i]
     val = objective_nb(H, f, x)
     dlt = np.empty(n)
-    for _ in range(max_moves):
+    for mv in range(max_moves):
         best = -1e-12 * max(1.0, abs(val))
         bi = -1
         for i in range(n):
@@ -78,6 +78,8 @@ def local_search(H, f, x, max_moves, two_flip):
                 bi = i
         bj = -1
         if bi < 0 and two_flip:
+            if _now() > deadline:
+                break
             for i in range(n):
                 si = 1.0 - 2.0 * x[i]
                 for j in range(i + 1, n):
@@ -96,6 +98,8 @@ def local_search(H, f, x, max_moves, two_flip):
             for j in range(n):
                 g[j] += si * H[j, idx]
         val += best
+        if (mv & 15) == 15 and _now() > deadline:
+            break
     return objective_nb(H, f, x)
 
 
@@ -103,15 +107,14 @@ def local_search(H, f, x, max_moves, two_flip):
 def _dual_eval(W, c, eps, fixed, lam, s, x, z):
     """Evaluate dual g(lam) and primal P(x(lam)); fills s = c + W lam, x = x(lam), z = W'x."""
     n, k = W.shape
+    s[:] = W @ lam
     g = 0.0
     for j in range(k):
         g -= 0.5 * lam[j] * lam[j]
     cx = 0.0
     xx = 0.0
     for i in range(n):
-        si = c[i]
-        for j in range(k):
-            si += W[i, j] * lam[j]
+        si = s[i] + c[i]
         s[i] = si
         fi = fixed[i]
         if fi == 1:
@@ -130,13 +133,7 @@ def _dual_eval(W, c, eps, fixed, lam, s, x, z):
         x[i] = xi
         cx += c[i] * xi
         xx += xi * xi
-    for j in range(k):
-        z[j] = 0.0
-    for i in range(n):
-        xi = x[i]
-        if xi != 0.0:
-            for j in range(k):
-                z[j] += W[i, j] * xi
+    z[:] = W.T @ x
     zz = 0.0
     for j in range(k):
         zz += z[j] * z[j]
@@ -174,13 +171,24 @@ def _newton_dir(W, eps, fixed, s, r, d):
 
 
 @njit(cache=True)
+def _phi(s, eps):
+    """Dual term of a free variable: min over x in [0,1] of s x + eps/2 x^2."""
+    if s >= 0.0:
+        return 0.0
+    if s <= -eps:
+        return s + 0.5 * eps
+    return -0.5 * s * s / eps
+
+
+@njit(cache=True)
 def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
-               max_newton, branch_rule, block, x_best, x_root, lam_root, stats):
-    """Depth-first branch and bound with dual Newton bounds.
+               max_newton, max_newton_child, branch_rule, block, two_flip,
+               x_best, x_root, lam_root, stats):
+    """Depth-first branch and bound with dual Newton bounds and reduced-cost fixing.
 
     Parameters are documented in :class:`cdpr_damping.solvers.bnb.BnBSolver`. Outputs:
     ``x_best`` (incumbent), ``x_root`` (root relaxed solution), ``lam_root`` (root dual),
-    ``stats = [objective, bound, status, nodes, root_bound, newton_iters]``.
+    ``stats = [objective, bound, status, nodes, root_bound, newton_iters, rc_fixed]``.
     """
     n, k = W.shape
     # ---- incumbents from the candidate plans (zeros, warm start, shifted plan) ----------
@@ -189,7 +197,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
     for r in range(cands.shape[0]):
         for i in range(n):
             xc[i] = 1.0 if cands[r, i] >= 0.5 else 0.0
-        v = local_search(H, f, xc, 4 * n, True)
+        v = local_search(H, f, xc, 4 * n, two_flip, deadline)
         if v < ub:
             ub = v
             x_best[:] = xc
@@ -198,7 +206,6 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
     st_fix = np.empty((cap, n), dtype=np.int8)
     st_lam = np.empty((cap, k))
     st_nb = np.empty(cap)
-    sp = 0
     st_fix[0, :] = -1
     st_lam[0, :] = lam0
     st_nb[0] = -np.inf
@@ -215,6 +222,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
     status = ST_OPTIMAL
     nodes = 0
     newton_total = 0
+    rc_fixed = 0
     root_bound = -np.inf
     cur_nb = np.inf          # bound of a node interrupted by the deadline
     while sp > 0:
@@ -233,22 +241,27 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
         if nb >= ub - tol:
             lb_closed = min(lb_closed, nb)
             continue
-        nodes += 1
         cur_nb = nb
+        root = nodes == 0
+        nodes += 1
         # ---- bound: maximise the dual from the parent's multipliers ----------------------
         g, P = _dual_eval(W, c, eps, fixed, lam, s, x, z)
         best_g = g
         pruned = False
         timed = False
-        for it in range(max_newton):
+        iters = max_newton if root else max_newton_child
+        for it in range(iters):
             tol = max(atol, rtol * abs(ub))
             if best_g >= ub - tol:
                 pruned = True
                 break
-            if P < ub - tol and it > 0:
+            if P < ub - tol and it > 0 and not root:
                 break           # relaxation is below the incumbent: cannot prune, branch
             if P - best_g <= 1e-9 * max(1.0, abs(P)):
                 break           # converged
+            if _now() > deadline:
+                timed = True
+                break
             for j in range(k):
                 r[j] = z[j] - lam[j]
             _newton_dir(W, eps, fixed, s, r, d)
@@ -273,70 +286,112 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
             g = g_t
             P = P_t
             best_g = g
-            if (it & 3) == 3 and _now() > deadline:
-                timed = True
-                break
-        if nodes == 1:
+        if root:
             root_bound = best_g
             x_root[:] = x
             lam_root[:] = lam
-        if pruned:
-            lb_closed = min(lb_closed, best_g)
+        tol = max(atol, rtol * abs(ub))
+        if pruned or best_g >= ub - tol:
+            lb_closed = min(lb_closed, max(nb, best_g))
             cur_nb = np.inf
             continue
-        nb_child = max(nb, best_g)
+        nbg = max(nb, best_g)
+        cur_nb = nbg
         # ---- incumbent from rounding the relaxed solution -------------------------------
         for i in range(n):
             xc[i] = 1.0 if x[i] >= 0.5 else 0.0
         v = objective_nb(H, f, xc)
-        if v < ub + 1e-9 * max(1.0, abs(ub)):
-            v = local_search(H, f, xc, 2 * n, False)
+        if v < ub + 0.1 * (ub - nbg):
+            v = local_search(H, f, xc, 2 * n, False, deadline)
             if v < ub:
                 ub = v
                 x_best[:] = xc
         if timed:
-            cur_nb = nb_child
             status = ST_TIME
             break
         tol = max(atol, rtol * abs(ub))
-        if nb_child >= ub - tol:
-            lb_closed = min(lb_closed, nb_child)
+        if nbg >= ub - tol:
+            lb_closed = min(lb_closed, nbg)
             cur_nb = np.inf
             continue
-        # ---- branching variable -----------------------------------------------------------
-        bi = -1
-        if branch_rule == 0:          # first fractional in time order
-            for i in range(n):
-                if fixed[i] < 0 and 1e-9 < x[i] < 1.0 - 1e-9:
-                    bi = i
+        # ---- reduced-cost fixing and branching scores at the current multipliers --------
+        # At fixed lam the dual is separable: fixing free x_i to 1 (0) raises g by d1 (d0).
+        gcur = best_g
+        thr = ub - tol
+        dead = False
+        for i in range(n):
+            if fixed[i] >= 0:
+                continue
+            ph = _phi(s[i], eps)
+            d1 = s[i] + 0.5 * eps - ph
+            d0 = -ph
+            if gcur + d1 >= thr:
+                if gcur + d0 >= thr:
+                    dead = True
                     break
-        else:                         # most fractional in the earliest block with one
-            bestf = 0.0
-            for i in range(n):
-                if fixed[i] < 0 and 1e-9 < x[i] < 1.0 - 1e-9:
-                    fr = min(x[i], 1.0 - x[i])
-                    if fr > bestf:
-                        bestf = fr
-                        bi = i
+                fixed[i] = 0
+                gcur += d0
+                rc_fixed += 1
+            elif gcur + d0 >= thr:
+                fixed[i] = 1
+                gcur += d1
+                rc_fixed += 1
+        if dead or gcur >= thr:
+            lb_closed = min(lb_closed, gcur)
+            cur_nb = np.inf
+            continue
+        nbg = max(nbg, gcur)
+        cur_nb = nbg
+        bi = -1
+        bestsc = 0.0
+        for i in range(n):
+            if fixed[i] >= 0:
+                continue
+            if branch_rule == 0:      # first free in time order
+                bi = i
+                break
+            ph = _phi(s[i], eps)
+            sc = min(s[i] + 0.5 * eps - ph, -ph)
+            if branch_rule == 1:      # most "fractional" (dual score) in the earliest block
+                if sc > bestsc:
+                    bestsc = sc
+                    bi = i
                 if bi >= 0 and (i + 1) % block == 0:
                     break
+            else:                     # best dual score anywhere (cheap strong branching)
+                if sc > bestsc:
+                    bestsc = sc
+                    bi = i
         if bi < 0:
             for i in range(n):
                 if fixed[i] < 0:
                     bi = i
                     break
         if bi < 0:
-            # leaf: the plan is fully fixed and was evaluated exactly above
-            lb_closed = min(lb_closed, objective_nb(H, f, xc))
+            # leaf: every variable fixed; its value is the exact objective
+            for i in range(n):
+                xc[i] = 1.0 if fixed[i] == 1 else 0.0
+            v = objective_nb(H, f, xc)
+            if v < ub:
+                ub = v
+                x_best[:] = xc
+            lb_closed = min(lb_closed, v)
             cur_nb = np.inf
             continue
-        first = 1 if x[bi] >= 0.5 else 0
-        # push the other child first so that the rounded direction is explored first
+        ph = _phi(s[bi], eps)
+        d1 = s[bi] + 0.5 * eps - ph
+        d0 = -ph
+        first = 1 if d1 <= d0 else 0
+        # push the other child first so that the cheaper direction is explored first
         for child in (1 - first, first):
+            cb = gcur + (d1 if child == 1 else d0)
+            if cb >= ub - tol:
+                lb_closed = min(lb_closed, cb)
+                continue
             st_fix[sp, :] = fixed
             st_fix[sp, bi] = child
             st_lam[sp, :] = lam
-            st_nb[sp] = nb_child
+            st_nb[sp] = max(nbg, cb)
             sp += 1
         cur_nb = np.inf
     # ---- proven bound ---------------------------------------------------------------------
@@ -351,3 +406,4 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
     stats[3] = nodes
     stats[4] = root_bound
     stats[5] = newton_total
+    stats[6] = rc_fixed

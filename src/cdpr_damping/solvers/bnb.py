@@ -56,6 +56,7 @@ from ._common import DEFAULT_ATOL, DEFAULT_RTOL, MIQPSolver, Solution
 
 __all__ = ["BnBSolver"]
 
+_BRANCH = {"first": 0, "block": 1, "score": 2}
 _STATUS = {core.ST_OPTIMAL: "optimal", core.ST_TIME: "time_limit", core.ST_NODES: "node_limit"}
 
 
@@ -112,9 +113,11 @@ class BnBSolver(MIQPSolver):
         prox_frac: float = 1.0,
         rtol: float = DEFAULT_RTOL,
         atol: float = DEFAULT_ATOL,
-        max_newton: int = 40,
+        max_newton: int = 60,
+        max_newton_child: int = 10,
+        two_flip: bool = True,
         max_nodes: int | None = None,
-        branching: str = "block",
+        branching: str = "first",
         warm_shift: bool = True,
         threads: int | None = None,
         warmup: bool = True,
@@ -124,14 +127,16 @@ class BnBSolver(MIQPSolver):
         n = self.n
         if not isinstance(block_size, int | np.integer) or block_size < 1:
             raise ValueError(f"block_size must be a positive integer, got {block_size!r}")
-        if branching not in ("block", "first"):
-            raise ValueError(f"branching must be 'block' or 'first', got {branching!r}")
+        if branching not in _BRANCH:
+            raise ValueError(f"branching must be one of {sorted(_BRANCH)}, got {branching!r}")
         self.block_size = int(block_size)
         self.rtol = float(rtol)
         self.atol = float(atol)
         self.max_newton = int(max_newton)
+        self.max_newton_child = int(max_newton_child)
+        self.two_flip = bool(two_flip)
         self.max_nodes = int(max_nodes) if max_nodes is not None else np.iinfo(np.int64).max
-        self.branch_rule = 1 if branching == "block" else 0
+        self.branch_rule = _BRANCH[branching]
         self.warm_shift = bool(warm_shift)
 
         ev, V = np.linalg.eigh(self.H)
@@ -196,10 +201,11 @@ class BnBSolver(MIQPSolver):
         x_best = np.zeros(n)
         x_root = np.zeros(n)
         lam_root = np.zeros(self.rank)
-        stats = np.zeros(6)
+        stats = np.zeros(7)
         core.bnb_search(self.H, f, self.W, c, self.eps, cands_arr, lam0, deadline,
                         self.max_nodes, self.rtol, self.atol, self.max_newton,
-                        self.branch_rule, self.block_size, x_best, x_root, lam_root, stats)
+                        self.max_newton_child, self.branch_rule, self.block_size,
+                        self.two_flip, x_best, x_root, lam_root, stats)
         status = _STATUS[int(stats[2])]
         self._prev_x = x_best.copy()
         if stats[3] > 0:
@@ -207,4 +213,5 @@ class BnBSolver(MIQPSolver):
         return Solution(x=x_best, objective=float(stats[0]), bound=float(stats[1]),
                         status=status, solve_time=time.perf_counter() - t0,
                         nodes=int(stats[3]), solver=self.name,
-                        info={"root_bound": float(stats[4]), "newton_iters": int(stats[5])})
+                        info={"root_bound": float(stats[4]), "newton_iters": int(stats[5]),
+                              "rc_fixed": int(stats[6])})
