@@ -196,7 +196,7 @@ class BnBSolver(MIQPSolver):
         if time_limit is None:
             deadline = np.inf
         else:
-            deadline = t0 + time_limit - min(1.5e-4, 0.1 * time_limit)
+            deadline = t0 + time_limit - min(4e-4, 0.1 * time_limit)
         c = f + 0.5 * (self.shift - self.eps)
         x_best = np.zeros(n)
         x_root = np.zeros(n)

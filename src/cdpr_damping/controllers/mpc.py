@@ -1,0 +1,247 @@
+"""MIQP-based MPC allocation (paper Sec. 3.2 and 4.2, eq. 25-27 and 32-33).
+
+The discrete linear model ``x[k+1] = Ad x[k] + Bd u[k]`` (zero-order hold at Ts) predicts the
+state over the horizon N for a plan ``U = [u_0; ...; u_{N-1}]`` of binary valve commands
+(time-step-major: ``U[k n_a + i]`` is valve i at step k). The cost (eq. 32)::
+
+    J(U) = sum_{k=0}^{N-1} ( y_k' Q y_k + u_k' R u_k ) + x_N' P x_N,   y_k = C x_k,
+    R = r I,  P = diag(Q, 0)  (eq. 33)
+
+is condensed into the binary quadratic program (:func:`condense`)::
+
+    J(U) = 1/2 U' H U + (F x_0)' U + x_0' G x_0,       U in {0, 1}^(N n_a)
+
+with ``H`` constant (built once in :meth:`MPCController.reset`) and only the linear term moving
+with the measured state. Every sample the controller solves it with a backend of
+:mod:`cdpr_damping.solvers`, applies the first move, and keeps the plan shifted by one step as
+the warm start of the next sample. A time limit is always honoured: the solver returns its best
+plan, which is applied, and the step's status says so.
+
+Option (off by default, the paper has none): a switching penalty
+``w_s sum_k ||u_k - u_{k-1}||^2`` (``u_{-1}`` the move applied last), which keeps the problem a
+binary QP.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..linear import LinearModel, linearize
+from ..metrics import STATUS_CODES
+from ..solvers import Solution, make_solver
+from .base import ValveCommand
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..robot import Robot
+
+__all__ = ["CondensedMPC", "MPCController", "condense", "prediction_matrices"]
+
+#: Reference weights of ``shared/SPEC.md`` (the paper's Table 2 converted to SI).
+Q_REF = (1e7, 4e7, 1e7)  # per m^2, m^2, rad^2
+R_REF = 0.1
+
+
+def prediction_matrices(Ad: np.ndarray, Bd: np.ndarray, N: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Stacked predictions ``X = Phi x_0 + Gamma U`` with ``X = [x_0; x_1; ...; x_N]``.
+
+    Returns ``Phi`` of shape ((N+1) nx, nx) and ``Gamma`` of shape ((N+1) nx, N nu).
+    """
+    nx, nu = Bd.shape
+    Phi = np.empty(((N + 1) * nx, nx))
+    Phi[:nx] = np.eye(nx)
+    for k in range(1, N + 1):
+        Phi[k * nx:(k + 1) * nx] = Ad @ Phi[(k - 1) * nx:k * nx]
+    # block (k, j) = Ad^(k-1-j) Bd for j < k: a lower block-Toeplitz matrix
+    AkB = [Bd]
+    for _ in range(N - 1):
+        AkB.append(Ad @ AkB[-1])
+    Gamma = np.zeros(((N + 1) * nx, N * nu))
+    for k in range(1, N + 1):
+        for j in range(k):
+            Gamma[k * nx:(k + 1) * nx, j * nu:(j + 1) * nu] = AkB[k - 1 - j]
+    return Phi, Gamma
+
+
+class CondensedMPC:
+    """The condensed binary QP of one MPC problem (eq. 32 -> ``1/2 U'HU + (F x0 + e)'U + c``).
+
+    Attributes
+    ----------
+    H : ndarray, shape (N n_a, N n_a)
+        Constant Hessian (cost units).
+    F : ndarray, shape (N n_a, nx)
+        Linear term per unit of measured state.
+    G : ndarray, shape (nx, nx)
+        Constant part ``x0' G x0`` of the cost (not seen by the solver).
+    S_prev : ndarray, shape (N n_a, n_a)
+        Linear term per unit of the previously applied move (switching penalty, else zero).
+    """
+
+    def __init__(self, H, F, G, S_prev, Qx, P, R, N, n_a, w_s):
+        self.H, self.F, self.G, self.S_prev = H, F, G, S_prev
+        self.Qx, self.P, self.R, self.N, self.n_a, self.w_s = Qx, P, R, N, n_a, w_s
+
+    def linear_term(self, x0: np.ndarray, u_prev: np.ndarray | None = None) -> np.ndarray:
+        """``f = F x0 (+ S_prev u_prev)`` for the measured state x0 (SI)."""
+        f = self.F @ x0
+        if self.w_s and u_prev is not None:
+            f = f + self.S_prev @ u_prev
+        return f
+
+    def cost(self, U: np.ndarray, x0: np.ndarray, u_prev: np.ndarray | None = None) -> float:
+        """Full cost ``J(U)`` of eq. 32 (plus the switching penalty), constants included."""
+        c = float(x0 @ self.G @ x0)
+        if self.w_s and u_prev is not None:
+            c += self.w_s * float(u_prev @ u_prev)
+        return float(0.5 * U @ self.H @ U + self.linear_term(x0, u_prev) @ U) + c
+
+
+def condense(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray | float,
+             N: int, P: np.ndarray | None = None, C: np.ndarray | None = None,
+             w_s: float = 0.0) -> CondensedMPC:
+    """Condense the MPC cost of eq. 32 into a binary QP.
+
+    Parameters
+    ----------
+    Ad, Bd : ndarray
+        Discrete model (eq. 25), shapes (nx, nx) and (nx, n_a).
+    Q : ndarray, shape (ny, ny) or (ny,)
+        Output weight on ``y = C x`` (SI: per m^2, per rad^2).
+    R : float or ndarray
+        Input weight (``r`` for ``R = r I``).
+    N : int
+        Horizon (steps).
+    P : ndarray, shape (nx, nx), optional
+        Terminal weight; default ``diag(Q, 0)`` = ``C' Q C`` (eq. 33).
+    C : ndarray, shape (ny, nx), optional
+        Output matrix; default ``[I, 0]`` (the pose deviation).
+    w_s : float
+        Switching penalty weight (0: none).
+    """
+    nx, n_a = Bd.shape
+    if N < 1:
+        raise ValueError(f"horizon N must be >= 1, got {N}")
+    Qm = np.diag(Q) if np.ndim(Q) == 1 else np.asarray(Q, dtype=float)
+    ny = Qm.shape[0]
+    C = np.hstack([np.eye(ny), np.zeros((ny, nx - ny))]) if C is None else np.asarray(C)
+    Qx = C.T @ Qm @ C
+    P = Qx if P is None else np.asarray(P, dtype=float)
+    Rm = R * np.eye(n_a) if np.ndim(R) == 0 else np.asarray(R, dtype=float)
+    Phi, Gamma = prediction_matrices(Ad, Bd, N)
+    # weights on X = [x_0 .. x_N]: Qx for k < N, P for x_N
+    wX = [Qx] * N + [P]
+    QG = np.vstack([wX[k] @ Gamma[k * nx:(k + 1) * nx] for k in range(N + 1)])
+    QP = np.vstack([wX[k] @ Phi[k * nx:(k + 1) * nx] for k in range(N + 1)])
+    H = 2.0 * (Gamma.T @ QG + np.kron(np.eye(N), Rm))
+    F = 2.0 * Gamma.T @ QP
+    G = Phi.T @ QP
+    S_prev = np.zeros((N * n_a, n_a))
+    if w_s:
+        # sum_k ||u_k - u_{k-1}||^2 = U'D'DU - 2 u_prev'u_0 + |u_prev|^2
+        D = np.eye(N * n_a) - np.eye(N * n_a, k=-n_a)
+        H = H + 2.0 * w_s * D.T @ D
+        S_prev[:n_a] = -2.0 * w_s * np.eye(n_a)
+    H = 0.5 * (H + H.T)
+    return CondensedMPC(H, F, G, S_prev, Qx, P, Rm, N, n_a, w_s)
+
+
+class MPCController:
+    """MIQP-based MPC allocation of binary thrusters (the paper's proposed controller).
+
+    Parameters
+    ----------
+    Q : sequence of float or ndarray
+        Weight on the pose deviation, SI (default ``diag(1e7, 4e7, 1e7)``, SPEC.md).
+    r : float
+        Weight on each open valve per step (``R = r I``).
+    N : int
+        Horizon in steps (default 40).
+    solver : str
+        Backend of :mod:`cdpr_damping.solvers` (default ``"bnb"``).
+    time_limit : float or None
+        Per-step solver deadline in s (default 5 ms); ``None``: solve to optimality.
+    switch_penalty : float
+        ``w_s`` of the optional switching penalty (default 0, as in the paper).
+    cable_damping : bool
+        Predict with the cable damping in the linear model (default off, as in the paper).
+    solver_options : dict
+        Passed to :func:`cdpr_damping.solvers.make_solver`.
+    """
+
+    def __init__(self, Q=Q_REF, r: float = R_REF, N: int = 40, solver: str = "bnb",
+                 time_limit: float | None = 5e-3, switch_penalty: float = 0.0,
+                 cable_damping: bool = False, solver_options: dict[str, Any] | None = None,
+                 name: str = "MPC"):
+        if not r > 0:
+            raise ValueError(f"MPC input weight r must be positive, got {r!r}")
+        if time_limit is not None and not time_limit > 0:
+            raise ValueError(f"time_limit must be positive or None, got {time_limit!r}")
+        self.Q = np.asarray(Q, dtype=float)
+        self.r = float(r)
+        self.N = int(N)
+        self.solver_name = solver
+        self.time_limit = time_limit
+        self.switch_penalty = float(switch_penalty)
+        self.cable_damping = cable_damping
+        self.solver_options = dict(solver_options or {})
+        self.name = name
+        self.problem: CondensedMPC | None = None
+        self.last_solution: Solution | None = None
+
+    # -- set-up -----------------------------------------------------------------------------
+    def reset(self, robot: Robot, model: LinearModel | None, Ts: float) -> None:
+        """Discretise the model at Ts, condense the QP and build the solver (once per run)."""
+        if model is None or (self.cable_damping and not np.any(model.D_x)):
+            model = linearize(robot, cable_damping=self.cable_damping)
+        disc = model if model.dt == Ts else model.c2d(Ts)
+        n = robot.n
+        Q = np.diag(self.Q) if self.Q.ndim == 1 else self.Q
+        if Q.shape != (n, n):
+            raise ValueError(f"MPC weight Q must be {n}x{n} for robot {robot.name!r}, "
+                             f"got shape {self.Q.shape}")
+        self.Ts = Ts
+        self.n_a = robot.n_a
+        self.problem = condense(disc.A, disc.B, Q, self.r, self.N, w_s=self.switch_penalty)
+        opts = {"block_size": robot.n_a, **self.solver_options}
+        self.solver = make_solver(self.solver_name, self.problem.H, **opts)
+        self._plan = np.zeros(self.N * self.n_a)
+        self._u_prev = np.zeros(self.n_a)
+
+    # -- one sample -------------------------------------------------------------------------
+    def solve(self, state: np.ndarray) -> Solution:
+        """Solve the MPC problem for the measured state, warm-started from the shifted plan."""
+        if self.problem is None:
+            raise RuntimeError("call reset(robot, model, Ts) before solving")
+        f = self.problem.linear_term(np.asarray(state, dtype=float), self._u_prev)
+        warm = np.concatenate([self._plan[self.n_a:], np.zeros(self.n_a)])
+        try:
+            sol = self.solver.solve(f, time_limit=self.time_limit, warm_start=warm)
+        except Exception as exc:  # never crash the control loop: fall back to the warm start
+            H = self.problem.H
+            obj = float(0.5 * warm @ H @ warm + f @ warm)
+            sol = Solution(x=warm, objective=obj, bound=-np.inf, status="error",
+                           solve_time=float("nan"), nodes=0, solver=self.solver_name,
+                           info={"error": f"{type(exc).__name__}: {exc}"})
+        return sol
+
+    def step(self, t: float, state: np.ndarray) -> ValveCommand:
+        t0 = time.perf_counter()
+        sol = self.solve(state)
+        self._plan = np.asarray(sol.x, dtype=float)
+        u0 = self._plan[: self.n_a]
+        self._u_prev = u0
+        self.last_solution = sol
+        info = {
+            "objective": sol.objective,
+            "bound": sol.bound,
+            "gap": sol.gap,
+            "status": float(STATUS_CODES.get(sol.status, STATUS_CODES["error"])),
+            "solve_time": sol.solve_time,
+            "nodes": float(sol.nodes),
+            "step_time": time.perf_counter() - t0,
+        }
+        return ValveCommand.from_states(u0, self.Ts, info)

@@ -1,0 +1,84 @@
+"""Software-in-the-loop run: the controller against the simulated plant, paced to wall time.
+
+Every ``Ts`` of wall-clock time the loop reads the plant's state, calls the controller and
+applies its command for the next period, exactly as a real-time target would. A step misses its
+deadline when the controller's computation took longer than ``deadline`` (default Ts), or when
+the step started so late that its command would come after the next sample. The plant itself is
+simulated faster than real time (:mod:`cdpr_damping.simulate`), so the pacing is set by the
+wall clock, not by the simulation.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controllers.base import Controller
+from .linear import linearize
+from .robot import Robot
+from .runlog import RunLog
+from .simulate import Simulator
+
+__all__ = ["RealtimeResult", "run_realtime"]
+
+
+@dataclass
+class RealtimeResult:
+    """Timing of a paced run: per step, its lateness and compute time (s), and the misses."""
+
+    log: RunLog
+    Ts: float
+    deadline: float
+    compute: np.ndarray
+    lateness: np.ndarray
+    missed: list[tuple[int, float, float]]  # (step, t, compute + lateness)
+
+    def summary(self) -> str:
+        c = self.compute * 1e3
+        lines = [
+            f"real-time run of {self.log.controller} on {self.log.robot}: "
+            f"{len(c)} steps of Ts = {self.Ts * 1e3:g} ms, deadline {self.deadline * 1e3:g} ms",
+            f"  controller compute time: median {np.median(c):.3f} ms, p99 "
+            f"{np.percentile(c, 99):.3f} ms, max {c.max():.3f} ms",
+            f"  start lateness: median {np.median(self.lateness) * 1e3:.3f} ms, max "
+            f"{self.lateness.max() * 1e3:.3f} ms",
+            f"  missed deadlines: {len(self.missed)}",
+        ]
+        for k, t, used in self.missed[:50]:
+            lines.append(f"    step {k:5d}  t = {t:7.3f} s  used {used * 1e3:7.3f} ms")
+        if len(self.missed) > 50:
+            lines.append(f"    ... and {len(self.missed) - 50} more")
+        return "\n".join(lines)
+
+
+def run_realtime(robot: Robot, controller: Controller, dx0: np.ndarray, t_end: float = 10.0,
+                 Ts: float = 0.01, deadline: float | None = None, h: float = 1e-3,
+                 clock=time.perf_counter, sleep=time.sleep) -> RealtimeResult:
+    """Run ``controller`` on the plant with one step every ``Ts`` s of wall-clock time."""
+    deadline = Ts if deadline is None else float(deadline)
+    sim = Simulator(robot, h=h)
+    sim.reset(dx0, t_end=t_end)
+    controller.reset(robot, linearize(robot), Ts)
+    n_steps = int(round(t_end / Ts))
+    compute = np.zeros(n_steps)
+    lateness = np.zeros(n_steps)
+    missed = []
+    start = clock()
+    for k in range(n_steps):
+        due = start + k * Ts
+        now = clock()
+        if now < due:
+            sleep(due - now)
+            now = clock()
+        lateness[k] = now - due
+        cmd = controller.step(sim.t, sim.state)
+        compute[k] = clock() - now
+        if compute[k] > deadline or lateness[k] + compute[k] > Ts:
+            missed.append((k, sim.t, lateness[k] + compute[k]))
+        sim.make_step(cmd, Ts)
+    log = sim.log(controller.name, Ts, {"realtime": True, "deadline": deadline})
+    log.diagnostics["compute_time"] = compute
+    log.diagnostics["lateness"] = lateness
+    return RealtimeResult(log, Ts, deadline, compute, lateness, missed)
