@@ -8,8 +8,8 @@ With ``NUMBA_DISABLE_JIT=1`` they run as plain Python.
 Parameters are packed in one float array ``P`` by :func:`pack_params` so that the kernels take
 a fixed, small signature:
 
-``P = [kind, n_c, n_a, m, g, I (9), I^-1 (9), A (n_c*3), B (n_c*3), k_s/l2 (n_c), l2 (n_c), f_c (n_c),
-       thruster pos (n_a*3), thruster dir (n_a*3)]``
+``P = [kind, n_c, n_a, m, g, I (9), I^-1 (9), A (n_c*3), B (n_c*3), k_s/l2 (n_c), l2 (n_c),
+       f_c (n_c), thruster pos (n_a*3), thruster dir (n_a*3)]``
 """
 
 from __future__ import annotations

@@ -168,7 +168,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>",
                "controllers"}
     for key in data:
         if key not in allowed:
-            raise ScenarioFileError(source, key, f"unknown key; allowed: {', '.join(sorted(allowed))}")
+            raise ScenarioFileError(source, key,
+                                    f"unknown key; allowed: {', '.join(sorted(allowed))}")
     robot_ref = data.get("robot")
     if not isinstance(robot_ref, str):
         raise ScenarioFileError(source, "robot", "must be a robot name or a path", robot_ref)
@@ -187,7 +188,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>",
     sim = data.get("simulation", {})
     for key in sim:
         if key not in {"h", "valve_time"}:
-            raise ScenarioFileError(source, f"simulation.{key}", "unknown key; allowed: h, valve_time")
+            raise ScenarioFileError(source, f"simulation.{key}",
+                                    "unknown key; allowed: h, valve_time")
     h = _positive(source, sim, "h", 1e-3)
     valve_time = float(sim.get("valve_time", 0.0))
     if valve_time < 0:

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..linear import LinearModel, linearize
 from ..metrics import STATUS_CODES
-from ..solvers import Solution, make_solver
+from ..solvers import Solution, known_solvers, make_solver
 from .base import ValveCommand
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -178,6 +178,9 @@ class MPCController:
                  name: str = "MPC"):
         if not r > 0:
             raise ValueError(f"MPC input weight r must be positive, got {r!r}")
+        if solver not in known_solvers:
+            raise ValueError(f"unknown MIQP solver {solver!r}; known solvers: "
+                             f"{', '.join(known_solvers)}")
         if time_limit is not None and not time_limit > 0:
             raise ValueError(f"time_limit must be positive or None, got {time_limit!r}")
         self.Q = np.asarray(Q, dtype=float)

@@ -1,0 +1,84 @@
+"""The command line: robot show, simulate, compare, realtime."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from cdpr_damping.cli import main
+from cdpr_damping.runlog import RunLog
+
+
+def test_robot_show_json(capsys):
+    assert main(["robot", "show", "planar-3c4t", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(data["tau_e_N"], [8.422, 9.661, 17.088], atol=5e-4)
+    assert data["W_ax_rank"] == 3
+    null = np.array(data["W_ax_null_space"]).ravel()
+    np.testing.assert_allclose(np.abs(null), 0.5)
+    f = np.array(data["natural_frequencies_Hz"])
+    assert np.all(np.diff(f) > 0) and f[0] > 0.5
+
+
+def test_robot_show_text_and_list(capsys):
+    assert main(["robot", "show", "spatial-8c8t"]) == 0
+    out = capsys.readouterr().out
+    assert "rank 6" in out and "natural frequencies" in out and "K_x" in out
+    assert main(["robot", "list"]) == 0
+    assert "planar-3c4t" in capsys.readouterr().out
+
+
+def test_unknown_robot_is_a_clean_error(capsys):
+    assert main(["robot", "show", "nope"]) == 2
+    assert "unknown robot" in capsys.readouterr().err
+
+
+def test_simulate_writes_log_and_plot(tmp_path, capsys):
+    out, png = tmp_path / "run.npz", tmp_path / "run.png"
+    assert main(["simulate", "--robot", "planar-3c4t", "--t-end", "1", "--out", str(out),
+                 "--plot", str(png), "--quiet"]) == 0
+    log = RunLog.load(out)
+    assert log.t[-1] == 1.0 and log.controller == "open-loop"
+    np.testing.assert_allclose(log.dx[0], [0.03, -0.02, 0.05])
+    assert png.stat().st_size > 10_000
+
+
+@pytest.fixture()
+def short_scenario(tmp_path):
+    text = (resources.files("cdpr_damping") / "data" / "scenarios" / "paper-table3.toml"
+            ).read_text()
+    text = text.replace("t_end = 10.0", "t_end = 1.0").replace("N = 40", "N = 10")
+    path = tmp_path / "short.toml"
+    path.write_text(text)
+    return path
+
+
+def test_compare_table_json_plots(short_scenario, tmp_path, capsys):
+    js, plots = tmp_path / "m.json", tmp_path / "plots"
+    assert main(["compare", "--scenario", str(short_scenario), "--json", str(js),
+                 "--plots", str(plots), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    for row in ("open-loop", "PWM", "ST", "MPC"):
+        assert row in out
+    data = json.loads(js.read_text())
+    text = json.dumps(data)
+    assert "PWM" in text and "MPC" in text
+    assert (plots / "fig4_deviations.png").exists() and (plots / "fig5_valves.png").exists()
+
+
+def test_compare_solver_override_and_reference(short_scenario, capsys):
+    assert main(["compare", "--scenario", str(short_scenario), "--only", "MPC",
+                 "--solver", "bnb", "--time-limit", "0.002", "--reference", "bnb:0.01",
+                 "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "MPC (bnb 0.01 s)" in out
+
+
+def test_realtime_command(short_scenario, capsys):
+    assert main(["realtime", "--scenario", str(short_scenario), "--controller", "PWM",
+                 "--t-end", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "missed deadlines" in out and "20 steps" in out
