@@ -170,12 +170,15 @@ class MPCController:
         Predict with the cable damping in the linear model (default off, as in the paper).
     solver_options : dict
         Passed to :func:`cdpr_damping.solvers.make_solver`.
+    record_problems : bool
+        Keep every sample's QP data in :attr:`problems` (list of dicts with ``t``, ``state``,
+        ``f``, ``warm_start``), e.g. to benchmark solvers on a closed-loop run's instances.
     """
 
     def __init__(self, Q=Q_REF, r: float = R_REF, N: int = 40, solver: str = "bnb",
                  time_limit: float | None = 5e-3, switch_penalty: float = 0.0,
                  cable_damping: bool = False, solver_options: dict[str, Any] | None = None,
-                 name: str = "MPC"):
+                 name: str = "MPC", record_problems: bool = False):
         if not r > 0:
             raise ValueError(f"MPC input weight r must be positive, got {r!r}")
         if solver not in known_solvers:
@@ -194,6 +197,8 @@ class MPCController:
         self.name = name
         self.problem: CondensedMPC | None = None
         self.last_solution: Solution | None = None
+        self.record_problems = record_problems
+        self.problems: list[dict[str, Any]] = []
 
     # -- set-up -----------------------------------------------------------------------------
     def reset(self, robot: Robot, model: LinearModel | None, Ts: float) -> None:
@@ -213,6 +218,7 @@ class MPCController:
         self.solver = make_solver(self.solver_name, self.problem.H, **opts)
         self._plan = np.zeros(self.N * self.n_a)
         self._u_prev = np.zeros(self.n_a)
+        self.problems = []
 
     # -- one sample -------------------------------------------------------------------------
     def solve(self, state: np.ndarray) -> Solution:
@@ -221,6 +227,9 @@ class MPCController:
             raise RuntimeError("call reset(robot, model, Ts) before solving")
         f = self.problem.linear_term(np.asarray(state, dtype=float), self._u_prev)
         warm = np.concatenate([self._plan[self.n_a:], np.zeros(self.n_a)])
+        if self.record_problems:
+            self.problems.append({"state": np.array(state, dtype=float), "f": f,
+                                  "warm_start": warm})
         try:
             sol = self.solver.solve(f, time_limit=self.time_limit, warm_start=warm)
         except Exception as exc:  # never crash the control loop: fall back to the warm start
