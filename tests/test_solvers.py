@@ -49,7 +49,9 @@ def random_qp(n: int, seed: int, kind: str = "pd") -> tuple[np.ndarray, np.ndarr
     return 0.5 * (H + H.T), f
 
 
-def mpc_instance(N: int = 40, r: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def mpc_instance(
+    N: int = 40, r: float = 0.1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Condensed MPC of the 3-DoF linearised CDPR with 4 thrusters.
 
     Returns ``H`` (4N x 4N), ``F`` (4N x 6) with ``f = F @ x0``, and the ZOH model ``Ad``,
@@ -132,7 +134,9 @@ def test_unknown_solver_lists_known() -> None:
         make_solver("cplex", np.eye(2))
 
 
-@pytest.mark.parametrize("name,pip", [("gurobi", "cdpr-damping[gurobi]"), ("daqp", "cdpr-damping[daqp]")])
+@pytest.mark.parametrize(
+    "name,pip", [("gurobi", "cdpr-damping[gurobi]"), ("daqp", "cdpr-damping[daqp]")]
+)
 def test_missing_solver_message(monkeypatch: pytest.MonkeyPatch, name: str, pip: str) -> None:
     monkeypatch.delitem(solvers._REGISTRY, name, raising=False)
     with pytest.raises(SolverNotInstalledError) as err:

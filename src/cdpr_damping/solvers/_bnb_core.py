@@ -197,7 +197,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
     for r in range(cands.shape[0]):
         for i in range(n):
             xc[i] = 1.0 if cands[r, i] >= 0.5 else 0.0
-        v = local_search(H, f, xc, 4 * n, two_flip, deadline)
+        v = local_search(H, f, xc, 4 * n, two_flip > 0, deadline)
         if v < ub:
             ub = v
             x_best[:] = xc
@@ -302,7 +302,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
             xc[i] = 1.0 if x[i] >= 0.5 else 0.0
         v = objective_nb(H, f, xc)
         if v < ub + 0.1 * (ub - nbg):
-            v = local_search(H, f, xc, 2 * n, False, deadline)
+            v = local_search(H, f, xc, 2 * n, two_flip > 1, deadline)
             if v < ub:
                 ub = v
                 x_best[:] = xc
@@ -328,11 +328,14 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
             if gcur + d1 >= thr:
                 if gcur + d0 >= thr:
                     dead = True
+                    gcur += min(d0, d1)
                     break
+                lb_closed = min(lb_closed, gcur + d1)
                 fixed[i] = 0
                 gcur += d0
                 rc_fixed += 1
             elif gcur + d0 >= thr:
+                lb_closed = min(lb_closed, gcur + d0)
                 fixed[i] = 1
                 gcur += d1
                 rc_fixed += 1

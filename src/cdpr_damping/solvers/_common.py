@@ -46,7 +46,9 @@ DEFAULT_ATOL: float = 1e-6
 STATUSES: tuple[str, ...] = ("optimal", "time_limit", "node_limit", "error")
 
 
-def optimality_tolerance(obj: float, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL) -> float:
+def optimality_tolerance(
+    obj: float, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL
+) -> float:
     """Allowed gap ``objective - bound`` for a plan to count as optimal.
 
     Parameters

@@ -19,7 +19,8 @@ Algorithm
 
 *Node bound.* With some variables fixed, ``min_{box} P`` has the Lagrange dual (``z = W'x``)
 
-    ``g(lam) = -1/2|lam|^2 + sum_i phi_i(c_i + w_i'lam)``,  ``phi(s) = min_{x in [0,1]} s x + eps/2 x^2``
+    ``g(lam) = -1/2|lam|^2 + sum_i phi_i(c_i + w_i'lam)``,
+    ``phi(s) = min_{x in [0,1]} s x + eps/2 x^2``
 
 (``phi_i(s) = s + eps/2`` for ``x_i`` fixed to 1, ``0`` for fixed to 0), a concave C^1
 function of only ``k`` variables. *Every* ``lam`` gives a valid lower bound, so the bound is
@@ -29,8 +30,13 @@ exact and safe whatever the convergence. It is maximised by a semismooth Newton 
 iteration stops as soon as the node is pruned (``g >= UB - tol``), as soon as it provably
 cannot be pruned (the primal value ``P(x(lam)) < UB - tol``), or at convergence.
 
-*Search.* Depth first; branching on the most fractional variable of the earliest time step
-(block of ``block_size`` variables) that has one, the rounded direction first. Incumbents:
+*Reduced-cost fixing.* At fixed ``lam`` the dual is separable, so fixing a free ``x_i`` to 1
+(0) raises the bound by exactly ``d1_i`` (``d0_i``), both read off ``s = c + W lam``. A
+variable whose one side would exceed the incumbent is fixed to the other side for the whole
+subtree, and each child is created with the bound ``g + d_child`` (or not at all).
+
+*Search.* Depth first; branching on the first free variable in time order (earliest time
+step first), the child with the smaller bound increase first. Incumbents:
 zeros, the warm start, the previous plan shifted by one time step (two variants), all
 improved by 1-/2-flip local search, plus the rounding of every node relaxation improved by
 1-flip search. The root multipliers are warm-started from the previous sample's root
@@ -85,12 +91,20 @@ class BnBSolver(MIQPSolver):
     rtol, atol : float, optional
         Optimality tolerances (defaults ``1e-6`` and ``1e-6`` cost units).
     max_newton : int, optional
-        Newton iterations per node (default 40).
+        Newton iterations at the root (default 60).
+    max_newton_child : int, optional
+        Newton iterations at the other nodes (default 10), warm-started from the parent.
+    two_flip : int, optional
+        0: 1-flip local search only; 1 (default): also 2-flip on the starting candidates
+        (zeros, warm start, shifted plans); 2: also 2-flip on every node rounding.
     max_nodes : int, optional
         Node limit (status ``"node_limit"`` when hit). Default unlimited.
-    branching : {"block", "first"}, optional
-        ``"block"``: most fractional variable of the earliest time step with one (default);
-        ``"first"``: first fractional variable in time order.
+    branching : {"first", "block", "score"}, optional
+        ``"first"`` (default): first free variable in time order (earliest time step first);
+        ``"block"``: best dual score in the earliest time step with a fractional variable;
+        ``"score"``: best dual score anywhere. The dual score of ``x_i`` is
+        ``min(d0_i, d1_i)``, the bound increases of its two children at the current
+        multipliers. Measured on the MPC instances, ``"first"`` certified the most.
     warm_shift : bool, optional
         Use the previous call's plan shifted by one time step as an extra incumbent and the
         previous root relaxation as the root warm start (default True). :meth:`reset`
@@ -115,7 +129,7 @@ class BnBSolver(MIQPSolver):
         atol: float = DEFAULT_ATOL,
         max_newton: int = 60,
         max_newton_child: int = 10,
-        two_flip: bool = True,
+        two_flip: int = 1,
         max_nodes: int | None = None,
         branching: str = "first",
         warm_shift: bool = True,
@@ -134,7 +148,7 @@ class BnBSolver(MIQPSolver):
         self.atol = float(atol)
         self.max_newton = int(max_newton)
         self.max_newton_child = int(max_newton_child)
-        self.two_flip = bool(two_flip)
+        self.two_flip = int(two_flip)
         self.max_nodes = int(max_nodes) if max_nodes is not None else np.iinfo(np.int64).max
         self.branch_rule = _BRANCH[branching]
         self.warm_shift = bool(warm_shift)
@@ -145,7 +159,10 @@ class BnBSolver(MIQPSolver):
             raise ValueError(f"H must be positive semidefinite (min eigenvalue {ev[0]:.3g})")
         d = max(0.0, float(ev[0]) - 1e-12 * max(1.0, lam_max))
         if prox is None:
-            eps = prox_frac * d if d > 1e-9 * max(1.0, lam_max) else 1e-3 * float(np.mean(np.diag(self.H)))
+            if d > 1e-9 * max(1.0, lam_max):
+                eps = prox_frac * d
+            else:
+                eps = 1e-3 * float(np.mean(np.diag(self.H)))
             eps = max(eps, 1e-12 * max(1.0, lam_max))
         else:
             eps = float(prox)

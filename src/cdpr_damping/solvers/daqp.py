@@ -11,12 +11,11 @@ from __future__ import annotations
 
 from typing import Any
 
+import daqp as _daqp  # noqa: E402  (import error => backend not registered)
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._common import MIQPSolver, Solution
-
-import daqp as _daqp  # noqa: E402  (import error => backend not registered)
 
 __all__ = ["DaqpSolver"]
 
@@ -100,4 +99,5 @@ class DaqpSolver(MIQPSolver):
                 x = warm_start.copy() if warm_start is not None else np.zeros(self.n)
         return Solution(x=x, objective=np.nan, bound=bound, status=status, solve_time=0.0,
                         nodes=int(info.get("nodes", 0)), solver=self.name,
-                        info={"exitflag": flag, "daqp_solve_time": float(info.get("solve_time", 0.0))})
+                        info={"exitflag": flag,
+                              "daqp_solve_time": float(info.get("solve_time", 0.0))})

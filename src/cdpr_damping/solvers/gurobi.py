@@ -11,13 +11,12 @@ from __future__ import annotations
 
 from typing import Any
 
+import gurobipy as gp  # noqa: E402  (import error => backend not registered)
 import numpy as np
+from gurobipy import GRB  # noqa: E402
 from numpy.typing import ArrayLike, NDArray
 
 from ._common import DEFAULT_RTOL, MIQPSolver, Solution
-
-import gurobipy as gp  # noqa: E402  (import error => backend not registered)
-from gurobipy import GRB  # noqa: E402
 
 __all__ = ["GurobiSolver"]
 
