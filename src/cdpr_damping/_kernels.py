@@ -49,12 +49,10 @@ def pack_params(kind: str, mass: float, inertia: np.ndarray, gravity: float,
 
 
 @njit(cache=True)
-def _planar(P, s, thrust, out, tau):
+def _layout(P):
+    """Sizes, mass, gravity and the offsets of each block of the packed parameters ``P``."""
     n_c = int(P[1])
     n_a = int(P[2])
-    m = P[3]
-    g = P[4]
-    inertia = P[5]
     oA = _HDR
     oB = oA + 3 * n_c
     oK = oB + 3 * n_c
@@ -62,6 +60,13 @@ def _planar(P, s, thrust, out, tau):
     oF = oL + n_c
     oTp = oF + n_c
     oTd = oTp + 3 * n_a
+    return n_c, n_a, P[3], P[4], oA, oB, oK, oL, oF, oTp, oTd
+
+
+@njit(cache=True)
+def _planar(P, s, thrust, out, tau):
+    n_c, n_a, m, g, oA, oB, oK, oL, oF, oTp, oTd = _layout(P)
+    inertia = P[5]
     c, sn = math.cos(s[2]), math.sin(s[2])
     Fy = 0.0
     Fz = -m * g
@@ -104,19 +109,9 @@ def _planar(P, s, thrust, out, tau):
 
 @njit(cache=True)
 def _spatial(P, s, thrust, out, tau):
-    n_c = int(P[1])
-    n_a = int(P[2])
-    m = P[3]
-    g = P[4]
-    oI = 5
-    oJ = 14  # inverse of the body inertia
-    oA = _HDR
-    oB = oA + 3 * n_c
-    oK = oB + 3 * n_c
-    oL = oK + n_c
-    oF = oL + n_c
-    oTp = oF + n_c
-    oTd = oTp + 3 * n_a
+    n_c, n_a, m, g, oA, oB, oK, oL, oF, oTp, oTd = _layout(P)
+    oI = 5  # body inertia (row-major 3x3)
+    oJ = 14  # its inverse
     phi, th, psi = s[3], s[4], s[5]
     dphi, dth, dpsi = s[9], s[10], s[11]
     cf, sf = math.cos(phi), math.sin(phi)
