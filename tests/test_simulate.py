@@ -126,3 +126,16 @@ def test_spatial_restricted_to_plane_matches_planar(planar):
     np.testing.assert_allclose(b.x[:, [1, 2, 3]], a.x, atol=1e-12)
     np.testing.assert_allclose(b.x[:, [0, 4, 5]], 0.0, atol=1e-12)
     np.testing.assert_allclose(b.tension, a.tension, atol=1e-9)
+
+
+def test_stuck_valves_hook(planar):
+    from cdpr_damping.simulate import stuck_valves
+
+    hook = stuck_valves(closed=(0,), opened=(3,), t_fault=0.2)
+    log = simulate(planar, DutyController(), DX0_PLANAR, t_end=0.5, actuator=hook)
+    after = log.valve_times[:-1] >= 0.2 - 1e-12
+    assert np.all(log.valve_states[after, 0] == 0)
+    assert np.all(log.valve_states[after, 3] == 1)
+    before = ~after
+    assert np.any(log.valve_states[before, 0] == 1)  # the duty controller did use valve 0
+    assert np.all(log.diagnostics["fault"][log.step_t >= 0.2 - 1e-12] == 1.0)

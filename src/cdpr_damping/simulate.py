@@ -31,7 +31,7 @@ from .linear import LinearModel, linearize
 from .robot import Robot
 from .runlog import RunLog
 
-__all__ = ["Simulator", "simulate"]
+__all__ = ["Simulator", "simulate", "stuck_valves"]
 
 
 class Simulator:
@@ -189,6 +189,7 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
              model: LinearModel | None = None, h: float = 1e-3, dt_out: float = 1e-3,
              valve_time: float = 0.0,
              sensor: Callable[[float, np.ndarray], np.ndarray] | None = None,
+             actuator: Callable[[float, ValveCommand], ValveCommand] | None = None,
              progress: Callable[[float], None] | None = None,
              meta: dict | None = None) -> RunLog:
     """Run ``controller`` on the nonlinear plant of ``robot`` from deviation ``dx0``.
@@ -220,7 +221,30 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
     for k in range(n_steps):
         state = sim.state
         measured = state if sensor is None else sensor(sim.t, state)
-        sim.make_step(ctrl.step(sim.t, measured), Ts)
+        command = ctrl.step(sim.t, measured)
+        if actuator is not None:
+            command = actuator(sim.t, command)
+        sim.make_step(command, Ts)
         if progress is not None and (k + 1) % report_every == 0:
             progress((k + 1) / n_steps)
     return sim.log(ctrl.name, Ts, meta)
+
+
+def stuck_valves(closed: tuple[int, ...] = (), opened: tuple[int, ...] = (),
+                 t_fault: float = 0.0) -> Callable[[float, ValveCommand], ValveCommand]:
+    """An ``actuator`` hook for :func:`simulate`: from ``t_fault`` s on, the valves listed in
+    ``closed`` stay closed and those in ``opened`` stay open, whatever the controller says."""
+    closed_idx, opened_idx = list(closed), list(opened)
+
+    def apply(t: float, command: ValveCommand) -> ValveCommand:
+        if t < t_fault - 1e-12:
+            return command
+        open_at = np.array(command.open_at, dtype=float)
+        close_at = np.array(command.close_at, dtype=float)
+        close_at[closed_idx] = open_at[closed_idx]
+        if opened_idx:
+            open_at[opened_idx] = 0.0
+            close_at[opened_idx] = np.inf  # open through the whole period
+        return ValveCommand(open_at, close_at, {**command.info, "fault": 1.0})
+
+    return apply

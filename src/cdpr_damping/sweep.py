@@ -1,0 +1,95 @@
+"""Batches of closed-loop runs (parameter sweeps, Monte Carlo over disturbances).
+
+A :class:`Case` is a small, picklable description of one run: a scenario (shipped name or
+path), a controller of that scenario, and overrides (initial deviation, controller parameters).
+:func:`run_case` is a pure top-level function of a case that returns its Table 3 metrics as a
+JSON-friendly dict, so a batch runs on any :class:`concurrent.futures.Executor`: the default
+process pool on one machine, or a distributed engine's executor (Dask's
+``client.get_executor()``, Ray's ``ray.util.ActorPool``-based executors, ...)::
+
+    cases = [Case("paper-table3", "MPC", dx0=d) for d in disturbances]
+    results = run_cases(cases, max_workers=2)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Case", "run_case", "run_cases"]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One closed-loop run of a sweep.
+
+    Attributes
+    ----------
+    scenario : str
+        Shipped scenario name or path to its TOML file.
+    controller : str
+        Name of one of the scenario's controllers.
+    dx0 : tuple of float, optional
+        Initial deviation (m, rad) replacing the scenario's.
+    params : dict
+        Controller parameters replacing the scenario's (e.g. ``{"time_limit": 0.002}``).
+    tag : str
+        Free label carried into the result.
+    """
+
+    scenario: str
+    controller: str
+    dx0: tuple[float, ...] | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+    tag: str = ""
+
+
+@lru_cache(maxsize=8)
+def _scenario(name: str):
+    from .scenario import load_scenario
+
+    return load_scenario(name)
+
+
+@lru_cache(maxsize=64)
+def _open_loop(name: str, dx0: tuple[float, ...]):
+    from .simulate import simulate
+
+    sc = _scenario(name)
+    return simulate(sc.robot, None, np.array(dx0), t_end=sc.t_end, Ts=sc.Ts, xdot0=sc.xdot0,
+                    h=sc.h, valve_time=sc.valve_time)
+
+
+def run_case(case: Case) -> dict[str, Any]:
+    """Run one case on the nonlinear model; its metrics (against the open loop) as a dict."""
+    from .metrics import evaluate
+    from .scenario import build_controller
+    from .simulate import simulate
+
+    sc = _scenario(case.scenario)
+    dx0 = tuple(float(v) for v in (sc.dx0 if case.dx0 is None else case.dx0))
+    spec = sc.controller(case.controller).with_params(**case.params)
+    log = simulate(sc.robot, build_controller(spec), np.array(dx0), t_end=sc.t_end, Ts=sc.Ts,
+                   xdot0=sc.xdot0, h=sc.h, valve_time=sc.valve_time)
+    metrics = evaluate(log, _open_loop(case.scenario, dx0), T_max=float(sc.robot.T_max.max()))
+    return {"case": {"scenario": case.scenario, "controller": case.controller,
+                     "dx0": list(dx0), "params": dict(case.params), "tag": case.tag},
+            "metrics": metrics.to_dict()}
+
+
+def run_cases(cases: Sequence[Case] | Iterable[Case], executor: Executor | None = None,
+              max_workers: int | None = None) -> list[dict[str, Any]]:
+    """Run every case, in order; on ``executor`` if given, else a local process pool
+    (``max_workers=1`` runs in this process)."""
+    cases = list(cases)
+    if executor is not None:
+        return list(executor.map(run_case, cases))
+    if max_workers == 1:
+        return [run_case(c) for c in cases]
+    with ProcessPoolExecutor(max_workers=max_workers) as pool:
+        return list(pool.map(run_case, cases))
