@@ -36,19 +36,88 @@ def _now() -> float:
     return t
 
 
-@njit(cache=True)
-def objective_nb(H, f, x):
-    """1/2 x'Hx + f'x for a 0/1 vector x (skips zero entries)."""
+# Small dense kernels written as loops: no BLAS/LAPACK call inside the search, so that a
+# multi-threaded BLAS cannot oversubscribe the (shared, 2-core) CPU and spoil the deadline.
+_FM = {"reassoc", "contract", "nsz", "arcp"}  # no 'nnan'/'ninf': infinities are used
+
+
+@njit(cache=True, fastmath=_FM)
+def _dot(a, b):
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += a[i] * b[i]
+    return acc
+
+
+@njit(cache=True, fastmath=_FM)
+def _matvec(A, v, out):
+    """out = A v (A row-major)."""
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(A.shape[1]):
+            acc += A[i, j] * v[j]
+        out[i] = acc
+
+
+@njit(cache=True, fastmath=_FM)
+def _rmatvec(A, v, out):
+    """out = A' v (A row-major), skipping zero entries of v."""
+    out[:] = 0.0
+    for i in range(A.shape[0]):
+        vi = v[i]
+        if vi != 0.0:
+            for j in range(A.shape[1]):
+                out[j] += A[i, j] * vi
+
+
+@njit(cache=True, fastmath=_FM)
+def _grad(H, f, x, g):
+    """g = H x + f for a 0/1 vector x (H symmetric: rows are columns)."""
+    g[:] = f
     n = x.shape[0]
-    v = 0.0
     for i in range(n):
         if x[i] != 0.0:
-            acc = 0.5 * H[i, i] + f[i]
-            for j in range(i):
-                if x[j] != 0.0:
-                    acc += H[i, j]
-            v += acc
-    return v
+            for j in range(n):
+                g[j] += H[i, j]
+
+
+@njit(cache=True, fastmath=_FM)
+def _chol_solve(M, b):
+    """Solve M y = b for SPD M (overwritten by its Cholesky factor); returns y."""
+    m = M.shape[0]
+    for j in range(m):
+        acc = M[j, j]
+        for q in range(j):
+            acc -= M[j, q] * M[j, q]
+        if acc <= 0.0:
+            acc = 1e-300
+        ljj = np.sqrt(acc)
+        M[j, j] = ljj
+        for i in range(j + 1, m):
+            acc = M[i, j]
+            for q in range(j):
+                acc -= M[i, q] * M[j, q]
+            M[i, j] = acc / ljj
+    y = b.copy()
+    for i in range(m):
+        acc = y[i]
+        for q in range(i):
+            acc -= M[i, q] * y[q]
+        y[i] = acc / M[i, i]
+    for i in range(m - 1, -1, -1):
+        acc = y[i]
+        for q in range(i + 1, m):
+            acc -= M[q, i] * y[q]
+        y[i] = acc / M[i, i]
+    return y
+
+
+@njit(cache=True)
+def objective_nb(H, f, x):
+    """1/2 x'Hx + f'x for a 0/1 vector x."""
+    g = np.empty(x.shape[0])
+    _grad(H, f, x, g)
+    return 0.5 * (_dot(x, g) + _dot(x, f))
 
 
 @njit(cache=True)
@@ -60,12 +129,9 @@ def local_search(H, f, x, max_moves, two_flip, deadline):
     of both plus ``(1 - 2x_i)(1 - 2x_j) H_ij``. Stops at ``deadline`` (perf_counter s).
     """
     n = x.shape[0]
-    g = f.copy()
-    for i in range(n):
-        if x[i] != 0.0:
-            for j in range(n):
-                g[j] += H[j, i]
-    val = objective_nb(H, f, x)
+    g = np.empty(n)
+    _grad(H, f, x, g)
+    val = 0.5 * (_dot(x, g) + _dot(x, f))
     dlt = np.empty(n)
     for mv in range(max_moves):
         best = -1e-12 * max(1.0, abs(val))
@@ -100,14 +166,14 @@ def local_search(H, f, x, max_moves, two_flip, deadline):
         val += best
         if (mv & 15) == 15 and _now() > deadline:
             break
-    return objective_nb(H, f, x)
+    return 0.5 * (_dot(x, g) + _dot(x, f))
 
 
 @njit(cache=True)
 def _dual_eval(W, c, eps, fixed, lam, s, x, z):
     """Evaluate dual g(lam) and primal P(x(lam)); fills s = c + W lam, x = x(lam), z = W'x."""
     n, k = W.shape
-    s[:] = W @ lam
+    _matvec(W, lam, s)
     g = 0.0
     for j in range(k):
         g -= 0.5 * lam[j] * lam[j]
@@ -133,7 +199,7 @@ def _dual_eval(W, c, eps, fixed, lam, s, x, z):
         x[i] = xi
         cx += c[i] * xi
         xx += xi * xi
-    z[:] = W.T @ x
+    _rmatvec(W, x, z)
     zz = 0.0
     for j in range(k):
         zz += z[j] * z[j]
@@ -163,11 +229,20 @@ def _newton_dir(W, eps, fixed, s, r, d):
     for a in range(m):
         for j in range(k):
             WA[a, j] = W[A[a], j]
-    M = WA @ WA.T
+    M = np.empty((m, m))
     for a in range(m):
+        for b in range(a + 1):
+            v = _dot(WA[a], WA[b])
+            M[a, b] = v
+            M[b, a] = v
         M[a, a] += eps
-    y = np.linalg.solve(M, WA @ r)
-    d -= WA.T @ y
+    rhs = np.empty(m)
+    _matvec(WA, r, rhs)
+    y = _chol_solve(M, rhs)
+    for a in range(m):
+        ya = y[a]
+        for j in range(k):
+            d[j] -= WA[a, j] * ya
 
 
 @njit(cache=True)
@@ -182,7 +257,8 @@ def _phi(s, eps):
 
 @njit(cache=True)
 def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
-               max_newton, max_newton_child, branch_rule, block, two_flip,
+               max_newton, max_newton_child, branch_rule, block, two_flip, node_search,
+               early_branch,
                x_best, x_root, lam_root, stats):
     """Depth-first branch and bound with dual Newton bounds and reduced-cost fixing.
 
@@ -255,7 +331,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
             if best_g >= ub - tol:
                 pruned = True
                 break
-            if P < ub - tol and it > 0 and not root:
+            if early_branch and P < ub - tol and it > 0 and not root:
                 break           # relaxation is below the incumbent: cannot prune, branch
             if P - best_g <= 1e-9 * max(1.0, abs(P)):
                 break           # converged
@@ -298,11 +374,12 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
         nbg = max(nb, best_g)
         cur_nb = nbg
         # ---- incumbent from rounding the relaxed solution -------------------------------
-        for i in range(n):
-            xc[i] = 1.0 if x[i] >= 0.5 else 0.0
-        v = objective_nb(H, f, xc)
-        if v < ub + 0.1 * (ub - nbg):
-            v = local_search(H, f, xc, 2 * n, two_flip > 1, deadline)
+        if node_search > 0:
+            for i in range(n):
+                xc[i] = 1.0 if x[i] >= 0.5 else 0.0
+            v = objective_nb(H, f, xc)
+            if node_search > 1 and v < ub + 0.1 * (ub - nbg):
+                v = local_search(H, f, xc, 2 * n, node_search > 2, deadline)
             if v < ub:
                 ub = v
                 x_best[:] = xc

@@ -94,9 +94,16 @@ class BnBSolver(MIQPSolver):
         Newton iterations at the root (default 60).
     max_newton_child : int, optional
         Newton iterations at the other nodes (default 10), warm-started from the parent.
-    two_flip : int, optional
-        0: 1-flip local search only; 1 (default): also 2-flip on the starting candidates
-        (zeros, warm start, shifted plans); 2: also 2-flip on every node rounding.
+    two_flip : bool, optional
+        Also run 2-flip local search on the starting candidates (zeros, warm start, shifted
+        plans); default True.
+    node_search : int, optional
+        Incumbent heuristic at every node: 0 none, 1 rounding of the relaxed solution,
+        2 (default) rounding then 1-flip local search when the rounding is promising,
+        3 rounding then 1- and 2-flip search.
+    early_branch : bool, optional
+        Stop a node's Newton iteration (and branch) as soon as the relaxation provably lies
+        below the incumbent (default True).
     max_nodes : int, optional
         Node limit (status ``"node_limit"`` when hit). Default unlimited.
     branching : {"first", "block", "score"}, optional
@@ -129,7 +136,9 @@ class BnBSolver(MIQPSolver):
         atol: float = DEFAULT_ATOL,
         max_newton: int = 60,
         max_newton_child: int = 10,
-        two_flip: int = 1,
+        two_flip: bool = True,
+        node_search: int = 2,
+        early_branch: bool = True,
         max_nodes: int | None = None,
         branching: str = "first",
         warm_shift: bool = True,
@@ -148,7 +157,9 @@ class BnBSolver(MIQPSolver):
         self.atol = float(atol)
         self.max_newton = int(max_newton)
         self.max_newton_child = int(max_newton_child)
-        self.two_flip = int(two_flip)
+        self.two_flip = bool(two_flip)
+        self.node_search = int(node_search)
+        self.early_branch = bool(early_branch)
         self.max_nodes = int(max_nodes) if max_nodes is not None else np.iinfo(np.int64).max
         self.branch_rule = _BRANCH[branching]
         self.warm_shift = bool(warm_shift)
@@ -222,7 +233,8 @@ class BnBSolver(MIQPSolver):
         core.bnb_search(self.H, f, self.W, c, self.eps, cands_arr, lam0, deadline,
                         self.max_nodes, self.rtol, self.atol, self.max_newton,
                         self.max_newton_child, self.branch_rule, self.block_size,
-                        self.two_flip, x_best, x_root, lam_root, stats)
+                        self.two_flip, self.node_search, self.early_branch, x_best, x_root,
+                        lam_root, stats)
         status = _STATUS[int(stats[2])]
         self._prev_x = x_best.copy()
         if stats[3] > 0:
