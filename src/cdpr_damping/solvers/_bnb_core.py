@@ -170,6 +170,88 @@ def local_search(H, f, x, max_moves, two_flip, deadline):
 
 
 @njit(cache=True)
+def block_search(H, f, x, b, max_rounds, deadline):
+    """Descent over time-step pattern moves (in place); returns the final objective.
+
+    A move sets the ``b`` variables of one time step, or of two consecutive time steps, to
+    any of their ``2^b`` (``4^b``) patterns, e.g. a +x pulse followed by a -x pulse, which
+    no 1- or 2-flip reaches. The change of J for a change ``delta`` on the index set ``B``
+    is ``delta' g_B + 1/2 delta' H_BB delta`` with ``g = Hx + f``. Only for ``b <= 4``.
+    """
+    n = x.shape[0]
+    g = np.empty(n)
+    _grad(H, f, x, g)
+    val = 0.5 * (_dot(x, g) + _dot(x, f))
+    if b > 4 or n % b != 0:
+        return val
+    nb = n // b
+    P = 1 << b
+    D1 = np.empty((nb, P))
+    dl = np.empty((nb, P, b))
+    for _ in range(max_rounds):
+        if _now() > deadline:
+            break
+        for t in range(nb):
+            o = t * b
+            for p in range(P):
+                acc = 0.0
+                for i in range(b):
+                    di = float((p >> i) & 1) - x[o + i]
+                    dl[t, p, i] = di
+                    acc += di * g[o + i]
+                for i in range(b):
+                    di = dl[t, p, i]
+                    if di != 0.0:
+                        for j in range(b):
+                            acc += 0.5 * di * dl[t, p, j] * H[o + i, o + j]
+                D1[t, p] = acc
+        best = -1e-12 * max(1.0, abs(val))
+        bt = -1
+        bp = 0
+        bq = -1
+        for t in range(nb):
+            for p in range(P):
+                if D1[t, p] < best:
+                    best = D1[t, p]
+                    bt = t
+                    bp = p
+                    bq = -1
+        for t in range(nb - 1):
+            o = t * b
+            for p in range(P):
+                for q in range(P):
+                    acc = D1[t, p] + D1[t + 1, q]
+                    if acc - best > 1e300:
+                        continue
+                    for i in range(b):
+                        di = dl[t, p, i]
+                        if di != 0.0:
+                            for j in range(b):
+                                acc += di * dl[t + 1, q, j] * H[o + i, o + b + j]
+                    if acc < best:
+                        best = acc
+                        bt = t
+                        bp = p
+                        bq = q
+        if bt < 0:
+            break
+        for blk in range(2):
+            t = bt + blk
+            pat = bp if blk == 0 else bq
+            if pat < 0:
+                continue
+            o = t * b
+            for i in range(b):
+                di = dl[t, pat, i]
+                if di != 0.0:
+                    x[o + i] += di
+                    for j in range(n):
+                        g[j] += di * H[o + i, j]
+        val += best
+    return 0.5 * (_dot(x, g) + _dot(x, f))
+
+
+@njit(cache=True)
 def _dual_eval(W, c, eps, fixed, lam, s, x, z):
     """Evaluate dual g(lam) and primal P(x(lam)); fills s = c + W lam, x = x(lam), z = W'x."""
     n, k = W.shape
@@ -258,7 +340,7 @@ def _phi(s, eps):
 @njit(cache=True)
 def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
                max_newton, max_newton_child, branch_rule, block, two_flip, node_search,
-               early_branch,
+               early_branch, block_moves,
                x_best, x_root, lam_root, stats):
     """Depth-first branch and bound with dual Newton bounds and reduced-cost fixing.
 
@@ -274,6 +356,10 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
         for i in range(n):
             xc[i] = 1.0 if cands[r, i] >= 0.5 else 0.0
         v = local_search(H, f, xc, 4 * n, two_flip > 0, deadline)
+        if block_moves > 0:
+            v2 = block_search(H, f, xc, block, block_moves, deadline)
+            if v2 < v - 1e-12 * max(1.0, abs(v)):
+                v = local_search(H, f, xc, 4 * n, two_flip > 0, deadline)
         if v < ub:
             ub = v
             x_best[:] = xc

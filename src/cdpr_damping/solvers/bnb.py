@@ -101,6 +101,9 @@ class BnBSolver(MIQPSolver):
         Incumbent heuristic at every node: 0 none, 1 rounding of the relaxed solution,
         2 (default) rounding then 1-flip local search when the rounding is promising,
         3 rounding then 1- and 2-flip search.
+    block_moves : int, optional
+        Rounds of time-step pattern moves (all patterns of one step or of two consecutive
+        steps, ``block_size <= 4``) on the starting candidates (default 8; 0 disables).
     early_branch : bool, optional
         Stop a node's Newton iteration (and branch) as soon as the relaxation provably lies
         below the incumbent (default True).
@@ -139,6 +142,7 @@ class BnBSolver(MIQPSolver):
         two_flip: bool = True,
         node_search: int = 2,
         early_branch: bool = True,
+        block_moves: int = 8,
         max_nodes: int | None = None,
         branching: str = "first",
         warm_shift: bool = True,
@@ -160,6 +164,7 @@ class BnBSolver(MIQPSolver):
         self.two_flip = bool(two_flip)
         self.node_search = int(node_search)
         self.early_branch = bool(early_branch)
+        self.block_moves = int(block_moves)
         self.max_nodes = int(max_nodes) if max_nodes is not None else np.iinfo(np.int64).max
         self.branch_rule = _BRANCH[branching]
         self.warm_shift = bool(warm_shift)
@@ -233,7 +238,8 @@ class BnBSolver(MIQPSolver):
         core.bnb_search(self.H, f, self.W, c, self.eps, cands_arr, lam0, deadline,
                         self.max_nodes, self.rtol, self.atol, self.max_newton,
                         self.max_newton_child, self.branch_rule, self.block_size,
-                        self.two_flip, self.node_search, self.early_branch, x_best, x_root,
+                        self.two_flip, self.node_search, self.early_branch, self.block_moves,
+                        x_best, x_root,
                         lam_root, stats)
         status = _STATUS[int(stats[2])]
         self._prev_x = x_best.copy()
