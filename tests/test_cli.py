@@ -82,3 +82,18 @@ def test_realtime_command(short_scenario, capsys):
                  "--t-end", "0.2"]) == 0
     out = capsys.readouterr().out
     assert "missed deadlines" in out and "20 steps" in out
+
+
+def test_compare_reference_from_saved_log(short_scenario, tmp_path, capsys):
+    logs = tmp_path / "logs"
+    assert main(["compare", "--scenario", str(short_scenario), "--only", "MPC",
+                 "--time-limit", "0.01", "--save-logs", str(logs), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["compare", "--scenario", str(short_scenario), "--only", "MPC",
+                 "--reference", str(logs / "MPC.npz"), "--quiet"]) == 0
+    assert "MPC (bnb 0.01 s, saved)" in capsys.readouterr().out
+    # a log of another scenario is refused
+    other = tmp_path / "other.toml"
+    other.write_text(short_scenario.read_text().replace("t_end = 1.0", "t_end = 2.0"))
+    assert main(["compare", "--scenario", str(other), "--only", "PWM",
+                 "--reference", str(logs / "MPC.npz"), "--quiet"]) == 2

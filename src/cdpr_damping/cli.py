@@ -152,9 +152,37 @@ def run_scenario(scenario, only=None, solver=None, time_limit=None, quiet=False)
     return logs
 
 
-def _parse_reference(text: str) -> tuple[str, float]:
-    solver, _, limit = text.partition(":")
-    return solver, float(limit) if limit else 0.5
+def _reference_logs(scenario, reference: str, quiet: bool) -> list:
+    """The MPC rows of ``scenario`` solved by another backend (``SOLVER[:SECONDS]``, default
+    0.5 s per step), or a saved run log (``path.npz``) of such a run."""
+    from dataclasses import replace
+
+    from .runlog import RunLog
+    from .scenario import build_controller
+    from .simulate import simulate
+
+    if reference.endswith(".npz"):
+        log = RunLog.load(reference)
+        if log.robot != scenario.robot.name or abs(log.t_end - scenario.t_end) > 1e-9:
+            raise ValueError(f"reference log {reference} is a run of {log.robot} over "
+                             f"{log.t_end:g} s, not of scenario {scenario.name}")
+        solver = log.meta.get("params", {}).get("solver", "?")
+        limit = log.meta.get("params", {}).get("time_limit", "?")
+        log.controller = f"{log.controller} ({solver} {limit} s, saved)"
+        return [log]
+    solver, _, limit_text = reference.partition(":")
+    limit = float(limit_text) if limit_text else 0.5
+    logs = []
+    for spec in (s for s in scenario.controllers if s.type == "mpc"):
+        name = f"{spec.name} ({solver} {limit:g} s)"
+        ref = replace(spec.with_params(solver=solver, time_limit=limit), name=name)
+        logs.append(simulate(scenario.robot, build_controller(ref), scenario.dx0,
+                             t_end=scenario.t_end, Ts=scenario.Ts, xdot0=scenario.xdot0,
+                             h=scenario.h, valve_time=scenario.valve_time,
+                             meta={"scenario": scenario.name, "reference": True,
+                                   "params": dict(ref.params)},
+                             progress=None if quiet else _progress(name)))
+    return logs
 
 
 def cmd_compare(args) -> int:
@@ -169,22 +197,7 @@ def cmd_compare(args) -> int:
               file=sys.stderr)
     logs = run_scenario(scenario, args.only, args.solver, args.time_limit, args.quiet)
     if args.reference:
-        solver, limit = _parse_reference(args.reference)
-        mpcs = [s for s in scenario.controllers if s.type == "mpc"]
-        for spec in mpcs:
-            ref = spec.with_params(solver=solver, time_limit=limit)
-            name = f"{spec.name} ({solver} {limit:g} s)"
-            from dataclasses import replace
-
-            from .scenario import build_controller
-            from .simulate import simulate
-
-            ctrl = build_controller(replace(ref, name=name))
-            logs.append(simulate(scenario.robot, ctrl, scenario.dx0, t_end=scenario.t_end,
-                                 Ts=scenario.Ts, xdot0=scenario.xdot0, h=scenario.h,
-                                 valve_time=scenario.valve_time,
-                                 meta={"scenario": scenario.name, "reference": True},
-                                 progress=None if args.quiet else _progress(name)))
+        logs.extend(_reference_logs(scenario, args.reference, args.quiet))
     T_max = float(scenario.robot.T_max.max())
     metrics = [evaluate(log, logs[0], T_max=T_max) for log in logs]
     print(format_table(metrics, scenario.t_end))
@@ -257,8 +270,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--solver", help="MIQP backend of the MPC rows (default: the scenario's)")
     c.add_argument("--time-limit", type=float,
                    help="MPC solver deadline per step, s (0: none; default: the scenario's)")
-    c.add_argument("--reference", metavar="SOLVER[:SECONDS]",
-                   help="add the MPC row solved by another backend, e.g. gurobi:0.5")
+    c.add_argument("--reference", metavar="SOLVER[:SECONDS]|LOG.npz",
+                   help="add the MPC row solved by another backend, e.g. gurobi:0.5 (about "
+                        "8 min for paper-table3), or a saved run log of such a row")
     c.add_argument("--only", nargs="+", help="run only these controllers")
     c.add_argument("--save-logs", help="directory to save every run log (.npz)")
     c.add_argument("--quiet", action="store_true", help="no progress on stderr")
