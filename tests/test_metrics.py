@@ -245,3 +245,17 @@ def test_solver_statistics_conventions():
     assert solver_statistics({"status": status}) == {"share_optimal": 0.75}
     stats = solver_statistics({"solve_time": np.array([np.nan, 0.002, 0.004])})
     assert stats == {"solve_time_median": 0.003, "solve_time_max": 0.004, "n_solves": 2}
+
+
+def test_closed_loop_cost_by_hand():
+    """J_cl on a hand-made log: constant deviation, one valve open for 1.5 periods."""
+    from cdpr_damping.metrics import closed_loop_cost
+
+    t = np.linspace(0.0, 0.05, 51)
+    x = np.tile([0.001, 0.0, 0.002], (51, 1))
+    log = RunLog(t=t, x=x, xdot=np.zeros_like(x), tension=np.zeros((51, 3)), x_e=np.zeros(3),
+                 valve_times=np.array([0.0, 0.015, 0.05]),
+                 valve_states=np.array([[1, 0, 0, 0], [0, 0, 0, 0]], dtype=np.int8), Ts=0.01)
+    Q = [1e7, 4e7, 1e7]
+    state = 5 * (1e7 * 1e-6 + 1e7 * 4e-6)  # five samples
+    assert closed_loop_cost(log, Q, 0.1) == pytest.approx(state + 0.1 * 1.5)

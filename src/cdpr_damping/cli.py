@@ -199,7 +199,13 @@ def cmd_compare(args) -> int:
     if args.reference:
         logs.extend(_reference_logs(scenario, args.reference, args.quiet))
     T_max = float(scenario.robot.T_max.max())
-    metrics = [evaluate(log, logs[0], T_max=T_max) for log in logs]
+    mpc = [s for s in scenario.controllers if s.type == "mpc"]
+    weights = None
+    if mpc:
+        from .controllers.mpc import Q_REF, R_REF
+
+        weights = (mpc[0].params.get("Q", Q_REF), float(mpc[0].params.get("r", R_REF)))
+    metrics = [evaluate(log, logs[0], T_max=T_max, weights=weights) for log in logs]
     print(format_table(metrics, scenario.t_end))
     if args.json:
         print(f"wrote {to_json(metrics, args.json, extra={'scenario': scenario.name})}")

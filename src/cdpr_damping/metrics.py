@@ -186,6 +186,32 @@ def solver_statistics(diagnostics: dict[str, np.ndarray]) -> dict[str, float] | 
     return stats or None
 
 
+def closed_loop_cost(log: RunLog, Q: Sequence[float] | np.ndarray, r: float) -> float:
+    """The MPC criterion of eq. 32 accumulated along the run (cost units, dimensionless).
+
+    ``J_cl = sum_k (dx_k' Q dx_k + r sum_i d_ik)`` over the controller samples ``t_k = k Ts``
+    in [0, T), with ``dx_k`` the pose deviation at ``t_k`` and ``d_ik`` the fraction of period k
+    that valve i was open (``u_ik`` for binary commands, the duty cycle for PWM). It scores
+    every controller, MPC or not, by the criterion the MPC minimises.
+    """
+    Qm = np.diag(np.asarray(Q, float)) if np.ndim(Q) == 1 else np.asarray(Q, float)
+    Ts = log.Ts
+    if not Ts > 0:
+        raise ValueError("closed_loop_cost needs the controller period Ts of the log")
+    n_steps = int(round(log.t_end / Ts))
+    t_k = np.arange(n_steps) * Ts
+    idx = np.clip(np.searchsorted(log.t, t_k - 1e-12), 0, len(log.t) - 1)
+    dx = log.dx[idx]
+    state_cost = float(np.einsum("ki,ij,kj->", dx, Qm, dx))
+    # open valve time is piecewise linear in t between the exact breakpoints: interpolate it
+    vt = np.asarray(log.valve_times, float)
+    n_open = np.asarray(log.valve_states, float).sum(axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(n_open * np.diff(vt))])
+    edges = np.arange(n_steps + 1) * Ts
+    open_per_period = np.diff(np.interp(edges, vt, cum)) if len(vt) > 1 else np.zeros(1)
+    return state_cost + r * float(np.sum(open_per_period)) / Ts
+
+
 def _frozen(a: Any, dtype: type = float) -> np.ndarray:
     a = np.array(a, dtype=dtype)
     a.flags.writeable = False
@@ -218,6 +244,8 @@ class Metrics:
         RMS improvement over the open loop per axis in %; ``None`` for the open loop itself.
     solver : dict or None
         ``solve_time_median``, ``solve_time_max`` (s), ``n_solves``, ``share_optimal`` (0..1).
+    cost : float or None
+        :func:`closed_loop_cost` under the MPC weights, when :func:`evaluate` is given them.
     """
 
     controller: str
@@ -233,6 +261,7 @@ class Metrics:
     T_max: float
     improvement: np.ndarray | None
     solver: dict[str, float] | None = None
+    cost: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Strict-JSON-friendly dict; see the module docstring for the conventions."""
@@ -251,6 +280,7 @@ class Metrics:
             "T_max": self.T_max,
             "improvement": None if self.improvement is None else _json_list(self.improvement),
             "solver": None if self.solver is None else dict(self.solver),
+            "cost": self.cost,
         }
 
 
@@ -259,13 +289,15 @@ def evaluate(
     open_loop: RunLog,
     tol: Sequence[float] | float | None = None,
     T_max: float = 2.0,
+    weights: tuple[Sequence[float] | np.ndarray, float] | None = None,
 ) -> Metrics:
     """:class:`Metrics` of ``log`` against ``open_loop``, the uncontrolled run of the same T.
 
     ``tol`` gives the settling bands per axis (m, rad), shape (n,) or a scalar; default
     :func:`default_tol`. ``T_max`` is the thrust of an open valve in N (for ``gas_Ns``).
     ``improvement`` is ``None`` when ``log`` is the reference (same object or same controller
-    name). Raises ``ValueError`` if the pose dimensions or the durations T differ.
+    name). ``weights = (Q, r)`` adds the :func:`closed_loop_cost` under those MPC weights.
+    Raises ``ValueError`` if the pose dimensions or the durations T differ.
     """
     dx = log.dx
     n = dx.shape[1]
@@ -295,4 +327,5 @@ def evaluate(
         T_max=float(T_max),
         improvement=improvement,
         solver=solver_statistics(log.diagnostics),
+        cost=None if weights is None else closed_loop_cost(log, *weights),
     )

@@ -109,6 +109,11 @@ def format_table(metrics: Sequence[Metrics], T: float) -> str:
             + [_fmt_pct(v) for v in imp]
         )
     text = _layout(groups, header, rows)
+    costed = [m for m in metrics if m.cost is not None]
+    if costed:
+        c_rows = [[m.controller, f"{m.cost:.1f}"] for m in costed]
+        text += ("\n\nClosed-loop cost under the MPC weights (eq. 32 summed over the run)\n"
+                 + _layout([("", 2)], ["controller", "J_cl"], c_rows))
     solved = [m for m in metrics if m.solver]
     if solved:
         s_header = ["controller", "solves", "median [ms]", "max [ms]", "certified optimal [%]"]
