@@ -217,6 +217,8 @@ def block_search(H, f, x, b, max_rounds, deadline):
                     bp = p
                     bq = -1
         for t in range(nb - 1):
+            if (t & 7) == 7 and _now() > deadline:
+                break
             o = t * b
             for p in range(P):
                 for q in range(P):
@@ -356,13 +358,17 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
         for i in range(n):
             xc[i] = 1.0 if cands[r, i] >= 0.5 else 0.0
         v = local_search(H, f, xc, 4 * n, two_flip > 0, deadline)
-        if block_moves > 0:
-            v2 = block_search(H, f, xc, block, block_moves, deadline)
-            if v2 < v - 1e-12 * max(1.0, abs(v)):
-                v = local_search(H, f, xc, 4 * n, two_flip > 0, deadline)
         if v < ub:
             ub = v
             x_best[:] = xc
+    if block_moves > 0:
+        xc[:] = x_best
+        v = block_search(H, f, xc, block, block_moves, deadline)
+        if v < ub - 1e-12 * max(1.0, abs(ub)):
+            v = local_search(H, f, xc, 4 * n, two_flip > 0, deadline)
+            if v < ub:
+                ub = v
+                x_best[:] = xc
     # ---- search state ---------------------------------------------------------------------
     cap = n + 2
     st_fix = np.empty((cap, n), dtype=np.int8)
@@ -387,6 +393,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
     rc_fixed = 0
     root_bound = -np.inf
     cur_nb = np.inf          # bound of a node interrupted by the deadline
+    t_iter = 0.0             # duration of the last Newton iteration, s
     while sp > 0:
         if _now() > deadline:
             status = ST_TIME
@@ -421,8 +428,9 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
                 break           # relaxation is below the incumbent: cannot prune, branch
             if P - best_g <= 1e-9 * max(1.0, abs(P)):
                 break           # converged
-            if _now() > deadline:
-                timed = True
+            t_it0 = _now()
+            if t_it0 + 1.5 * t_iter > deadline:
+                timed = True      # the next iteration would likely overrun the deadline
                 break
             for j in range(k):
                 r[j] = z[j] - lam[j]
@@ -441,6 +449,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
                     break
                 t *= 0.5
             newton_total += 1
+            t_iter = _now() - t_it0
             if not ok:
                 g, P = _dual_eval(W, c, eps, fixed, lam, s, x, z)
                 break

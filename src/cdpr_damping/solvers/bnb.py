@@ -66,6 +66,19 @@ _BRANCH = {"first": 0, "block": 1, "score": 2}
 _STATUS = {core.ST_OPTIMAL: "optimal", core.ST_TIME: "time_limit", core.ST_NODES: "node_limit"}
 
 
+_WARM = False
+
+
+def _warmup() -> None:
+    """Compile (or load from the numba cache) the kernels once per process."""
+    global _WARM
+    if not _WARM:
+        H = np.array([[2.0, 1.0, 0.0, 0.0], [1.0, 2.0, 0.0, 0.0],
+                      [0.0, 0.0, 2.0, -1.0], [0.0, 0.0, -1.0, 2.0]])
+        BnBSolver(H, block_size=2, warmup=False).solve(np.array([-1.0, 0.5, -2.0, 1.0]))
+        _WARM = True
+
+
 class BnBSolver(MIQPSolver):
     """Exact, anytime, deadline-safe branch and bound for a fixed ``H``.
 
@@ -84,10 +97,13 @@ class BnBSolver(MIQPSolver):
         Eigenvalues of ``H - dI`` below ``rank_tol * lambda_max`` go to the dropped PSD
         remainder (default ``1e-9``; for the MPC Hessian this keeps the 120 non-flat ones).
     prox_frac : float, optional
-        Default ``eps`` as a fraction of ``d`` (default 1.0). Smaller values tighten the
-        relaxation by at most ``(d - eps)/8`` per fractional variable but make the dual
-        Newton iteration stiffer; on the MPC instances the tightening was < 0.1 cost units
-        against relaxation gaps of 50-150, so the default keeps the full diagonal.
+        Default ``eps`` as a multiple of ``d`` (default 2.5). ``eps < d`` tightens the
+        relaxation by ``(d - eps)/2 * sum x_i(1 - x_i)`` but makes the dual Newton iteration
+        stiffer; ``eps > d`` (any ``eps > 0`` gives a valid bound) loosens it by the same
+        formula but makes nodes cheaper. On the MPC instances (``d = 0.2``) the bound changed
+        by < 0.1 cost units against relaxation gaps of 50-150 between ``eps = 0.01`` and
+        ``0.2``, and ``eps = 0.5`` minimised the time to certify (measured 0.28 s vs 0.38 s
+        at ``eps = d`` on ten far-from-equilibrium instances).
     rtol, atol : float, optional
         Optimality tolerances (defaults ``1e-6`` and ``1e-6`` cost units).
     max_newton : int, optional
@@ -134,7 +150,7 @@ class BnBSolver(MIQPSolver):
         block_size: int = 1,
         prox: float | None = None,
         rank_tol: float = 1e-9,
-        prox_frac: float = 1.0,
+        prox_frac: float = 2.5,
         rtol: float = DEFAULT_RTOL,
         atol: float = DEFAULT_ATOL,
         max_newton: int = 60,
@@ -151,7 +167,6 @@ class BnBSolver(MIQPSolver):
         **options: Any,
     ) -> None:
         super().__init__(H, **options)
-        n = self.n
         if not isinstance(block_size, int | np.integer) or block_size < 1:
             raise ValueError(f"block_size must be a positive integer, got {block_size!r}")
         if branching not in _BRANCH:
@@ -192,8 +207,7 @@ class BnBSolver(MIQPSolver):
         self._prev_x: NDArray[np.float64] | None = None
         self._prev_root: NDArray[np.float64] | None = None
         if warmup:
-            self.solve(np.zeros(n), time_limit=None)
-            self.reset()
+            _warmup()
 
     # ------------------------------------------------------------------------------------
     def reset(self) -> None:
