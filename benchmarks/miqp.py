@@ -127,8 +127,15 @@ def solve_all(inst: Instances, idx: Sequence[int], warm: Sequence[np.ndarray | N
     return out
 
 
-def report(res: dict[str, dict[str, np.ndarray]], ref: str = "bnb 5ms") -> str:
-    """Table: times (ms), certified share, gap to the best known value, ratios to ``ref``."""
+def report(res: dict[str, dict[str, np.ndarray]], ref: str = "bnb 5ms",
+           idx: Sequence[int] | None = None) -> str:
+    """Table: times (ms), certified share, gap to the best known value, ratios to ``ref``.
+
+    ``gap`` is ``(objective - best) / max(1, |best|)`` with ``best`` the lowest objective any
+    solver found for the instance; ``=best %`` the share of instances where it is <= 1e-6.
+    ``idx`` (the closed-loop steps of the instances) only labels the goal lines.
+    """
+    idx = np.arange(len(res[ref]["obj"])) if idx is None else np.asarray(idx)
     objs = np.vstack([r["obj"] for r in res.values()])
     best = objs.min(axis=0)
     scale = np.maximum(1.0, np.abs(best))
@@ -149,15 +156,16 @@ def report(res: dict[str, dict[str, np.ndarray]], ref: str = "bnb 5ms") -> str:
         g = res["gurobi 100ms"]
         worse = b["obj"] > g["obj"] + 1e-6 * np.maximum(1.0, np.abs(g["obj"]))
         lines.append(f"bnb 5ms worse than gurobi 100ms on {worse.sum()} / {len(worse)} instances"
-                     + (f" (max excess {np.max((b['obj'] - g['obj'])[worse]):.3g})"
-                        if worse.any() else ""))
+                     + (f" (max excess {np.max((b['obj'] - g['obj'])[worse]):.3g}; steps "
+                        f"{idx[worse].tolist()})" if worse.any() else ""))
     if "gurobi 1s" in res:
         g = res["gurobi 1s"]
         gc = g["certified"]
         same = b["certified"] & (np.abs(b["obj"] - g["obj"])
                                  <= 1e-6 * np.maximum(1.0, np.abs(g["obj"])))
-        lines.append(f"gurobi 1s certified {gc.sum()} instances; bnb 5ms certified the same "
-                     f"optimum on {(same & gc).sum()} of them")
+        lines.append(f"gurobi 1s certified {gc.sum()} instances (steps {idx[gc].tolist()}); "
+                     f"bnb 5ms certified the same optimum on {(same & gc).sum()} of them "
+                     f"(steps {idx[same & gc].tolist()})")
     return "\n".join(lines)
 
 
@@ -183,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     warm = [shifted(loop["plan"][i - 1]) if i > 0 else None for i in idx]
     print(f"re-solving {len(idx)} instances with {', '.join(c[0] for c in default_configs())}")
     res = solve_all(inst, idx, warm)
-    print(report(res))
+    print(report(res, idx=idx))
 
 
 if __name__ == "__main__":

@@ -371,6 +371,9 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
                 x_best[:] = xc
     # ---- search state ---------------------------------------------------------------------
     cap = n + 2
+    if branch_rule == 3 and block <= 4:
+        cap = (n // block + 2) * (1 << block)
+    pat_b = np.empty(16)
     st_fix = np.empty((cap, n), dtype=np.int8)
     st_lam = np.empty((cap, k))
     st_nb = np.empty(cap)
@@ -476,6 +479,10 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
             if node_search > 1 and v < ub + 0.1 * (ub - nbg):
                 v = local_search(H, f, xc, 2 * n, node_search > 2, deadline)
             if v < ub:
+                if block_moves > 0:
+                    v2 = block_search(H, f, xc, block, 2, deadline)
+                    if v2 < v - 1e-12 * max(1.0, abs(v)):
+                        v = local_search(H, f, xc, 2 * n, False, deadline)
                 ub = v
                 x_best[:] = xc
         if timed:
@@ -522,7 +529,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
         for i in range(n):
             if fixed[i] >= 0:
                 continue
-            if branch_rule == 0:      # first free in time order
+            if branch_rule == 0 or branch_rule == 3:   # first free in time order
                 bi = i
                 break
             ph = _phi(s[i], eps)
@@ -551,6 +558,46 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
                 ub = v
                 x_best[:] = xc
             lb_closed = min(lb_closed, v)
+            cur_nb = np.inf
+            continue
+        if branch_rule == 3 and block <= 4:
+            # block branching: all patterns of the time step of bi at once; at fixed lam the
+            # bound of each child is gcur + sum of its variables' increases (separable)
+            o = (bi // block) * block
+            npat = 1 << block
+            for p in range(npat):
+                cbp = gcur
+                okp = True
+                for q in range(block):
+                    i = o + q
+                    if i >= n:
+                        if (p >> q) & 1:
+                            okp = False
+                        continue
+                    v01 = (p >> q) & 1
+                    if fixed[i] >= 0:
+                        if fixed[i] != v01:
+                            okp = False
+                        continue
+                    phq = _phi(s[i], eps)
+                    cbp += (s[i] + 0.5 * eps - phq) if v01 == 1 else -phq
+                pat_b[p] = cbp if okp else np.inf
+            order = np.argsort(-pat_b[:npat])   # largest bound first: smallest popped first
+            for oi in range(npat):
+                p = order[oi]
+                cb = pat_b[p]
+                if cb == np.inf:
+                    continue
+                if cb >= ub - tol:
+                    lb_closed = min(lb_closed, cb)
+                    continue
+                st_fix[sp, :] = fixed
+                for q in range(block):
+                    if o + q < n:
+                        st_fix[sp, o + q] = (p >> q) & 1
+                st_lam[sp, :] = lam
+                st_nb[sp] = max(nbg, cb)
+                sp += 1
             cur_nb = np.inf
             continue
         ph = _phi(s[bi], eps)

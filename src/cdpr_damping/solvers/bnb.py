@@ -62,7 +62,7 @@ from ._common import DEFAULT_ATOL, DEFAULT_RTOL, MIQPSolver, Solution
 
 __all__ = ["BnBSolver"]
 
-_BRANCH = {"first": 0, "block": 1, "score": 2}
+_BRANCH = {"first": 0, "block": 1, "score": 2, "step": 3}
 _STATUS = {core.ST_OPTIMAL: "optimal", core.ST_TIME: "time_limit", core.ST_NODES: "node_limit"}
 
 
