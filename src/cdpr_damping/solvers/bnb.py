@@ -10,12 +10,15 @@ Algorithm
    round-off margin) ``J(x) = 1/2 x'(H - dI)x + (f + d/2)'x``: same binary optimum, but every
    box relaxation is tighter. For the MPC Hessians ``H = 2(G'QG + rI)`` this is ``d = 2r``.
 2. Low-rank factor. ``H - dI = W W' + R`` from the eigen-decomposition, keeping the
-   eigenvalues above ``rank_tol * lambda_max`` in ``W`` (n x k; k = 120 for the MPC, the
-   number of pose outputs over the horizon); the PSD remainder ``R`` is dropped from the
-   relaxations (this only weakens them, never invalidates them).
-3. A small proximal part ``eps`` of the shift is kept in the relaxation so that its dual is
-   smooth: ``P(x) = 1/2|W'x|^2 + eps/2|x|^2 + c'x`` with ``c = f + (d - eps)/2``; on binary
-   ``x`` this equals ``J(x) - 1/2 x'Rx <= J(x)``.
+   eigenvalues above ``rank_tol * lambda_max`` in ``W`` (n x k; k = 117 for the MPC, whose
+   ``H - dI`` has rank 120 = pose outputs over the horizon, 3 of them below 4e-5); the PSD
+   remainder ``R`` is dropped from the relaxations (this only weakens them, never
+   invalidates them).
+3. A proximal weight ``eps > 0`` in the relaxation makes its dual smooth:
+   ``P(x) = 1/2|W'x|^2 + eps/2|x|^2 + c'x`` with ``c = f + (d - eps)/2``; on binary ``x``
+   this equals ``J(x) - 1/2 x'Rx <= J(x)`` for *any* ``eps > 0``. ``eps < d`` keeps part of
+   the shift, ``eps > d`` gives it back and more; the default ``eps = 2.5 d`` was the fastest
+   to certify on the MPC (the bound changes by < 0.1 cost units, nodes get cheaper).
 
 *Node bound.* With some variables fixed, ``min_{box} P`` has the Lagrange dual (``z = W'x``)
 
@@ -36,11 +39,20 @@ variable whose one side would exceed the incumbent is fixed to the other side fo
 subtree, and each child is created with the bound ``g + d_child`` (or not at all).
 
 *Search.* Depth first; branching on the first free variable in time order (earliest time
-step first), the child with the smaller bound increase first. Incumbents:
-zeros, the warm start, the previous plan shifted by one time step (two variants), all
-improved by 1-/2-flip local search, plus the rounding of every node relaxation improved by
-1-flip search. The root multipliers are warm-started from the previous sample's root
+step first), the child with the smaller bound increase first. Incumbents: zeros, the warm
+start, the previous plan shifted by one time step (last step repeated, or zeros), all
+improved by 1-/2-flip local search; then time-step pattern moves on the best of them (all
+``2^b`` patterns of one step or ``4^b`` of two consecutive steps, e.g. a +x pulse followed by
+a -x pulse, the typical near-equilibrium optimum that no 1-/2-flip reaches); plus the
+rounding of every node relaxation, improved by 1-flip search (and pattern moves when it
+beats the incumbent). The root multipliers are warm-started from the previous sample's root
 relaxation shifted by one step.
+
+*Deadline.* The clock is read (``numba.objmode`` + ``time.perf_counter``) before every node,
+every Newton iteration (skipped when the previous iteration's duration would overrun the
+deadline), every 16 local-search moves and every pattern-move round; the search kernels use
+hand-written loops, not BLAS/LAPACK, so that a multi-threaded BLAS cannot oversubscribe the
+CPU. The Python wrapper stops the search 0.4 ms (or 10 %) before ``time_limit``.
 
 *Tolerances.* A node is pruned when its bound is ``>= UB - tol`` with
 ``tol = max(atol, rtol |UB|)`` (defaults ``1e-6 * max(1, |UB|)``); when the tree is exhausted
