@@ -329,6 +329,69 @@ def _newton_dir(W, eps, fixed, s, r, d):
             d[j] -= WA[a, j] * ya
 
 
+@njit(cache=True, fastmath=_FM)
+def _dir_slope(t, s, u, fixed, eps, lam_d, dd, fix1_u):
+    """Derivative of g(lam + t d) in t (u = W d, lam_d = lam'd, dd = d'd)."""
+    acc = -lam_d - t * dd + fix1_u
+    for i in range(s.shape[0]):
+        if fixed[i] < 0:
+            si = s[i] + t * u[i]
+            if si <= -eps:
+                acc += u[i]
+            elif si < 0.0:
+                acc -= si / eps * u[i]
+    return acc
+
+
+@njit(cache=True)
+def _exact_step(W, s, d, lam, fixed, eps, u):
+    """Maximiser t >= 0 of the concave piecewise-quadratic g(lam + t d) (regula falsi).
+
+    Each evaluation of the directional derivative costs O(n) once ``u = W d`` is known.
+    """
+    n, k = W.shape
+    _matvec(W, d, u)
+    lam_d = _dot(lam, d)
+    dd = _dot(d, d)
+    fix1_u = 0.0
+    for i in range(n):
+        if fixed[i] == 1:
+            fix1_u += u[i]
+    a = 0.0
+    fa = _dir_slope(0.0, s, u, fixed, eps, lam_d, dd, fix1_u)
+    if fa <= 0.0:
+        return 0.0
+    b = 1.0
+    fb = _dir_slope(b, s, u, fixed, eps, lam_d, dd, fix1_u)
+    while fb > 0.0 and b < 1e8:
+        a = b
+        fa = fb
+        b *= 4.0
+        fb = _dir_slope(b, s, u, fixed, eps, lam_d, dd, fix1_u)
+    if fb > 0.0:
+        return b
+    side = 0
+    t = b
+    for _ in range(40):
+        t = (a * fb - b * fa) / (fb - fa)
+        ft = _dir_slope(t, s, u, fixed, eps, lam_d, dd, fix1_u)
+        if abs(ft) <= 1e-12 * (abs(fa) + 1e-300) or (b - a) <= 1e-12 * b:
+            break
+        if ft > 0.0:
+            a = t
+            fa = ft
+            if side == 1:
+                fb *= 0.5
+            side = 1
+        else:
+            b = t
+            fb = ft
+            if side == -1:
+                fa *= 0.5
+            side = -1
+    return t
+
+
 @njit(cache=True)
 def _phi(s, eps):
     """Dual term of a free variable: min over x in [0,1] of s x + eps/2 x^2."""
@@ -342,15 +405,17 @@ def _phi(s, eps):
 @njit(cache=True)
 def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
                max_newton, max_newton_child, branch_rule, block, two_flip, node_search,
-               early_branch, block_moves,
+               early_branch, block_moves, newton_tol, exact_ls,
                x_best, x_root, lam_root, stats):
     """Depth-first branch and bound with dual Newton bounds and reduced-cost fixing.
 
     Parameters are documented in :class:`cdpr_damping.solvers.bnb.BnBSolver`. Outputs:
     ``x_best`` (incumbent), ``x_root`` (root relaxed solution), ``lam_root`` (root dual),
-    ``stats = [objective, bound, status, nodes, root_bound, newton_iters, rc_fixed]``.
+    ``stats = [objective, bound, status, nodes, root_bound, newton_iters, rc_fixed,
+    root_newton_iters, root_time (s, from the start), start_heuristics_time (s)]``.
     """
     n, k = W.shape
+    t_start = _now()
     # ---- incumbents from the candidate plans (zeros, warm start, shifted plan) ----------
     ub = np.inf
     xc = np.empty(n)
@@ -369,6 +434,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
             if v < ub:
                 ub = v
                 x_best[:] = xc
+    t_heur = _now() - t_start
     # ---- search state ---------------------------------------------------------------------
     cap = n + 2
     if branch_rule == 3 and block <= 4:
@@ -388,6 +454,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
     d = np.empty(k)
     lam = np.empty(k)
     lam_t = np.empty(k)
+    u_dir = np.empty(n)
     fixed = np.empty(n, dtype=np.int8)
     lb_closed = np.inf       # min bound over closed (pruned) parts of the tree
     status = ST_OPTIMAL
@@ -397,6 +464,8 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
     root_bound = -np.inf
     cur_nb = np.inf          # bound of a node interrupted by the deadline
     t_iter = 0.0             # duration of the last Newton iteration, s
+    root_newton = 0
+    root_time = 0.0
     while sp > 0:
         if _now() > deadline:
             status = ST_TIME
@@ -429,7 +498,7 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
                 break
             if early_branch and P < ub - tol and it > 0 and not root:
                 break           # relaxation is below the incumbent: cannot prune, branch
-            if P - best_g <= 1e-9 * max(1.0, abs(P)):
+            if P - best_g <= newton_tol * max(1.0, abs(P)):
                 break           # converged
             t_it0 = _now()
             if t_it0 + 1.5 * t_iter > deadline:
@@ -441,16 +510,23 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
             slope = 0.0
             for j in range(k):
                 slope += r[j] * d[j]
-            t = 1.0
             ok = False
-            for _ls in range(30):
+            if exact_ls:
+                t = _exact_step(W, s, d, lam, fixed, eps, u_dir)
                 for j in range(k):
                     lam_t[j] = lam[j] + t * d[j]
                 g_t, P_t = _dual_eval(W, c, eps, fixed, lam_t, s, x, z)
-                if g_t >= best_g + 1e-4 * t * slope:
-                    ok = True
-                    break
-                t *= 0.5
+                ok = t > 0.0 and g_t > best_g
+            else:
+                t = 1.0
+                for _ls in range(30):
+                    for j in range(k):
+                        lam_t[j] = lam[j] + t * d[j]
+                    g_t, P_t = _dual_eval(W, c, eps, fixed, lam_t, s, x, z)
+                    if g_t >= best_g + 1e-4 * t * slope:
+                        ok = True
+                        break
+                    t *= 0.5
             newton_total += 1
             t_iter = _now() - t_it0
             if not ok:
@@ -461,6 +537,8 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
             P = P_t
             best_g = g
         if root:
+            root_newton = newton_total
+            root_time = _now() - t_start
             root_bound = best_g
             x_root[:] = x
             lam_root[:] = lam
@@ -629,3 +707,6 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
     stats[4] = root_bound
     stats[5] = newton_total
     stats[6] = rc_fixed
+    stats[7] = root_newton
+    stats[8] = root_time
+    stats[9] = t_heur

@@ -132,6 +132,13 @@ class BnBSolver(MIQPSolver):
     block_moves : int, optional
         Rounds of time-step pattern moves (all patterns of one step or of two consecutive
         steps, ``block_size <= 4``) on the starting candidates (default 8; 0 disables).
+    newton_tol : float, optional
+        A node's Newton iteration stops when the duality gap ``P(x(lam)) - g(lam)`` is below
+        ``newton_tol * max(1, |P|)`` (default 1e-9).
+    exact_line_search : bool, optional
+        Exact line search along each Newton direction (default True): ``g`` is concave and
+        piecewise quadratic along a ray and its derivative costs O(n) once ``W d`` is known,
+        so the maximiser is found by regula falsi; False uses Armijo backtracking.
     early_branch : bool, optional
         Stop a node's Newton iteration (and branch) as soon as the relaxation provably lies
         below the incumbent (default True).
@@ -171,6 +178,8 @@ class BnBSolver(MIQPSolver):
         node_search: int = 2,
         early_branch: bool = True,
         block_moves: int = 8,
+        newton_tol: float = 1e-9,
+        exact_line_search: bool = True,
         max_nodes: int | None = None,
         branching: str = "first",
         warm_shift: bool = True,
@@ -192,6 +201,8 @@ class BnBSolver(MIQPSolver):
         self.node_search = int(node_search)
         self.early_branch = bool(early_branch)
         self.block_moves = int(block_moves)
+        self.newton_tol = float(newton_tol)
+        self.exact_ls = bool(exact_line_search)
         self.max_nodes = int(max_nodes) if max_nodes is not None else np.iinfo(np.int64).max
         self.branch_rule = _BRANCH[branching]
         self.warm_shift = bool(warm_shift)
@@ -260,11 +271,12 @@ class BnBSolver(MIQPSolver):
         x_best = np.zeros(n)
         x_root = np.zeros(n)
         lam_root = np.zeros(self.rank)
-        stats = np.zeros(7)
+        stats = np.zeros(10)
         core.bnb_search(self.H, f, self.W, c, self.eps, cands_arr, lam0, deadline,
                         self.max_nodes, self.rtol, self.atol, self.max_newton,
                         self.max_newton_child, self.branch_rule, self.block_size,
                         self.two_flip, self.node_search, self.early_branch, self.block_moves,
+                        self.newton_tol, self.exact_ls,
                         x_best, x_root,
                         lam_root, stats)
         status = _STATUS[int(stats[2])]
@@ -275,4 +287,5 @@ class BnBSolver(MIQPSolver):
                         status=status, solve_time=time.perf_counter() - t0,
                         nodes=int(stats[3]), solver=self.name,
                         info={"root_bound": float(stats[4]), "newton_iters": int(stats[5]),
-                              "rc_fixed": int(stats[6])})
+                              "rc_fixed": int(stats[6]), "root_newton_iters": int(stats[7]),
+                              "root_time": float(stats[8]), "heuristic_time": float(stats[9])})
