@@ -77,6 +77,46 @@ def collect_instances(steps: int = 1000, deadline: float = 5e-3,
     return Instances(H, fs, states), {k: np.array(v) for k, v in rec.items()}
 
 
+def collect_instances_package(robot: str = "planar-3c4t",
+                              dx0: Sequence[float] = (0.03, -0.02, 0.05), t_end: float = 10.0,
+                              deadline: float = 5e-3) -> tuple[Instances, dict[str, np.ndarray]]:
+    """Instances of the package's closed loop: nonlinear plant + ``MPCController`` (bnb).
+
+    Uses :func:`cdpr_damping.simulate.simulate` with ``record_problems=True``; the loop
+    statistics are those of the controller's ``bnb`` calls as logged by the MPC (``plan``
+    holds the recorded warm starts shifted back, i.e. the previous plans).
+    """
+    from cdpr_damping.controllers import MPCController
+    from cdpr_damping.robot import load_robot
+    from cdpr_damping.simulate import simulate
+
+    rob = load_robot(robot)
+    ctrl = MPCController(solver="bnb", time_limit=deadline, record_problems=True)
+    times, objs, cert, nodes = [], [], [], []
+    step = ctrl.step
+
+    def logged_step(t, state):  # record the solver statistics of every sample
+        cmd = step(t, state)
+        sol = ctrl.last_solution
+        times.append(sol.solve_time)
+        objs.append(sol.objective)
+        cert.append(sol.certified)
+        nodes.append(sol.nodes)
+        return cmd
+
+    ctrl.step = logged_step
+    simulate(rob, ctrl, np.asarray(dx0, dtype=float), t_end=t_end)
+    H = ctrl.problem.H
+    fs = [p["f"] for p in ctrl.problems]
+    b = ctrl.n_a
+    plans = [np.concatenate([p["warm_start"][:b] * 0, p["warm_start"][:-b]])
+             for p in ctrl.problems[1:]] + [np.zeros(H.shape[0])]
+    inst = Instances(H, fs, [p["state"] for p in ctrl.problems], block_size=b)
+    rec = {"time": np.array(times), "obj": np.array(objs), "certified": np.array(cert),
+           "nodes": np.array(nodes), "plan": np.array(plans)}
+    return inst, rec
+
+
 def shifted(plan: np.ndarray, b: int = NA) -> np.ndarray:
     """The plan moved one time step earlier, last step repeated."""
     return np.concatenate([plan[b:], plan[-b:]])
@@ -95,11 +135,14 @@ def default_configs() -> list[tuple[str, str, float, dict]]:
 
 def solve_all(inst: Instances, idx: Sequence[int], warm: Sequence[np.ndarray | None],
               configs: Sequence[tuple[str, str, float, dict]] | None = None,
-              verbose: bool = True) -> dict[str, dict[str, np.ndarray]]:
+              verbose: bool = True,
+              replay_warm: Sequence[np.ndarray | None] | None = None,
+              ) -> dict[str, dict[str, np.ndarray]]:
     """Solve the instances ``idx`` with every configuration.
 
     ``bnb`` solvers are stateful: they get the instances in order, after replaying the
-    preceding instance (untimed) so that their kept state is that of the closed loop.
+    preceding instance (untimed, with warm start ``replay_warm[j]``) so that their kept
+    state is close to that of the closed loop.
 
     Returns
     -------
@@ -116,7 +159,8 @@ def solve_all(inst: Instances, idx: Sequence[int], warm: Sequence[np.ndarray | N
             if name == "bnb":
                 s.reset()
                 if i > 0:
-                    s.solve(inst.fs[i - 1], time_limit=tl, warm_start=warm[j])
+                    rw = replay_warm[j] if replay_warm is not None else None
+                    s.solve(inst.fs[i - 1], time_limit=tl, warm_start=rw)
             sol = s.solve(inst.fs[i], time_limit=tl, warm_start=warm[j])
             rows.append((sol.solve_time, sol.objective, sol.bound, sol.certified, sol.nodes))
         a = np.array(rows, dtype=float)
@@ -174,11 +218,18 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--instances", type=int, default=100, help="instances re-solved by all backends")
     p.add_argument("--steps", type=int, default=1000, help="closed-loop steps (10 ms each)")
     p.add_argument("--quick", action="store_true", help="20 instances")
+    p.add_argument("--source", choices=("scratch", "package"), default="scratch",
+                   help="linear model of the scratch file (default) or the package's "
+                        "nonlinear closed loop with the MPC controller")
     args = p.parse_args(argv)
     K = 20 if args.quick else args.instances
 
-    print(f"closed loop: {args.steps} steps with bnb (5 ms deadline) ...", flush=True)
-    inst, loop = collect_instances(args.steps)
+    print(f"closed loop ({args.source}): {args.steps} steps with bnb (5 ms deadline) ...",
+          flush=True)
+    if args.source == "package":
+        inst, loop = collect_instances_package(t_end=args.steps * 0.01)
+    else:
+        inst, loop = collect_instances(args.steps)
     t = loop["time"] * 1e3
     print(f"bnb in the loop, all {len(t)} steps: median {np.median(t):.2f} ms, p99 "
           f"{np.percentile(t, 99):.2f} ms, max {t.max():.2f} ms, certified "
@@ -190,7 +241,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     idx = np.unique(np.linspace(0, len(inst.fs) - 1, K).round().astype(int))
     warm = [shifted(loop["plan"][i - 1]) if i > 0 else None for i in idx]
     print(f"re-solving {len(idx)} instances with {', '.join(c[0] for c in default_configs())}")
-    res = solve_all(inst, idx, warm)
+    replay = [shifted(loop["plan"][i - 2]) if i > 1 else None for i in idx]
+    res = solve_all(inst, idx, warm, replay_warm=replay)
     print(report(res, idx=idx))
 
 
