@@ -2,16 +2,18 @@
 
 Usage::
 
-    PYTHONPATH=src python benchmarks/miqp.py                # 100 sampled instances
-    PYTHONPATH=src python benchmarks/miqp.py --instances 300
-    PYTHONPATH=src python benchmarks/miqp.py --quick        # 20 instances
+    python benchmarks/miqp.py                  # paper-table3, 100 sampled instances
+    python benchmarks/miqp.py --instances 300
+    python benchmarks/miqp.py --quick          # 20 instances
+    python benchmarks/miqp.py --plant linear   # undamped linear plant: harder instances
 
-The closed loop (1000 steps = 10 s) is run with ``bnb`` (5 ms deadline) applying the first
-move; ``bnb`` is timed on *every* step of that run (with the state it keeps between calls,
-as in the controller). ``K`` instances evenly spread over the run are then re-solved by
-every backend, each given as warm start the previous step's ``bnb`` plan shifted by one
-time step (the information a controller has). Times are wall clock on a shared machine:
-read medians and ratios, not single values.
+The closed loop of the scenario (paper-table3: 1000 steps = 10 s on the nonlinear model, as
+``cdpr-damping compare`` runs it) is run with the MPC controller and ``bnb`` (5 ms deadline)
+applying the first move; ``bnb`` is timed on *every* step of that run (with the state it
+keeps between calls, as in the controller). ``K`` instances evenly spread over the run are
+then re-solved by every backend, each given as warm start the previous step's ``bnb`` plan
+shifted by one time step (the information a controller has). Times are wall clock on a
+shared machine: read medians and ratios, not single values.
 """
 
 from __future__ import annotations
@@ -20,15 +22,12 @@ import argparse
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from cdpr_damping.solvers import available_solvers, make_solver
 
-SCRATCH = Path("/work/scratch/mpc_ref.npz")
-X0 = np.array([0.03, -0.02, 0.05, 0.0, 0.0, 0.0])  # m, m, rad, m/s, m/s, rad/s
-NA = 4  # thrusters per time step
+NA = 4  # thrusters per time step (planar-3c4t)
 
 
 @dataclass
@@ -41,85 +40,74 @@ class Instances:
     block_size: int = NA
 
 
-def collect_instances(steps: int = 1000, deadline: float = 5e-3,
-                      source: Path = SCRATCH) -> tuple[Instances, dict[str, np.ndarray]]:
-    """Run the closed loop of the linear model with ``bnb`` and record every MPC instance.
+class _Recorder:
+    """Wraps the MPC's solver: records every instance, its result and the plan."""
 
-    TODO: replace by the package's closed loop on the nonlinear model once
-    ``cdpr_damping`` provides the MPC controller (record ``H`` and the ``f`` of every call to
-    the controller's solver); the rest of this benchmark only needs an :class:`Instances`.
+    def __init__(self, solver):
+        self.solver = solver
+        self.rec: dict[str, list] = {"f": [], "time": [], "obj": [], "certified": [],
+                                     "nodes": [], "plan": []}
 
-    Returns
-    -------
-    Instances
-        The instances (``f = F @ x0``).
-    dict
-        Per-step results of ``bnb`` in the loop: ``time`` (s), ``obj``, ``certified``,
-        ``nodes``, ``plan`` (the plans, for warm starts).
+    def solve(self, f, time_limit=None, warm_start=None):
+        sol = self.solver.solve(f, time_limit=time_limit, warm_start=warm_start)
+        for key, value in (("f", f), ("time", sol.solve_time), ("obj", sol.objective),
+                           ("certified", sol.certified), ("nodes", sol.nodes),
+                           ("plan", sol.x)):
+            self.rec[key].append(value)
+        return sol
+
+    def reset(self):
+        self.solver.reset()
+
+
+def collect_instances(scenario: str = "paper-table3", plant: str = "nonlinear",
+                      t_end: float | None = None, deadline: float = 5e-3
+                      ) -> tuple[Instances, dict[str, np.ndarray]]:
+    """Record the MPC instances of a closed-loop run of ``scenario`` with ``bnb`` in the loop.
+
+    ``plant="nonlinear"`` (default) runs the package's nonlinear simulator, as ``compare``
+    does; ``plant="linear"`` closes the loop on the MPC's own prediction model (no cable
+    damping: the oscillation never dies out, a harder stream of instances).
+
+    Returns the instances and the per-step results of ``bnb`` in the loop: ``time`` (s),
+    ``obj``, ``certified``, ``nodes``, ``plan``.
     """
-    d = np.load(source)
-    H, F, Ad, Bd = d["H"], d["F"], d["Ad"], d["Bd"]
-    solver = make_solver("bnb", H, block_size=NA)
-    x = X0.copy()
-    fs, states = [], []
-    rec: dict[str, list] = {"time": [], "obj": [], "certified": [], "nodes": [], "plan": []}
-    for _ in range(steps):
-        f = F @ x
-        sol = solver.solve(f, time_limit=deadline)
-        fs.append(f)
-        states.append(x.copy())
-        rec["time"].append(sol.solve_time)
-        rec["obj"].append(sol.objective)
-        rec["certified"].append(sol.certified)
-        rec["nodes"].append(sol.nodes)
-        rec["plan"].append(sol.x)
-        x = Ad @ x + Bd @ sol.x[:NA]
-    return Instances(H, fs, states), {k: np.array(v) for k, v in rec.items()}
-
-
-def collect_instances_package(robot: str = "planar-3c4t",
-                              dx0: Sequence[float] = (0.03, -0.02, 0.05), t_end: float = 10.0,
-                              deadline: float = 5e-3) -> tuple[Instances, dict[str, np.ndarray]]:
-    """Instances of the package's closed loop: nonlinear plant + ``MPCController`` (bnb).
-
-    Uses :func:`cdpr_damping.simulate.simulate` with ``record_problems=True``; the loop
-    statistics are those of the controller's ``bnb`` calls as logged by the MPC (``plan``
-    holds the recorded warm starts shifted back, i.e. the previous plans).
-    """
-    from cdpr_damping.controllers import MPCController
-    from cdpr_damping.robot import load_robot
+    from cdpr_damping.linear import linearize
+    from cdpr_damping.scenario import build_controller, load_scenario
     from cdpr_damping.simulate import simulate
 
-    rob = load_robot(robot)
-    ctrl = MPCController(solver="bnb", time_limit=deadline, record_problems=True)
-    times, objs, cert, nodes = [], [], [], []
-    step = ctrl.step
+    sc = load_scenario(scenario)
+    t_end = sc.t_end if t_end is None else t_end
+    spec = next(s for s in sc.controllers if s.type == "mpc")
+    ctrl = build_controller(spec.with_params(solver="bnb", time_limit=deadline))
+    model = linearize(sc.robot)
+    ctrl.reset(sc.robot, model, sc.Ts)
+    recorder = _Recorder(ctrl.solver)
+    if plant == "nonlinear":
+        reset = ctrl.reset
 
-    def logged_step(t, state):  # record the solver statistics of every sample
-        cmd = step(t, state)
-        sol = ctrl.last_solution
-        times.append(sol.solve_time)
-        objs.append(sol.objective)
-        cert.append(sol.certified)
-        nodes.append(sol.nodes)
-        return cmd
+        def reset_and_record(robot, model, Ts):  # simulate() resets the controller
+            reset(robot, model, Ts)
+            recorder.solver = ctrl.solver
+            ctrl.solver = recorder
 
-    ctrl.step = logged_step
-    simulate(rob, ctrl, np.asarray(dx0, dtype=float), t_end=t_end)
-    H = ctrl.problem.H
-    fs = [p["f"] for p in ctrl.problems]
-    b = ctrl.n_a
-    plans = [np.concatenate([p["warm_start"][:b] * 0, p["warm_start"][:-b]])
-             for p in ctrl.problems[1:]] + [np.zeros(H.shape[0])]
-    inst = Instances(H, fs, [p["state"] for p in ctrl.problems], block_size=b)
-    rec = {"time": np.array(times), "obj": np.array(objs), "certified": np.array(cert),
-           "nodes": np.array(nodes), "plan": np.array(plans)}
-    return inst, rec
+        ctrl.reset = reset_and_record
+        simulate(sc.robot, ctrl, sc.dx0, t_end=t_end, Ts=sc.Ts, xdot0=sc.xdot0, h=sc.h)
+    else:
+        ctrl.solver = recorder
+        disc = model.c2d(sc.Ts)
+        x = np.r_[sc.dx0, sc.xdot0]
+        for k in range(int(round(t_end / sc.Ts))):
+            u = ctrl.step(k * sc.Ts, x).states_at(0.0)
+            x = disc.A @ x + disc.B @ u
+    rec = recorder.rec
+    inst = Instances(ctrl.problem.H, rec.pop("f"), block_size=ctrl.n_a)
+    return inst, {k: np.array(v) for k, v in rec.items()}
 
 
 def shifted(plan: np.ndarray, b: int = NA) -> np.ndarray:
-    """The plan moved one time step earlier, last step repeated."""
-    return np.concatenate([plan[b:], plan[-b:]])
+    """The plan moved one time step earlier, closed valves appended (as the MPC does)."""
+    return np.concatenate([plan[b:], np.zeros(b)])
 
 
 def default_configs() -> list[tuple[str, str, float, dict]]:
@@ -216,20 +204,18 @@ def report(res: dict[str, dict[str, np.ndarray]], ref: str = "bnb 5ms",
 def main(argv: Sequence[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--instances", type=int, default=100, help="instances re-solved by all backends")
-    p.add_argument("--steps", type=int, default=1000, help="closed-loop steps (10 ms each)")
+    p.add_argument("--scenario", default="paper-table3")
+    p.add_argument("--t-end", type=float, help="closed-loop duration, s (default: scenario's)")
     p.add_argument("--quick", action="store_true", help="20 instances")
-    p.add_argument("--source", choices=("scratch", "package"), default="scratch",
-                   help="linear model of the scratch file (default) or the package's "
-                        "nonlinear closed loop with the MPC controller")
+    p.add_argument("--plant", choices=("nonlinear", "linear"), default="nonlinear",
+                   help="close the loop on the nonlinear simulator (default) or on the MPC's "
+                        "undamped linear model (harder instances)")
     args = p.parse_args(argv)
     K = 20 if args.quick else args.instances
 
-    print(f"closed loop ({args.source}): {args.steps} steps with bnb (5 ms deadline) ...",
+    print(f"closed loop of {args.scenario} ({args.plant} plant) with bnb (5 ms deadline) ...",
           flush=True)
-    if args.source == "package":
-        inst, loop = collect_instances_package(t_end=args.steps * 0.01)
-    else:
-        inst, loop = collect_instances(args.steps)
+    inst, loop = collect_instances(args.scenario, args.plant, args.t_end)
     t = loop["time"] * 1e3
     print(f"bnb in the loop, all {len(t)} steps: median {np.median(t):.2f} ms, p99 "
           f"{np.percentile(t, 99):.2f} ms, max {t.max():.2f} ms, certified "
