@@ -139,3 +139,34 @@ def test_stuck_valves_hook(planar):
     before = ~after
     assert np.any(log.valve_states[before, 0] == 1)  # the duty controller did use valve 0
     assert np.all(log.diagnostics["fault"][log.step_t >= 0.2 - 1e-12] == 1.0)
+
+
+class Hold:
+    """Valves 0 and 2 held open for the whole run."""
+
+    name = "hold"
+
+    def reset(self, robot, model, Ts):
+        self.Ts = Ts
+
+    def step(self, t, state):
+        return ValveCommand.from_states(np.array([1, 0, 1, 0]), self.Ts)
+
+
+def test_held_valve_has_no_spurious_edges(planar):
+    from cdpr_damping.metrics import switch_counts
+
+    log = simulate(planar, Hold(), DX0_PLANAR, t_end=10.0)
+    assert np.diff(log.valve_times).min() > 1e-6  # no sliver segments at period ends
+    np.testing.assert_array_equal(switch_counts(log.valve_times, log.valve_states), [1, 0, 1, 0])
+
+
+def test_bad_simulate_inputs(planar):
+    import pytest
+
+    with pytest.raises(ValueError, match="Ts must be positive"):
+        simulate(planar, None, DX0_PLANAR, t_end=1.0, Ts=0.0)
+    with pytest.raises(ValueError, match="initial rates"):
+        simulate(planar, None, DX0_PLANAR, t_end=1.0, xdot0=np.zeros(2))
+    with pytest.raises(ValueError, match="finite"):
+        simulate(planar, None, DX0_PLANAR, t_end=np.inf)

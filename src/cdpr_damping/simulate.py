@@ -33,6 +33,9 @@ from .runlog import RunLog
 
 __all__ = ["Simulator", "simulate", "stuck_valves"]
 
+#: Valve edges closer than this (s) to the start or the end of a period are at the boundary.
+_EDGE_TOL = 1e-12
+
 
 class Simulator:
     """The nonlinear plant of one robot, stepped one controller period at a time.
@@ -78,8 +81,13 @@ class Simulator:
             raise ValueError(f"initial deviation must have shape ({n},) for robot "
                              f"{self.robot.name!r}, got {dx0.shape}")
         xdot0 = np.zeros(n) if xdot0 is None else np.asarray(xdot0, dtype=float)
-        if not t_end > 0:
-            raise ValueError(f"t_end must be positive, got {t_end!r}")
+        if xdot0.shape != (n,):
+            raise ValueError(f"initial rates must have shape ({n},) for robot "
+                             f"{self.robot.name!r}, got {xdot0.shape}")
+        if not (np.all(np.isfinite(dx0)) and np.all(np.isfinite(xdot0))):
+            raise ValueError("initial deviation and rates must be finite")
+        if not 0 < t_end < math.inf:
+            raise ValueError(f"t_end must be positive and finite, got {t_end!r}")
         self.t_end = float(t_end)
         self._n_out = int(round(self.t_end / self.dt_out)) + 1
         if abs((self._n_out - 1) * self.dt_out - self.t_end) > 1e-9:
@@ -126,13 +134,12 @@ class Simulator:
             raise ValueError(f"valve command must have {n_a} entries per field")
         self._step_t.append(t0)
         self._info.append(command.info)
-        # valve edges in absolute time, inside the period
-        edges = {t0, t1}
-        for tt in np.concatenate([open_at, close_at]):
-            ta = t0 + float(tt)
-            if t0 < ta < t1:
-                edges.add(ta)
-        edges = sorted(edges)
+        # valve edges strictly inside the period, compared in time relative to its start so
+        # that a valve held open to the end (close_at = Ts) adds no spurious edge at t1
+        length = t1 - t0
+        inner = sorted({float(tt) for tt in np.concatenate([open_at, close_at])
+                        if _EDGE_TOL < tt < length - _EDGE_TOL})
+        edges = [t0, *(t0 + tt for tt in inner), t1]
         tau_v = self.valve_time
         for ta, tb in zip(edges[:-1], edges[1:], strict=True):
             u = command.states_at(0.5 * (ta + tb) - t0)
@@ -212,6 +219,8 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
     """
     from .controllers.base import OpenLoop
 
+    if not Ts > 0:
+        raise ValueError(f"controller period Ts must be positive, got {Ts!r}")
     ctrl = OpenLoop() if controller is None else controller
     sim = Simulator(robot, h=h, dt_out=dt_out, valve_time=valve_time)
     sim.reset(dx0, xdot0, t_end)

@@ -24,8 +24,9 @@ class ValveCommand:
     """Valve commands for one sampling period of length ``Ts``.
 
     Valve i is open on ``[open_at[i], close_at[i])`` (s, relative to the start of the period,
-    ``0 <= open_at <= close_at <= Ts``) and closed for the rest of the period; an empty interval
-    (``open_at == close_at``) keeps it closed. A plain on/off vector is the special case
+    ``0 <= open_at <= close_at``) and closed for the rest of the period; an empty interval
+    (``open_at == close_at``) keeps it closed, and ``close_at >= Ts`` keeps it open to the end
+    of the period (no edge there). A plain on/off vector is the special case
     ``open_at = 0``, ``close_at = Ts * u`` (see :meth:`from_states`); PWM with duty ``d`` is
     ``[0, d Ts)``.
 
