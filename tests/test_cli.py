@@ -97,3 +97,12 @@ def test_compare_reference_from_saved_log(short_scenario, tmp_path, capsys):
     other.write_text(short_scenario.read_text().replace("t_end = 1.0", "t_end = 2.0"))
     assert main(["compare", "--scenario", str(other), "--only", "PWM",
                  "--reference", str(logs / "MPC.npz"), "--quiet"]) == 2
+
+
+def test_readme_main_job_into_new_directory(short_scenario, tmp_path, monkeypatch, capsys):
+    """The README's main-job arguments, run where out/ does not exist yet."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["compare", "--scenario", str(short_scenario), "--plots", "out", "--json",
+                 "out/table3.json", "--quiet"]) == 0
+    assert (tmp_path / "out" / "table3.json").exists()
+    assert (tmp_path / "out" / "fig4_deviations.png").exists()

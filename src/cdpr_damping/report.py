@@ -8,13 +8,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure  # no pyplot: no GUI backend, no global state
 
-matplotlib.use("Agg")  # headless: the figures are only written to files
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from cdpr_damping.metrics import (  # noqa: E402
+from cdpr_damping.metrics import (
     STATUS_CODES,
     Metrics,
     damping_times,
@@ -22,7 +19,7 @@ from cdpr_damping.metrics import (  # noqa: E402
     gas,
     switch_counts,
 )
-from cdpr_damping.runlog import RunLog  # noqa: E402
+from cdpr_damping.runlog import RunLog
 
 __all__ = ["axis_labels", "format_table", "to_json", "plot_deviations", "plot_valves"]
 
@@ -151,6 +148,7 @@ def to_json(
         "metrics": [m.to_dict() for m in metrics],
         "extra": extra,
     }
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
     return path
 
@@ -178,7 +176,8 @@ def plot_deviations(
     tol_arr = _default_tol(n) if tol is None else np.broadcast_to(np.asarray(tol, float), (n,))
     angle = _is_angle(n)
     names = axis_labels(n)
-    fig, axes = plt.subplots(n, 1, sharex=True, figsize=(9, 2.1 * n + 0.8), squeeze=False)
+    fig = Figure(figsize=(9, 2.1 * n + 0.8))
+    axes = fig.subplots(n, 1, sharex=True, squeeze=False)
     axes = axes[:, 0]
     for i, log in enumerate(logs):
         style = _style(log, i)
@@ -206,8 +205,8 @@ def plot_deviations(
     axes[-1].set_xlim(0.0, max(log.t_end for log in logs))
     fig.suptitle(f"{title} (dotted: damping time $T_d$)")
     fig.tight_layout(rect=(0, 0, 1, 0.94))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=150)
-    plt.close(fig)
     return path
 
 
@@ -231,7 +230,8 @@ def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
     runs = [(i, log) for i, log in enumerate(logs) if log.controller != OPEN_LOOP]
     runs = runs or list(enumerate(logs))
     size = (9, 1.8 * len(runs) + 1.6)
-    fig, axes = plt.subplots(len(runs), 1, sharex=True, figsize=size, squeeze=False)
+    fig = Figure(figsize=size)
+    axes = fig.subplots(len(runs), 1, sharex=True, squeeze=False)
     for (i, log), ax in zip(runs, axes[:, 0], strict=True):
         n_a = log.n_thrusters
         color = f"C{i}"
@@ -256,6 +256,6 @@ def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
     axes[-1, 0].set_xlim(0.0, max(log.t_end for _, log in runs))
     fig.suptitle("On-off thruster commands")
     fig.tight_layout(rect=(0, 0, 0.93, 1))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=150)
-    plt.close(fig)
     return path
