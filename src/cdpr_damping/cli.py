@@ -131,12 +131,8 @@ def cmd_simulate(args) -> int:
 def run_scenario(scenario, only=None, solver=None, time_limit=None, quiet=False):
     """Run the open loop and every controller of ``scenario``; returns the list of RunLogs."""
     from .scenario import build_controller
-    from .simulate import simulate
 
-    common = dict(t_end=scenario.t_end, Ts=scenario.Ts, xdot0=scenario.xdot0, h=scenario.h,
-                  valve_time=scenario.valve_time)
-    logs = [simulate(scenario.robot, None, scenario.dx0, **common,
-                     progress=None if quiet else _progress("open loop"))]
+    logs = [scenario.simulate(None, progress=None if quiet else _progress("open loop"))]
     for spec in scenario.controllers:
         if only and spec.name not in only:
             continue
@@ -145,10 +141,9 @@ def run_scenario(scenario, only=None, solver=None, time_limit=None, quiet=False)
                 spec = spec.with_params(solver=solver)
             if time_limit is not None:
                 spec = spec.with_params(time_limit=time_limit if time_limit > 0 else None)
-        ctrl = build_controller(spec)
-        meta = {"scenario": scenario.name, "params": {k: v for k, v in spec.params.items()}}
-        logs.append(simulate(scenario.robot, ctrl, scenario.dx0, **common, meta=meta,
-                             progress=None if quiet else _progress(spec.name)))
+        meta = {"scenario": scenario.name, "params": dict(spec.params)}
+        logs.append(scenario.simulate(build_controller(spec), meta=meta,
+                                      progress=None if quiet else _progress(spec.name)))
     return logs
 
 
@@ -159,7 +154,6 @@ def _reference_logs(scenario, reference: str, quiet: bool) -> list:
 
     from .runlog import RunLog
     from .scenario import build_controller
-    from .simulate import simulate
 
     if reference.endswith(".npz"):
         log = RunLog.load(reference)
@@ -176,12 +170,9 @@ def _reference_logs(scenario, reference: str, quiet: bool) -> list:
     for spec in (s for s in scenario.controllers if s.type == "mpc"):
         name = f"{spec.name} ({solver} {limit:g} s)"
         ref = replace(spec.with_params(solver=solver, time_limit=limit), name=name)
-        logs.append(simulate(scenario.robot, build_controller(ref), scenario.dx0,
-                             t_end=scenario.t_end, Ts=scenario.Ts, xdot0=scenario.xdot0,
-                             h=scenario.h, valve_time=scenario.valve_time,
-                             meta={"scenario": scenario.name, "reference": True,
-                                   "params": dict(ref.params)},
-                             progress=None if quiet else _progress(name)))
+        logs.append(scenario.simulate(
+            build_controller(ref), progress=None if quiet else _progress(name),
+            meta={"scenario": scenario.name, "reference": True, "params": dict(ref.params)}))
     return logs
 
 
@@ -233,10 +224,11 @@ def cmd_realtime(args) -> int:
     if args.solver:
         spec = spec.with_params(solver=args.solver)
     if args.time_limit is not None:
-        spec = spec.with_params(time_limit=args.time_limit)
+        spec = spec.with_params(time_limit=args.time_limit if args.time_limit > 0 else None)
     t_end = args.t_end or scenario.t_end
     result = run_realtime(scenario.robot, build_controller(spec), scenario.dx0, t_end=t_end,
-                          Ts=scenario.Ts, deadline=args.deadline)
+                          Ts=scenario.Ts, deadline=args.deadline, h=scenario.h,
+                          xdot0=scenario.xdot0, valve_time=scenario.valve_time)
     print(result.summary())
     if args.out:
         print(f"wrote {result.log.save(args.out)}")

@@ -55,11 +55,12 @@ class RealtimeResult:
 
 def run_realtime(robot: Robot, controller: Controller, dx0: np.ndarray, t_end: float = 10.0,
                  Ts: float = 0.01, deadline: float | None = None, h: float = 1e-3,
+                 xdot0: np.ndarray | None = None, valve_time: float = 0.0,
                  clock=time.perf_counter, sleep=time.sleep) -> RealtimeResult:
     """Run ``controller`` on the plant with one step every ``Ts`` s of wall-clock time."""
     deadline = Ts if deadline is None else float(deadline)
-    sim = Simulator(robot, h=h)
-    sim.reset(dx0, t_end=t_end)
+    sim = Simulator(robot, h=h, valve_time=valve_time)
+    sim.reset(dx0, xdot0, t_end=t_end)
     controller.reset(robot, linearize(robot), Ts)
     n_steps = int(round(t_end / Ts))
     compute = np.zeros(n_steps)

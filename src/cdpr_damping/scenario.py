@@ -97,6 +97,17 @@ class Scenario:
     valve_time: float = 0.0
     source: str = "<dict>"
 
+    def simulate(self, controller: Controller | None = None, **overrides: Any):
+        """Run ``controller`` (``None``: the open loop) on this scenario's robot, disturbance,
+        duration, period and simulation settings; keyword arguments of
+        :func:`cdpr_damping.simulate.simulate` override them (e.g. ``dx0``, ``progress``)."""
+        from .simulate import simulate
+
+        kwargs: dict[str, Any] = dict(dx0=self.dx0, t_end=self.t_end, Ts=self.Ts,
+                                      xdot0=self.xdot0, h=self.h, valve_time=self.valve_time)
+        kwargs.update(overrides)
+        return simulate(self.robot, controller, **kwargs)
+
     def controller(self, name: str) -> ControllerSpec:
         for spec in self.controllers:
             if spec.name == name:

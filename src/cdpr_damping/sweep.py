@@ -58,24 +58,18 @@ def _scenario(name: str):
 
 @lru_cache(maxsize=64)
 def _open_loop(name: str, dx0: tuple[float, ...]):
-    from .simulate import simulate
-
-    sc = _scenario(name)
-    return simulate(sc.robot, None, np.array(dx0), t_end=sc.t_end, Ts=sc.Ts, xdot0=sc.xdot0,
-                    h=sc.h, valve_time=sc.valve_time)
+    return _scenario(name).simulate(None, dx0=np.array(dx0))
 
 
 def run_case(case: Case) -> dict[str, Any]:
     """Run one case on the nonlinear model; its metrics (against the open loop) as a dict."""
     from .metrics import evaluate
     from .scenario import build_controller
-    from .simulate import simulate
 
     sc = _scenario(case.scenario)
     dx0 = tuple(float(v) for v in (sc.dx0 if case.dx0 is None else case.dx0))
     spec = sc.controller(case.controller).with_params(**case.params)
-    log = simulate(sc.robot, build_controller(spec), np.array(dx0), t_end=sc.t_end, Ts=sc.Ts,
-                   xdot0=sc.xdot0, h=sc.h, valve_time=sc.valve_time)
+    log = sc.simulate(build_controller(spec), dx0=np.array(dx0))
     metrics = evaluate(log, _open_loop(case.scenario, dx0), T_max=float(sc.robot.T_max.max()))
     return {"case": {"scenario": case.scenario, "controller": case.controller,
                      "dx0": list(dx0), "params": dict(case.params), "tag": case.tag},
