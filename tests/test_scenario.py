@@ -60,6 +60,18 @@ def test_load_by_path_with_relative_robot(tmp_path):
          "known solvers"),
         (lambda d: d["controllers"][1].update(name="PWM"), "controllers", "unique"),
         (lambda d: d["simulation"].update(valve_time=-1.0), "simulation.valve_time", ">= 0"),
+        (lambda d: d["simulation"].update(valve_time="2ms"), "simulation.valve_time", ">= 0"),
+        (lambda d: d.update(t_end=float("inf")), "t_end", "finite"),
+        (lambda d: d.update(t_end=10.0005), "t_end", "multiple"),
+        (lambda d: d["controllers"][2].update(Q=[1.0, 2.0]), "controllers[2].Q", "3 numbers"),
+        (lambda d: d["controllers"][2].update(N="40"), "controllers[2].N", "integer"),
+        (lambda d: d["controllers"][2].update(N=0), "controllers[2].N", "integer"),
+        (lambda d: d["controllers"][2].update(r="0.1"), "controllers[2].r", "number > 0"),
+        (lambda d: d["controllers"][0].update(K_f=[1.0, 2.0]), "controllers[0].K_f",
+         "3 numbers"),
+        (lambda d: d["controllers"][1].update(on=0.05), "controllers[1].on", "above"),
+        (lambda d: d["controllers"][0].update(modulation="sigma-delta"),
+         "controllers[0].modulation", "'pwm' or 'schmitt'"),
     ],
 )
 def test_bad_scenarios(mutate, field, words):

@@ -163,13 +163,66 @@ def _vector(source, data, key, n, default=None):
     return np.asarray(v, dtype=float)
 
 
-def _positive(source, data, key, default=None):
+def _is_number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+
+
+def _positive(source, data, key, default=None, where=""):
     v = data.get(key, default)
+    name = f"{where}.{key}" if where else key
     if v is None:
-        raise ScenarioFileError(source, key, "is missing")
-    if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
-        raise ScenarioFileError(source, key, "must be a positive number", v)
+        raise ScenarioFileError(source, name, "is missing")
+    if not _is_number(v) or not v > 0:
+        raise ScenarioFileError(source, name, "must be a positive finite number", v)
     return float(v)
+
+
+def _check_params(source: str, where: str, ctype: str, p: dict[str, Any], n: int) -> None:
+    """Types, ranges and sizes (against the robot's n) of one controller's parameters."""
+    def fail(key, problem):
+        raise ScenarioFileError(source, f"{where}.{key}", problem, p[key])
+
+    def sized(key, scalar_ok):
+        v = p[key]
+        if scalar_ok and _is_number(v):
+            return
+        a = np.asarray(v, dtype=object)
+        flat = a.ravel().tolist()
+        if not flat or not all(_is_number(x) for x in flat) or a.shape not in ((n,), (n, n)):
+            fail(key, f"must be a list of {n} numbers" + (" or one number" if scalar_ok else ""))
+
+    def number(key, minimum, strict):
+        v = p[key]
+        if not _is_number(v) or (v <= minimum if strict else v < minimum):
+            fail(key, f"must be a number {'>' if strict else '>='} {minimum}")
+
+    if ctype == "two-stage":
+        for key, scalar_ok in (("K_f", False), ("dead_zone", True)):
+            if key in p:
+                sized(key, scalar_ok)
+        if p.get("modulation", "pwm") not in ("pwm", "schmitt"):
+            fail("modulation", "must be 'pwm' or 'schmitt'")
+        for key in ("on", "off"):
+            if key in p:
+                number(key, 0.0, False)
+        if p.get("on", 0.3) <= p.get("off", 0.1):
+            raise ScenarioFileError(source, f"{where}.on", "must be above 'off'",
+                                    p.get("on", 0.3))
+    else:
+        if "Q" in p:
+            sized("Q", False)
+        if "r" in p:
+            number("r", 0.0, True)
+        if "N" in p and (not isinstance(p["N"], int) or isinstance(p["N"], bool) or p["N"] < 1):
+            fail("N", "must be a positive integer (steps)")
+        if "time_limit" in p:
+            number("time_limit", 0.0, False)
+        if "switch_penalty" in p:
+            number("switch_penalty", 0.0, False)
+        if "cable_damping" in p and not isinstance(p["cable_damping"], bool):
+            fail("cable_damping", "must be true or false")
+        if "solver_options" in p and not isinstance(p["solver_options"], dict):
+            fail("solver_options", "must be a table")
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<dict>",
@@ -195,15 +248,20 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>",
     dx0 = _vector(source, data, "dx0", n)
     xdot0 = _vector(source, data, "xdot0", n, default=np.zeros(n))
     t_end = _positive(source, data, "t_end")
+    if abs(t_end / 1e-3 - round(t_end / 1e-3)) > 1e-6:
+        raise ScenarioFileError(source, "t_end", "must be a multiple of the 1 ms output step",
+                                t_end)
     Ts = _positive(source, data, "Ts")
+    if not (np.all(np.isfinite(dx0)) and np.all(np.isfinite(xdot0))):
+        raise ScenarioFileError(source, "dx0", "dx0 and xdot0 must be finite", dx0.tolist())
     sim = data.get("simulation", {})
     for key in sim:
         if key not in {"h", "valve_time"}:
             raise ScenarioFileError(source, f"simulation.{key}",
                                     "unknown key; allowed: h, valve_time")
-    h = _positive(source, sim, "h", 1e-3)
-    valve_time = float(sim.get("valve_time", 0.0))
-    if valve_time < 0:
+    h = _positive(source, sim, "h", 1e-3, where="simulation")
+    valve_time = sim.get("valve_time", 0.0)
+    if not _is_number(valve_time) or valve_time < 0:
         raise ScenarioFileError(source, "simulation.valve_time", "must be >= 0", valve_time)
     specs = []
     for i, raw in enumerate(data.get("controllers", [])):
@@ -222,6 +280,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>",
                     source, f"{where}.{key}",
                     f"unknown key for a {ctype} controller; allowed: "
                     f"{', '.join(sorted(_CONTROLLER_KEYS[ctype]))}")
+        _check_params(source, where, ctype, params, n)
         spec = ControllerSpec(str(name), ctype, params)
         try:
             build_controller(spec)  # validate parameters now, not mid-comparison
@@ -233,7 +292,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>",
         raise ScenarioFileError(source, "controllers", "controller names must be unique", names)
     return Scenario(name=str(data.get("name", Path(source).stem)), robot=robot, dx0=dx0,
                     xdot0=xdot0, t_end=t_end, Ts=Ts, controllers=tuple(specs), h=h,
-                    valve_time=valve_time, source=source)
+                    valve_time=float(valve_time), source=source)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
