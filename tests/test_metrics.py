@@ -242,7 +242,8 @@ def test_solver_statistics_conventions():
     assert solver_statistics({}) is None
     # the simulator logs floats with NaN where a step reported nothing: ignored
     status = np.array([0.0, np.nan, 1.0, 0.0, 0.0, np.nan])
-    assert solver_statistics({"status": status}) == {"share_optimal": 0.75}
+    assert solver_statistics({"status": status}) == {"share_optimal": 0.75, "n_errors": 0}
+    assert solver_statistics({"status": np.array([3.0, 0.0])})["n_errors"] == 1
     stats = solver_statistics({"solve_time": np.array([np.nan, 0.002, 0.004])})
     assert stats == {"solve_time_median": 0.003, "solve_time_max": 0.004, "n_solves": 2}
 

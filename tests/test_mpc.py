@@ -118,8 +118,11 @@ def test_solver_failure_never_crashes_the_loop(planar):
     ctrl = MPCController(N=10)
     ctrl.reset(planar, linearize(planar), 0.01)
     ctrl.solver = RecordingSolver(40, fail=True)
-    cmd = ctrl.step(0.0, np.r_[DX0_PLANAR, np.zeros(3)])
+    with pytest.warns(RuntimeWarning, match="backend crashed"):
+        cmd = ctrl.step(0.0, np.r_[DX0_PLANAR, np.zeros(3)])
     assert cmd.info["status"] == STATUS_CODES["error"]
+    ctrl.step(0.01, np.r_[DX0_PLANAR, np.zeros(3)])  # counted, not warned again
+    assert ctrl.n_errors == 2
     np.testing.assert_array_equal(cmd.states_at(0.0), 0)
 
 

@@ -183,6 +183,7 @@ def solver_statistics(diagnostics: dict[str, np.ndarray]) -> dict[str, float] | 
     status = status[np.isfinite(status)]  # NaN: a step that reported no status
     if status.size:
         stats["share_optimal"] = float(np.mean(status == STATUS_CODES["optimal"]))
+        stats["n_errors"] = int(np.sum(status == STATUS_CODES["error"]))
     return stats or None
 
 

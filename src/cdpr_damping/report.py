@@ -113,16 +113,18 @@ def format_table(metrics: Sequence[Metrics], T: float) -> str:
                  + _layout([("", 2)], ["controller", "J_cl"], c_rows))
     solved = [m for m in metrics if m.solver]
     if solved:
-        s_header = ["controller", "solves", "median [ms]", "max [ms]", "certified optimal [%]"]
+        s_header = ["controller", "solves", "median [ms]", "max [ms]", "certified optimal [%]",
+                    "failed"]
         s_rows = []
         for m in solved:
             s = m.solver or {}
             keys = ("solve_time_median", "solve_time_max")
             ms = [f"{1e3 * s[k]:.2f}" if k in s else "-" for k in keys]
             share = f"{100 * s['share_optimal']:.1f}" if "share_optimal" in s else "-"
-            s_rows.append([m.controller, str(s.get("n_solves", "-"))] + ms + [share])
+            s_rows.append([m.controller, str(s.get("n_solves", "-"))] + ms + [share]
+                          + [str(s.get("n_errors", "-"))])
         text += "\n\nSolver statistics\n" + _layout(
-            [("", 2), ("solve time", 2), ("", 1)], s_header, s_rows
+            [("", 2), ("solve time", 2), ("", 2)], s_header, s_rows
         )
     return text
 

@@ -25,6 +25,7 @@ binary QP.
 from __future__ import annotations
 
 import time
+import warnings
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -219,6 +220,7 @@ class MPCController:
         self._plan = np.zeros(self.N * self.n_a)
         self._u_prev = np.zeros(self.n_a)
         self.problems = []
+        self.n_errors = 0
 
     # -- one sample -------------------------------------------------------------------------
     def solve(self, state: np.ndarray) -> Solution:
@@ -233,6 +235,12 @@ class MPCController:
         try:
             sol = self.solver.solve(f, time_limit=self.time_limit, warm_start=warm)
         except Exception as exc:  # never crash the control loop: fall back to the warm start
+            self.n_errors += 1
+            if self.n_errors == 1:
+                warnings.warn(f"MPC {self.name!r}: solver {self.solver_name!r} failed "
+                              f"({type(exc).__name__}: {exc}); applying the shifted plan "
+                              "instead (status 'error'); later failures are only counted",
+                              RuntimeWarning, stacklevel=2)
             H = self.problem.H
             obj = float(0.5 * warm @ H @ warm + f @ warm)
             sol = Solution(x=warm, objective=obj, bound=-np.inf, status="error",
