@@ -167,3 +167,18 @@ def test_free_lengths_give_same_equilibrium(planar):
     robot = robot_from_dict(data)
     np.testing.assert_allclose(robot.x_e, 0.0, atol=1e-10)
     np.testing.assert_allclose(robot.tau_e, planar.tau_e, rtol=1e-9)
+
+
+def test_bad_spatial_inertia_and_zero_length_cable(spatial):
+    import tomllib
+
+    from cdpr_damping.robot import _robot_dir
+
+    data = tomllib.loads((_robot_dir() / "spatial-8c8t.toml").read_text())
+    data["platform"]["inertia"] = [1.0, "a", 2.0]
+    with pytest.raises(RobotFileError, match=r"platform.inertia.*3x3"):
+        robot_from_dict(data, "s.toml")
+    data = planar_dict()
+    data["cables"][0]["anchor"] = [-0.25, -0.05]  # on its attachment at x_e = 0
+    with pytest.raises(RobotFileError, match=r"cables\[0\].anchor.*zero cable length"):
+        robot_from_dict(data, "z.toml")

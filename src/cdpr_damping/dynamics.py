@@ -15,6 +15,7 @@ from .kinematics import (
     cable_length_rates,
     cable_lengths,
     euler_rate_matrix,
+    euler_rate_matrix_derivatives,
     generalized_wrench_matrix,
     rotation_matrix,
     thruster_wrench_matrix,
@@ -71,16 +72,13 @@ def coriolis_vector(robot: Robot, x: np.ndarray, xdot: np.ndarray) -> np.ndarray
     out = np.zeros(robot.n)
     if robot.kind == "planar":
         return out
-    th, thd = x[3:], xdot[3:]
+    thd = xdot[3:]
     S = euler_rate_matrix(robot, x)
-    from .kinematics import euler_rate_matrix_derivatives
-
     dS = euler_rate_matrix_derivatives(x)
     S_dot = np.tensordot(thd, dS, axes=1)
     If = _inertia_world(robot, x)
     w = S @ thd
     out[3:] = S.T @ (If @ (S_dot @ thd) + np.cross(w, If @ w))
-    del th
     return out
 
 

@@ -303,9 +303,12 @@ def _inertia(reader: _Reader, platform: dict, kind: str) -> np.ndarray:
     if kind == "planar":
         izz = reader.number(platform, "inertia", "platform", positive=True)
         return np.array([[izz]])  # about the normal to the plane
-    arr = np.asarray(value, dtype=float) if isinstance(value, list) else None
-    if arr is None or arr.shape not in {(3,), (3, 3)}:
-        raise reader.fail(name, "must be [Ixx, Iyy, Izz] or a 3x3 matrix", value)
+    try:
+        arr = np.asarray(value, dtype=float) if isinstance(value, list) else None
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape not in {(3,), (3, 3)} or not np.all(np.isfinite(arr)):
+        raise reader.fail(name, "must be [Ixx, Iyy, Izz] or a 3x3 matrix of numbers", value)
     inertia = np.diag(arr) if arr.shape == (3,) else arr
     if not np.allclose(inertia, inertia.T) or np.linalg.eigvalsh(inertia).min() <= 0:
         raise reader.fail(name, "must be symmetric positive definite", value)
@@ -398,6 +401,15 @@ def robot_from_dict(data: dict[str, Any], source: str = "<dict>") -> Robot:
     if pose is None and free[0] is None:
         raise rd.fail("equilibrium.pose",
                       "is missing: give the equilibrium pose or every cable's free_length")
+    if pose is not None:
+        from .kinematics import rotation_matrix
+
+        R = rotation_matrix(kind, pose)
+        for i, c in enumerate(cables):
+            if np.linalg.norm(c.anchor - (pose[:d] + R @ c.attachment)) < 1e-9:
+                raise rd.fail(f"cables[{i}].anchor", "coincides with the cable's attachment "
+                              "point at the equilibrium pose (zero cable length)",
+                              c.anchor.tolist())
 
     arrays = {
         "anchors": np.array([c.anchor for c in cables]),

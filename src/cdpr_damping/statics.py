@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.optimize
 
+from .dynamics import gravity_term  # the load G = [-m g; 0] the cables carry at rest
 from .kinematics import (
     W_cx,
     cable_lengths,
@@ -40,13 +41,6 @@ __all__ = [
 
 class EquilibriumError(ValueError):
     """No valid static equilibrium: slack cable, singular wrench matrix, no convergence."""
-
-
-def _gravity_load(robot: Robot) -> np.ndarray:
-    """Generalised force the cables must supply at rest: ``G = [-m g; 0]``."""
-    w = np.zeros(robot.n)
-    w[: robot.d] = -robot.mass * robot.gravity_vector
-    return w
 
 
 def tension_distribution(W: np.ndarray, w: np.ndarray, tension_min: float = 0.0) -> np.ndarray:
@@ -90,7 +84,7 @@ def tension_distribution(W: np.ndarray, w: np.ndarray, tension_min: float = 0.0)
 def equilibrium_from_pose(robot: Robot, pose: np.ndarray) -> Robot:
     """The robot with equilibrium pose ``pose``: tensions tau_e and free lengths l2 solved."""
     pose = np.asarray(pose, dtype=float)
-    tau = tension_distribution(W_cx(robot, pose), _gravity_load(robot),
+    tau = tension_distribution(W_cx(robot, pose), gravity_term(robot),
                                robot.tension_min if robot.n_c > robot.n else 0.0)
     l1 = cable_lengths(robot, pose)
     l2 = l1 / (1.0 + tau / robot.k_s)
@@ -106,7 +100,7 @@ def cable_wrench(robot: Robot, x: np.ndarray, l2: np.ndarray | None = None) -> n
 
 def equilibrium_residual(robot: Robot) -> np.ndarray:
     """Net static generalised force at the robot's equilibrium (N, N m); zero when exact."""
-    return cable_wrench(robot, robot.x_e) - _gravity_load(robot)
+    return cable_wrench(robot, robot.x_e) - gravity_term(robot)
 
 
 def stiffness_matrix(robot: Robot, x: np.ndarray | None = None,
@@ -175,7 +169,7 @@ def equilibrium_from_free_lengths(robot: Robot, l2: np.ndarray,
     """
     l2 = np.asarray(l2, dtype=float)
     x = np.zeros(robot.n) if x_guess is None else np.asarray(x_guess, dtype=float).copy()
-    load = _gravity_load(robot)
+    load = gravity_term(robot)
 
     def resid(z):
         return cable_wrench(robot, z, l2) - load
