@@ -323,3 +323,11 @@ def test_bnb_matches_gurobi_along_trajectory(mpc) -> None:
         if sg.status == "optimal" and sb.status == "optimal":
             assert sb.objective == pytest.approx(sg.objective, rel=1e-6, abs=1e-6)
         assert sb.objective <= sg.objective + optimality_tolerance(sg.objective)
+
+
+@pytest.mark.parametrize("name", ["bnb", "enumerate"])
+def test_misspelt_option_is_refused(name: str) -> None:
+    H = np.eye(3)
+    with pytest.raises(ValueError, match=r"unknown option\(s\) max_newtn.*accepted: .*block_size"):
+        solvers.make_solver(name, H, max_newtn=3)
+    solvers.make_solver(name, H, block_size=1, threads=1)  # hints: accepted everywhere

@@ -220,7 +220,18 @@ class MIQPSolver:
 
     name: str = "base"
 
+    #: Structure hints every backend accepts and may ignore.
+    HINTS: frozenset[str] = frozenset({"block_size", "threads"})
+
     def __init__(self, H: ArrayLike, **options: Any) -> None:
+        unknown = sorted(set(options) - self.HINTS)
+        if unknown:  # a misspelt option must not be silently ignored
+            import inspect
+
+            own = [p for p in inspect.signature(type(self).__init__).parameters
+                   if p not in ("self", "H", "options")]
+            raise ValueError(f"solver {self.name!r}: unknown option(s) {', '.join(unknown)}; "
+                             f"accepted: {', '.join(sorted(set(own) | self.HINTS))}")
         self.H = validate_H(H)
         self.n = self.H.shape[0]
         self.options = dict(options)
