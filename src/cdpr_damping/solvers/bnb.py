@@ -18,8 +18,8 @@ Algorithm
    ``P(x) = 1/2|W'x|^2 + eps/2|x|^2 + c'x`` with ``c = f + (d - eps)/2``; on binary ``x``
    this equals ``J(x) - 1/2 x'Rx <= J(x)`` for *any* ``eps > 0``. ``eps < d`` keeps part of
    the shift, ``eps > d`` gives it back and more; the default is ``eps = d`` (all of the
-   shift moved to the proximal term; smaller ``eps`` tightens the bound by < 0.1 cost units
-   on the MPC and was not faster).
+   shift moved to the proximal term; ``eps = d/2`` certified 20 MPC instances about 7 %
+   faster in one measurement, within the machine's noise, see ``prox_frac``).
 
 *Node bound.* With some variables fixed, ``min_{box} P`` has the Lagrange dual (``z = W'x``)
 
@@ -110,7 +110,8 @@ class BnBSolver(MIQPSolver):
         is singular.
     rank_tol : float, optional
         Eigenvalues of ``H - dI`` below ``rank_tol * lambda_max`` go to the dropped PSD
-        remainder (default ``1e-9``; for the MPC Hessian this keeps the 120 non-flat ones).
+        remainder (default ``1e-9``; for the MPC Hessian this keeps 117 of the 120 non-flat
+        ones, the 3 others being below 4e-5).
     prox_frac : float, optional
         Default ``eps`` as a multiple of ``d`` (default 1.0). ``eps < d`` tightens the
         relaxation by ``(d - eps)/2 * sum x_i(1 - x_i)`` but makes the dual Newton iteration
