@@ -156,3 +156,18 @@ def test_bad_parameters(planar):
     ctrl = MPCController(Q=[1.0, 2.0])
     with pytest.raises(ValueError, match="3x3"):
         ctrl.reset(planar, linearize(planar), 0.01)
+
+
+def test_free_response_terminal_cost(planar):
+    """P is the cost of coasting with the cable-damped model: check it against a long sum."""
+    ctrl = MPCController(N=5, terminal="free-response", time_limit=None)
+    ctrl.reset(planar, linearize(planar), 0.01)
+    Ac = linearize(planar, cable_damping=True).c2d(0.01).A
+    Qx = ctrl.problem.Qx
+    P_sum, Ak = np.zeros((6, 6)), np.eye(6)
+    for _ in range(20000):  # the slowest mode decays in a few hundred steps
+        P_sum += Ak.T @ Qx @ Ak
+        Ak = Ac @ Ak
+    np.testing.assert_allclose(ctrl.problem.P, P_sum, rtol=1e-8)
+    with pytest.raises(ValueError, match="terminal"):
+        MPCController(terminal="lqr")

@@ -85,3 +85,10 @@ def test_bad_scenarios(mutate, field, words):
 def test_unknown_scenario_name():
     with pytest.raises(ValueError, match="paper-table3"):
         load_scenario("nope")
+
+
+def test_extended_scenario_loads():
+    sc = load_scenario("paper-table3-extended")
+    assert [c.name for c in sc.controllers] == ["PWM", "ST", "MPC", "MPC-P", "MPC-ws"]
+    assert build_controller(sc.controller("MPC-P")).terminal == "free-response"
+    assert build_controller(sc.controller("MPC-ws")).switch_penalty == 0.5

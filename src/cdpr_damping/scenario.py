@@ -65,7 +65,7 @@ _CONTROLLER_KEYS: dict[str, set[str]] = {
     "two-stage": {"modulation", "K_f", "dead_zone", "on", "off", "allocation",
                   "at_current_pose"},
     "mpc": {"Q", "r", "N", "solver", "time_limit", "switch_penalty", "cable_damping",
-            "solver_options"},
+            "solver_options", "terminal"},
 }
 
 

@@ -29,6 +29,7 @@ import warnings
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import scipy.linalg
 
 from ..linear import LinearModel, linearize
 from ..metrics import STATUS_CODES
@@ -171,6 +172,12 @@ class MPCController:
         Predict with the cable damping in the linear model (default off, as in the paper).
     solver_options : dict
         Passed to :func:`cdpr_damping.solvers.make_solver`.
+    terminal : {"paper", "free-response"}
+        Terminal weight P. ``"paper"`` (default): ``P = diag(Q, 0)`` (eq. 33), blind to the
+        velocity left at the end of the horizon. ``"free-response"``: the cost-to-go of
+        letting the platform coast afterwards, ``P = sum_k (A_c^k)' C'QC A_c^k`` with ``A_c``
+        the zero-order-hold model *with* cable damping (a discrete Lyapunov equation; it
+        converges because the cables damp every mode).
     record_problems : bool
         Keep every sample's QP data in :attr:`problems` (list of dicts with ``t``, ``state``,
         ``f``, ``warm_start``), e.g. to benchmark solvers on a closed-loop run's instances.
@@ -179,9 +186,12 @@ class MPCController:
     def __init__(self, Q=Q_REF, r: float = R_REF, N: int = 40, solver: str = "bnb",
                  time_limit: float | None = 5e-3, switch_penalty: float = 0.0,
                  cable_damping: bool = False, solver_options: dict[str, Any] | None = None,
-                 name: str = "MPC", record_problems: bool = False):
+                 name: str = "MPC", record_problems: bool = False, terminal: str = "paper"):
         if not r > 0:
             raise ValueError(f"MPC input weight r must be positive, got {r!r}")
+        if terminal not in ("paper", "free-response"):
+            raise ValueError(f"terminal must be 'paper' or 'free-response', got {terminal!r}")
+        self.terminal = terminal
         if solver not in known_solvers:
             raise ValueError(f"unknown MIQP solver {solver!r}; known solvers: "
                              f"{', '.join(known_solvers)}")
@@ -214,7 +224,13 @@ class MPCController:
                              f"got shape {self.Q.shape}")
         self.Ts = Ts
         self.n_a = robot.n_a
-        self.problem = condense(disc.A, disc.B, Q, self.r, self.N, w_s=self.switch_penalty)
+        P = None
+        if self.terminal == "free-response":
+            Ac = linearize(robot, cable_damping=True).c2d(Ts).A
+            C = np.hstack([np.eye(n), np.zeros((n, n))])
+            P = scipy.linalg.solve_discrete_lyapunov(Ac.T, C.T @ Q @ C)
+        self.problem = condense(disc.A, disc.B, Q, self.r, self.N, P=P,
+                                w_s=self.switch_penalty)
         opts = {"block_size": robot.n_a, **self.solver_options}
         self.solver = make_solver(self.solver_name, self.problem.H, **opts)
         self._plan = np.zeros(self.N * self.n_a)
