@@ -10,6 +10,7 @@ wall clock, not by the simulation.
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass
 
@@ -56,8 +57,13 @@ class RealtimeResult:
 def run_realtime(robot: Robot, controller: Controller, dx0: np.ndarray, t_end: float = 10.0,
                  Ts: float = 0.01, deadline: float | None = None, h: float = 1e-3,
                  xdot0: np.ndarray | None = None, valve_time: float = 0.0,
-                 clock=time.perf_counter, sleep=time.sleep) -> RealtimeResult:
-    """Run ``controller`` on the plant with one step every ``Ts`` s of wall-clock time."""
+                 clock=time.perf_counter, sleep=time.sleep, pause_gc: bool = True
+                 ) -> RealtimeResult:
+    """Run ``controller`` on the plant with one step every ``Ts`` s of wall-clock time.
+
+    ``pause_gc`` (default) keeps Python's cyclic garbage collector off during the loop, as a
+    real-time target would, so that a collection cannot land inside a step.
+    """
     deadline = Ts if deadline is None else float(deadline)
     sim = Simulator(robot, h=h, valve_time=valve_time)
     sim.reset(dx0, xdot0, t_end=t_end)
@@ -66,6 +72,23 @@ def run_realtime(robot: Robot, controller: Controller, dx0: np.ndarray, t_end: f
     compute = np.zeros(n_steps)
     lateness = np.zeros(n_steps)
     missed = []
+    gc_was_enabled = gc.isenabled()
+    if pause_gc:
+        gc.collect()
+        gc.disable()
+    try:
+        _loop(sim, controller, n_steps, Ts, deadline, compute, lateness, missed, clock, sleep)
+    finally:
+        if pause_gc and gc_was_enabled:
+            gc.enable()
+    log = sim.log(controller.name, Ts, {"realtime": True, "deadline": deadline})
+    log.diagnostics["compute_time"] = compute
+    log.diagnostics["lateness"] = lateness
+    return RealtimeResult(log, Ts, deadline, compute, lateness, missed)
+
+
+def _loop(sim, controller, n_steps, Ts, deadline, compute, lateness, missed, clock, sleep):
+    """The paced loop itself: wait for the tick, step the controller, advance the plant."""
     start = clock()
     for k in range(n_steps):
         due = start + k * Ts
@@ -79,7 +102,3 @@ def run_realtime(robot: Robot, controller: Controller, dx0: np.ndarray, t_end: f
         if compute[k] > deadline or lateness[k] + compute[k] > Ts:
             missed.append((k, sim.t, lateness[k] + compute[k]))
         sim.make_step(cmd, Ts)
-    log = sim.log(controller.name, Ts, {"realtime": True, "deadline": deadline})
-    log.diagnostics["compute_time"] = compute
-    log.diagnostics["lateness"] = lateness
-    return RealtimeResult(log, Ts, deadline, compute, lateness, missed)
