@@ -220,6 +220,54 @@ def test_bnb_small_mpc_matches_enumeration() -> None:
         assert sol.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-6)
 
 
+@pytest.mark.parametrize("opts", [{"tail_frac": 0.0}, {"root_polish": False},
+                                  {"tail_frac": 1.0, "tail_rounds": 1}])
+def test_bnb_heuristic_options_stay_exact(opts: dict) -> None:
+    H, F, Ad, Bd = mpc_instance(N=4)  # n = 16
+    s = make_solver("bnb", H, block_size=4, warmup=False, **opts)
+    e = make_solver("enumerate", H)
+    for x0 in mpc_states(Ad, Bd, 6):
+        f = F @ x0
+        sol = s.solve(f)
+        check_solution(sol, H, f)
+        assert sol.status == "optimal"
+        assert sol.objective == pytest.approx(e.solve(f).objective, rel=1e-6, abs=1e-6)
+
+
+def test_block_search_ends_at_pattern_local_optimum() -> None:
+    from cdpr_damping.solvers import _bnb_core as core
+
+    H, F, Ad, Bd = mpc_instance(N=6)  # n = 24, b = 4
+    b, n = 4, 24
+    pats = [np.array([(p >> i) & 1 for i in range(b)], dtype=float) for p in range(1 << b)]
+    for k, x0 in enumerate(mpc_states(Ad, Bd, 4)):
+        f = F @ x0
+        x = (np.random.default_rng(k).random(n) < 0.3).astype(float)
+        v = core.block_search(H, f, x, b, 1000, np.inf)
+        assert v == pytest.approx(0.5 * x @ H @ x + f @ x)
+        for t in range(n // b - 1):  # no move on one or two consecutive steps improves
+            for p in pats:
+                for q in pats:
+                    y = x.copy()
+                    y[t * b:(t + 1) * b] = p
+                    y[(t + 1) * b:(t + 2) * b] = q
+                    assert 0.5 * y @ H @ y + f @ y >= v - 1e-9 * max(1.0, abs(v))
+
+
+def test_tail_search_improves_or_keeps_the_plan() -> None:
+    from cdpr_damping.solvers import _bnb_core as core
+
+    H, F, Ad, Bd = mpc_instance(N=10)
+    for k, x0 in enumerate(mpc_states(Ad, Bd, 4)):
+        f = F @ x0
+        x = (np.random.default_rng(k).random(40) < 0.5).astype(float)
+        v0 = 0.5 * x @ H @ x + f @ x
+        v = core.tail_search(H, f, x, v0, 4, 1, 4, np.inf)
+        assert set(np.unique(x)) <= {0.0, 1.0}
+        assert v == pytest.approx(0.5 * x @ H @ x + f @ x)
+        assert v <= v0
+
+
 def test_node_limit_status() -> None:
     H, F, Ad, Bd = mpc_instance(N=10)
     f = F @ np.array([0.002, -0.001, 0.003, 0.0, 0.0, 0.0])

@@ -178,6 +178,12 @@ def block_search(H, f, x, b, max_rounds, deadline):
     no 1- or 2-flip reaches. The change of J for a change ``delta`` on the index set ``B``
     is ``delta' g_B + 1/2 delta' H_BB delta`` with ``g = Hx + f``. Only for ``b <= 4``.
     """
+    return block_search_from(H, f, x, b, max_rounds, deadline, 0)
+
+
+@njit(cache=True)
+def block_search_from(H, f, x, b, max_rounds, deadline, t_lo):
+    """:func:`block_search` restricted to the time steps ``>= t_lo`` (in place)."""
     n = x.shape[0]
     g = np.empty(n)
     _grad(H, f, x, g)
@@ -191,7 +197,7 @@ def block_search(H, f, x, b, max_rounds, deadline):
     for _ in range(max_rounds):
         if _now() > deadline:
             break
-        for t in range(nb):
+        for t in range(t_lo, nb):
             o = t * b
             for p in range(P):
                 acc = 0.0
@@ -209,21 +215,31 @@ def block_search(H, f, x, b, max_rounds, deadline):
         bt = -1
         bp = 0
         bq = -1
-        for t in range(nb):
+        for t in range(t_lo, nb):
             for p in range(P):
                 if D1[t, p] < best:
                     best = D1[t, p]
                     bt = t
                     bp = p
                     bq = -1
-        for t in range(nb - 1):
+        for t in range(t_lo, nb - 1):
             if (t & 7) == 7 and _now() > deadline:
                 break
             o = t * b
+            # exact pruning: |cross term| <= sum |H_(t, t+1)| (every |delta_i| <= 1)
+            cmax = 0.0
+            for i in range(b):
+                for j in range(b):
+                    cmax += abs(H[o + i, o + b + j])
+            m1 = np.inf
+            for q in range(P):
+                m1 = min(m1, D1[t + 1, q])
             for p in range(P):
+                if D1[t, p] + m1 - cmax >= best:
+                    continue
                 for q in range(P):
                     acc = D1[t, p] + D1[t + 1, q]
-                    if acc - best > 1e300:
+                    if acc - cmax >= best:
                         continue
                     for i in range(b):
                         di = dl[t, p, i]
@@ -251,6 +267,39 @@ def block_search(H, f, x, b, max_rounds, deadline):
                         g[j] += di * H[o + i, j]
         val += best
     return 0.5 * (_dot(x, g) + _dot(x, f))
+
+
+@njit(cache=True)
+def tail_search(H, f, x_best, ub, b, step, rounds, deadline):
+    """Tail re-planning moves on the incumbent ``x_best`` (in place); returns its objective.
+
+    For ``t = T - step, T - 2 step, ...`` (latest first): close every valve from time step
+    ``t`` on, re-plan by 1-flip search, pattern moves on the steps ``>= t - 2`` and 1-flip
+    search again; keep the result if it beats the incumbent. The depth-first tree branches
+    in time order and so never revisits the end of the horizon within the deadline, where
+    the near-equilibrium optimum differs from the shifted plan by a re-timed pulse train.
+    """
+    n = x_best.shape[0]
+    if b > 4 or n % b != 0:
+        return ub
+    nb = n // b
+    xc = np.empty(n)
+    t = nb - step
+    while t >= 0:
+        if _now() > deadline:
+            break
+        xc[:] = x_best
+        for i in range(t * b, n):
+            xc[i] = 0.0
+        v = local_search(H, f, xc, 2 * n, False, deadline)
+        v2 = block_search_from(H, f, xc, b, rounds, deadline, max(0, t - 2))
+        if v2 < v - 1e-12 * max(1.0, abs(v)):
+            v = local_search(H, f, xc, 2 * n, False, deadline)
+        if v < ub - 1e-12 * max(1.0, abs(ub)):
+            ub = v
+            x_best[:] = xc
+        t -= step
+    return ub
 
 
 @njit(cache=True)
@@ -405,8 +454,8 @@ def _phi(s, eps):
 @njit(cache=True)
 def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
                max_newton, max_newton_child, branch_rule, block, two_flip, node_search,
-               early_branch, block_moves, newton_tol, exact_ls,
-               x_best, x_root, lam_root, stats):
+               early_branch, block_moves, newton_tol, exact_ls, tail_frac, tail_rounds,
+               root_polish, x_best, x_root, lam_root, stats):
     """Depth-first branch and bound with dual Newton bounds and reduced-cost fixing.
 
     Parameters are documented in :class:`cdpr_damping.solvers.bnb.BnBSolver`. Outputs:
@@ -466,8 +515,19 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
     t_iter = 0.0             # duration of the last Newton iteration, s
     root_newton = 0
     root_time = 0.0
+    # tail re-planning runs on the incumbent in the last tail_frac of the time left after
+    # the start heuristics (never when the tree is exhausted before: no cost to certify)
+    tail_due = not (tail_frac > 0.0 and tail_rounds > 0 and block <= 4 and n % block == 0)
+    t_tail = _now()
+    if deadline < np.inf:
+        t_tail += (1.0 - tail_frac) * (deadline - t_tail)
     while sp > 0:
-        if _now() > deadline:
+        t_node = _now()
+        if not tail_due and nodes > 0 and t_node > t_tail:
+            tail_due = True
+            ub = tail_search(H, f, x_best, ub, block, 1, tail_rounds, deadline)
+            t_node = _now()
+        if t_node > deadline:
             status = ST_TIME
             break
         if nodes >= max_nodes:
@@ -554,13 +614,23 @@ def bnb_search(H, f, W, c, eps, cands, lam0, deadline, max_nodes, rtol, atol,
             for i in range(n):
                 xc[i] = 1.0 if x[i] >= 0.5 else 0.0
             v = objective_nb(H, f, xc)
-            if node_search > 1 and v < ub + 0.1 * (ub - nbg):
+            if root and root_polish:
+                # the root rounding gets the full start-plan treatment (1-/2-flip search and
+                # pattern moves) whatever its value: far from equilibrium it is the start
+                # of plans that no descent from the shifted plan reaches
+                v = local_search(H, f, xc, 4 * n, two_flip > 0, deadline)
+                if block_moves > 0:
+                    v2 = block_search(H, f, xc, block, block_moves, deadline)
+                    if v2 < v - 1e-12 * max(1.0, abs(v)):
+                        v = local_search(H, f, xc, 4 * n, two_flip > 0, deadline)
+            elif node_search > 1 and v < ub + 0.1 * (ub - nbg):
                 v = local_search(H, f, xc, 2 * n, node_search > 2, deadline)
-            if v < ub:
+            if v < ub and not (root and root_polish):
                 if block_moves > 0:
                     v2 = block_search(H, f, xc, block, 2, deadline)
                     if v2 < v - 1e-12 * max(1.0, abs(v)):
                         v = local_search(H, f, xc, 2 * n, False, deadline)
+            if v < ub:
                 ub = v
                 x_best[:] = xc
         if timed:

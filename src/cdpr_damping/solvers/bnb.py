@@ -48,8 +48,15 @@ improved by 1-/2-flip local search; then time-step pattern moves on the best of 
 ``2^b`` patterns of one step or ``4^b`` of two consecutive steps, e.g. a +x pulse followed by
 a -x pulse, the typical near-equilibrium optimum that no 1-/2-flip reaches); plus the
 rounding of every node relaxation, improved by 1-flip search (and pattern moves when it
-beats the incumbent). The root multipliers are warm-started from the previous sample's root
-relaxation shifted by one step.
+beats the incumbent); the root rounding gets the full 1-/2-flip + pattern-move treatment
+whatever its value (far from equilibrium the best plan is often near it and far from the
+shifted plan). In the last ``tail_frac`` of the time budget (at once when there is no
+deadline) the incumbent gets tail re-planning moves: for each time step ``t``, latest
+first, close every valve from ``t`` on and re-plan the tail by 1-flip search and pattern
+moves; near equilibrium the depth-first tree, branching in time order, never reaches the
+end of the horizon, where the better plans differ by a re-timed pulse train. The root
+multipliers are warm-started from the previous sample's root relaxation shifted by one
+step.
 
 *Deadline.* The clock is read (``numba.objmode`` + ``time.perf_counter``) before every node,
 every Newton iteration (skipped when the previous iteration's duration would overrun the
@@ -135,6 +142,15 @@ class BnBSolver(MIQPSolver):
     block_moves : int, optional
         Rounds of time-step pattern moves (all patterns of one step or of two consecutive
         steps, ``block_size <= 4``) on the starting candidates (default 8; 0 disables).
+    tail_frac : float, optional
+        Share of the time left after the start heuristics reserved, at its end, for tail
+        re-planning moves on the incumbent (default 0.3; 0 disables). A tree exhausted
+        before that point never pays for it.
+    tail_rounds : int, optional
+        Pattern-move rounds per re-planned tail (default 4).
+    root_polish : bool, optional
+        Improve the root rounding by 1-/2-flip search and ``block_moves`` rounds of pattern
+        moves whatever its value (default True).
     newton_tol : float, optional
         A node's Newton iteration stops when the duality gap ``P(x(lam)) - g(lam)`` is below
         ``newton_tol * max(1, |P|)`` (default 1e-9).
@@ -181,6 +197,9 @@ class BnBSolver(MIQPSolver):
         node_search: int = 2,
         early_branch: bool = True,
         block_moves: int = 8,
+        tail_frac: float = 0.3,
+        tail_rounds: int = 4,
+        root_polish: bool = True,
         newton_tol: float = 1e-9,
         exact_line_search: bool = True,
         max_nodes: int | None = None,
@@ -204,6 +223,9 @@ class BnBSolver(MIQPSolver):
         self.node_search = int(node_search)
         self.early_branch = bool(early_branch)
         self.block_moves = int(block_moves)
+        self.tail_frac = float(tail_frac)
+        self.tail_rounds = int(tail_rounds)
+        self.root_polish = bool(root_polish)
         self.newton_tol = float(newton_tol)
         self.exact_ls = bool(exact_line_search)
         self.max_nodes = int(max_nodes) if max_nodes is not None else np.iinfo(np.int64).max
@@ -279,8 +301,8 @@ class BnBSolver(MIQPSolver):
                         self.max_nodes, self.rtol, self.atol, self.max_newton,
                         self.max_newton_child, self.branch_rule, self.block_size,
                         self.two_flip, self.node_search, self.early_branch, self.block_moves,
-                        self.newton_tol, self.exact_ls,
-                        x_best, x_root,
+                        self.newton_tol, self.exact_ls, self.tail_frac, self.tail_rounds,
+                        self.root_polish, x_best, x_root,
                         lam_root, stats)
         status = _STATUS[int(stats[2])]
         self._prev_x = x_best.copy()
