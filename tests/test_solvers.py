@@ -268,6 +268,30 @@ def test_tail_search_improves_or_keeps_the_plan() -> None:
         assert v <= v0
 
 
+def test_shift_search_finds_an_earlier_pulse_train() -> None:
+    from cdpr_damping.solvers import _bnb_core as core
+
+    H, F, Ad, Bd = mpc_instance(N=10)
+    for k, x0 in enumerate(mpc_states(Ad, Bd, 4)):
+        f = F @ x0
+        x = np.zeros(40)
+        x[4 + k % 4] = x[12 + (k + 1) % 4] = 1.0  # pulses at steps 1 and 3
+        v0 = 0.5 * x @ H @ x + f @ x
+        v = core.shift_search(H, f, x, 4, 8, 8, np.inf)
+        assert set(np.unique(x)) <= {0.0, 1.0}
+        assert v == pytest.approx(0.5 * x @ H @ x + f @ x)
+        assert v <= v0
+        # no single re-timing move of a segment improves the result
+        M = x.reshape(10, 4)
+        for a in range(10):
+            for e in range(a + 1, min(10, a + 8) + 1):
+                for y in (np.r_[M[:a - 1], M[a:e], np.zeros((1, 4)), M[e:]] if a > 0 else None,
+                          np.r_[M[:a], np.zeros((1, 4)), M[a:e], M[e + 1:]][:10]):
+                    if y is not None:
+                        y = y.ravel()
+                        assert 0.5 * y @ H @ y + f @ y >= v - 1e-9 * max(1.0, abs(v))
+
+
 def test_node_limit_status() -> None:
     H, F, Ad, Bd = mpc_instance(N=10)
     f = F @ np.array([0.002, -0.001, 0.003, 0.0, 0.0, 0.0])

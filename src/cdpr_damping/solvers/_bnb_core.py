@@ -270,6 +270,84 @@ def block_search_from(H, f, x, b, max_rounds, deadline, t_lo):
 
 
 @njit(cache=True)
+def shift_search(H, f, x, b, max_len, max_rounds, deadline):
+    """Descent over segment re-timing moves (in place); returns the final objective.
+
+    A move shifts the patterns of the time steps ``a .. e-1`` (at most ``max_len`` of
+    them) one step earlier or later, the vacated step closed, e.g. a pulse train started
+    one step sooner. The change of J is ``delta' g + 1/2 delta' H delta`` over the changed
+    entries only (cheap for the sparse near-equilibrium plans). Stops at ``deadline``.
+    """
+    n = x.shape[0]
+    g = np.empty(n)
+    _grad(H, f, x, g)
+    val = 0.5 * (_dot(x, g) + _dot(x, f))
+    if n % b != 0:
+        return val
+    nb = n // b
+    ci = np.empty(n, dtype=np.int64)
+    cd = np.empty(n)
+    y = np.empty(n)
+    for _ in range(max_rounds):
+        best = -1e-9 * max(1.0, abs(val))
+        ba = -1
+        be = -1
+        bdir = 0
+        for a in range(nb):
+            if _now() > deadline:
+                break
+            for e in range(a + 1, min(nb, a + max_len) + 1):
+                for dirn in (-1, 1):
+                    if dirn == -1 and a == 0:
+                        continue
+                    lo = a - 1 if dirn == -1 else a
+                    hi = e if dirn == -1 else min(e + 1, nb)
+                    m = 0
+                    for t in range(lo, hi):
+                        src = t + 1 if dirn == -1 else t - 1
+                        for i in range(b):
+                            if src < a or src >= e:
+                                v = 0.0
+                            else:
+                                v = x[src * b + i]
+                            dv = v - x[t * b + i]
+                            if dv != 0.0:
+                                ci[m] = t * b + i
+                                cd[m] = dv
+                                m += 1
+                    if m == 0:
+                        continue
+                    acc = 0.0
+                    for p in range(m):
+                        acc += cd[p] * g[ci[p]]
+                        row = ci[p]
+                        for q in range(m):
+                            acc += 0.5 * cd[p] * cd[q] * H[row, ci[q]]
+                    if acc < best:
+                        best = acc
+                        ba = a
+                        be = e
+                        bdir = dirn
+        if ba < 0:
+            break
+        y[:] = x
+        lo = ba - 1 if bdir == -1 else ba
+        hi = be if bdir == -1 else min(be + 1, nb)
+        for t in range(lo, hi):
+            src = t + 1 if bdir == -1 else t - 1
+            for i in range(b):
+                y[t * b + i] = 0.0 if (src < ba or src >= be) else x[src * b + i]
+        for j in range(n):
+            dv = y[j] - x[j]
+            if dv != 0.0:
+                x[j] = y[j]
+                for q in range(n):
+                    g[q] += dv * H[q, j]
+        val += best
+    return 0.5 * (_dot(x, g) + _dot(x, f))
+
+
+@njit(cache=True)
 def tail_search(H, f, x_best, ub, b, step, rounds, deadline):
     """Tail re-planning moves on the incumbent ``x_best`` (in place); returns its objective.
 
@@ -284,6 +362,23 @@ def tail_search(H, f, x_best, ub, b, step, rounds, deadline):
         return ub
     nb = n // b
     xc = np.empty(n)
+    xc[:] = x_best
+    ones = 0.0
+    for i in range(n):
+        ones += xc[i]
+    v = ub
+    if ones <= n // 8:
+        # re-timing moves first, on sparse (near-equilibrium) plans only, where they are
+        # cheap; a quarter of the remaining time at most
+        t_sh = deadline
+        if deadline < np.inf:
+            t_now = _now()
+            t_sh = t_now + 0.25 * (deadline - t_now)
+        v = shift_search(H, f, xc, b, 8, 8, t_sh)
+    if v < ub - 1e-12 * max(1.0, abs(ub)):
+        v = local_search(H, f, xc, 2 * n, False, deadline)
+        ub = v
+        x_best[:] = xc
     t = nb - step
     while t >= 0:
         if _now() > deadline:

@@ -51,10 +51,13 @@ rounding of every node relaxation, improved by 1-flip search (and pattern moves 
 beats the incumbent); the root rounding gets the full 1-/2-flip + pattern-move treatment
 whatever its value (far from equilibrium the best plan is often near it and far from the
 shifted plan). In the last ``tail_frac`` of the time budget (at once when there is no
-deadline) the incumbent gets tail re-planning moves: for each time step ``t``, latest
-first, close every valve from ``t`` on and re-plan the tail by 1-flip search and pattern
-moves; near equilibrium the depth-first tree, branching in time order, never reaches the
-end of the horizon, where the better plans differ by a re-timed pulse train. The root
+deadline) the incumbent gets, when sparse (at most ``n/8`` valves open), segment
+re-timing moves (the patterns of up to 8 consecutive steps moved one step earlier or later,
+e.g. a pulse train started one step sooner, in at most a quarter of that time), then tail
+re-planning moves: for each time step ``t``, latest first, close every valve from ``t`` on
+and re-plan the tail by 1-flip search and pattern moves; near equilibrium the depth-first
+tree, branching in time order, never reaches the end of the horizon, where the better plans
+differ by a re-timed pulse train. The root
 multipliers are warm-started from the previous sample's root relaxation shifted by one
 step.
 
@@ -143,9 +146,9 @@ class BnBSolver(MIQPSolver):
         Rounds of time-step pattern moves (all patterns of one step or of two consecutive
         steps, ``block_size <= 4``) on the starting candidates (default 8; 0 disables).
     tail_frac : float, optional
-        Share of the time left after the start heuristics reserved, at its end, for tail
-        re-planning moves on the incumbent (default 0.3; 0 disables). A tree exhausted
-        before that point never pays for it.
+        Share of the time left after the start heuristics reserved, at its end, for
+        re-timing and tail re-planning moves on the incumbent (default 0.3; 0 disables).
+        A tree exhausted before that point never pays for it.
     tail_rounds : int, optional
         Pattern-move rounds per re-planned tail (default 4).
     root_polish : bool, optional
