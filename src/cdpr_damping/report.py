@@ -201,12 +201,14 @@ def plot_deviations(
         ax.axhline(0.0, color="k", lw=0.5, zorder=0)
         ax.grid(True, alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
+    ncol = min(len(labels), 5)  # wrap long legends onto more rows instead of off the page
+    rows = -(-len(labels) // ncol)
     fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.955), fontsize=9,
-               ncol=len(labels), frameon=False)  # fmt: skip
+               ncol=ncol, frameon=False)  # fmt: skip
     axes[-1].set_xlabel("time [s]")
     axes[-1].set_xlim(0.0, max(log.t_end for log in logs))
     fig.suptitle(f"{title} (dotted: damping time $T_d$)")
-    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.tight_layout(rect=(0, 0, 1, 0.94 - 0.03 * (rows - 1)))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=150)
     return path
