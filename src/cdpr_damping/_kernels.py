@@ -223,6 +223,13 @@ def tensions(P, states, out):
 
 
 @njit(cache=True)
+def _thrusts(a0, rate, T_max, dt, out):
+    """Thrusts (N) ``dt`` s into a span: ``T_max * clip(a0 + rate dt, 0, 1)`` per valve."""
+    for j in range(T_max.shape[0]):
+        out[j] = T_max[j] * min(max(a0[j] + rate[j] * dt, 0.0), 1.0)
+
+
+@njit(cache=True)
 def rk4_span(P, s, t0, t1, h, a0, rate, T_max, grid_dt, k_next, out):
     """Integrate from t0 to t1 (s) with classical RK4, steps of at most ``h`` aligned with the
     output grid ``k * grid_dt``; store the state at each grid point reached in ``out[k]``.
@@ -259,22 +266,16 @@ def rk4_span(P, s, t0, t1, h, a0, rate, T_max, grid_dt, k_next, out):
             nsub = 1
         dt = (t_stop - t) / nsub
         for _ in range(nsub):
-            for j in range(n_a):
-                a = a0[j] + rate[j] * (t - t0)
-                thrust[j] = T_max[j] * min(max(a, 0.0), 1.0)
+            _thrusts(a0, rate, T_max, t - t0, thrust)
             rhs(P, s, thrust, k1, tau)
             for q in range(nx):
                 tmp[q] = s[q] + 0.5 * dt * k1[q]
-            for j in range(n_a):
-                a = a0[j] + rate[j] * (t + 0.5 * dt - t0)
-                thrust[j] = T_max[j] * min(max(a, 0.0), 1.0)
+            _thrusts(a0, rate, T_max, t + 0.5 * dt - t0, thrust)
             rhs(P, tmp, thrust, k2, tau)
             for q in range(nx):
                 tmp[q] = s[q] + 0.5 * dt * k2[q]
             rhs(P, tmp, thrust, k3, tau)
-            for j in range(n_a):
-                a = a0[j] + rate[j] * (t + dt - t0)
-                thrust[j] = T_max[j] * min(max(a, 0.0), 1.0)
+            _thrusts(a0, rate, T_max, t + dt - t0, thrust)
             for q in range(nx):
                 tmp[q] = s[q] + dt * k3[q]
             rhs(P, tmp, thrust, k4, tau)
