@@ -7,7 +7,7 @@ import pytest
 
 from cdpr_damping.controllers.mpc import MPCController, condense, prediction_matrices
 from cdpr_damping.linear import linearize
-from cdpr_damping.metrics import STATUS_CODES
+from cdpr_damping.solvers import STATUS_CODES
 from cdpr_damping.simulate import simulate
 from cdpr_damping.solvers import Solution
 

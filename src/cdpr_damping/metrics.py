@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from cdpr_damping.runlog import RunLog
+from cdpr_damping.solvers import STATUS_CODES  # one definition, with the solvers
 
 __all__ = [
     "STATUS_CODES", "DEFAULT_TOL_PLANAR", "DEFAULT_TOL_SPATIAL", "default_tol", "Metrics",
@@ -34,8 +35,6 @@ __all__ = [
     "rms", "rms_improvement", "solver_statistics",
 ]  # fmt: skip
 
-#: Status code convention of the per-step diagnostics ``"status"`` (int).
-STATUS_CODES: dict[str, int] = {"optimal": 0, "time_limit": 1, "node_limit": 2, "error": 3}
 
 #: Settling bands of the paper: 1 mm, 1 mm, 5 mrad for the planar pose (y, z, theta).
 DEFAULT_TOL_PLANAR: tuple[float, ...] = (1e-3, 1e-3, 5e-3)

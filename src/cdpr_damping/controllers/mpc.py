@@ -32,8 +32,7 @@ import numpy as np
 import scipy.linalg
 
 from ..linear import LinearModel, linearize
-from ..metrics import STATUS_CODES
-from ..solvers import Solution, known_solvers, make_solver
+from ..solvers import STATUS_CODES, Solution, known_solvers, make_solver
 from .base import ValveCommand
 
 if TYPE_CHECKING:  # pragma: no cover

@@ -42,6 +42,8 @@ from numpy.typing import ArrayLike
 from ._common import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
+    STATUS_CODES,
+    STATUSES,
     MIQPSolver,
     Solution,
     SolverNotInstalledError,
@@ -52,6 +54,8 @@ __all__ = [
     "DEFAULT_ATOL",
     "DEFAULT_RTOL",
     "MIQPSolver",
+    "STATUSES",
+    "STATUS_CODES",
     "Solution",
     "SolverNotInstalledError",
     "available_solvers",

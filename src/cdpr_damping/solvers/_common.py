@@ -26,6 +26,7 @@ __all__ = [
     "DEFAULT_RTOL",
     "MIQPSolver",
     "STATUSES",
+    "STATUS_CODES",
     "Solution",
     "SolverNotInstalledError",
     "objective",
@@ -44,6 +45,9 @@ DEFAULT_ATOL: float = 1e-6
 
 #: The statuses a :class:`Solution` can carry.
 STATUSES: tuple[str, ...] = ("optimal", "time_limit", "node_limit", "error")
+#: Numeric code of each status, as logged per step in a run's diagnostics (key ``"status"``):
+#: ``optimal`` 0, ``time_limit`` 1, ``node_limit`` 2, ``error`` 3. Only 0 counts as certified.
+STATUS_CODES: dict[str, int] = {name: code for code, name in enumerate(STATUSES)}
 
 
 def optimality_tolerance(
