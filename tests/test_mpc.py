@@ -7,9 +7,8 @@ import pytest
 
 from cdpr_damping.controllers.mpc import MPCController, condense, prediction_matrices
 from cdpr_damping.linear import linearize
-from cdpr_damping.solvers import STATUS_CODES
 from cdpr_damping.simulate import simulate
-from cdpr_damping.solvers import Solution
+from cdpr_damping.solvers import STATUS_CODES, Solution
 
 from .conftest import DX0_PLANAR
 
