@@ -26,8 +26,9 @@ import time
 
 import numpy as np
 
-from cdpr_damping.robot import Robot, load_robot, shipped_robots
-from cdpr_damping.simulate import simulate
+from cdpr_damping.robot import Robot
+from cdpr_damping.robotfile import load_robot, shipped_robots
+from cdpr_damping.simulate import SimulationSettings, simulate
 
 TS = 0.01
 
@@ -57,7 +58,8 @@ def bench_ours(robot: Robot, dx0: np.ndarray, t_end: float, repeats: int) -> dic
     simulate(robot, None, dx0, t_end=min(t_end, 0.1), Ts=TS)  # warm-up: numba compilation
     wall = median_time(lambda: simulate(robot, None, dx0, t_end=t_end, Ts=TS), repeats)
     x = simulate(robot, None, dx0, t_end=t_end, Ts=TS).x[::10]
-    x_half = simulate(robot, None, dx0, t_end=t_end, Ts=TS, h=0.5e-3).x[::10]
+    x_half = simulate(robot, None, dx0, t_end=t_end, Ts=TS,
+                      simulation=SimulationSettings(h=0.5e-3)).x[::10]
     return {"rtf": t_end / wall, "wall": wall, "err": pose_error(robot, x, x_half), "x": x}
 
 

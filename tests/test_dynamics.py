@@ -7,7 +7,7 @@ import pytest
 
 from cdpr_damping import _kernels
 from cdpr_damping.dynamics import cable_tensions, energy, state_derivative
-from cdpr_damping.robot import robot_from_dict
+from cdpr_damping.robotfile import robot_from_dict
 from cdpr_damping.simulate import Simulator, simulate
 
 

@@ -11,7 +11,6 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 
 from cdpr_damping.metrics import (
-    STATUS_CODES,
     damping_time,
     damping_times,
     evaluate,
@@ -24,6 +23,7 @@ from cdpr_damping.metrics import (
     switch_counts,
 )
 from cdpr_damping.runlog import RunLog
+from cdpr_damping.solvers import STATUS_CODES
 
 # Decaying sine dx = A exp(-a t) sin(w t) on [0, T]
 A, a, w, T = 0.03, 0.5, 2 * np.pi * 1.5, 10.0

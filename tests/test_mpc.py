@@ -150,10 +150,10 @@ def test_mpc_damps(planar):
 def test_bad_parameters(planar):
     with pytest.raises(ValueError, match="known solvers"):
         MPCController(solver="cplex")
-    with pytest.raises(ValueError, match="r must be positive"):
+    with pytest.raises(ValueError, match="'r': must be > 0"):
         MPCController(r=0.0)
     ctrl = MPCController(Q=[1.0, 2.0])
-    with pytest.raises(ValueError, match="3x3"):
+    with pytest.raises(ValueError, match="3x3 matrix for this robot"):
         ctrl.reset(planar, linearize(planar), 0.01)
 
 

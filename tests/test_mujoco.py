@@ -17,7 +17,7 @@ mujoco = pytest.importorskip("mujoco")
 
 from cdpr_damping import mujoco_bridge  # noqa: E402
 from cdpr_damping.controllers.base import ValveCommand  # noqa: E402
-from cdpr_damping.robot import load_robot, shipped_robots  # noqa: E402
+from cdpr_damping.robotfile import load_robot, shipped_robots  # noqa: E402
 from cdpr_damping.simulate import simulate  # noqa: E402
 
 pytestmark = pytest.mark.mujoco
@@ -138,7 +138,7 @@ def test_slack_cables_match_without_damping(name):
     import tomllib
     from importlib import resources
 
-    from cdpr_damping.robot import robot_from_dict
+    from cdpr_damping.robotfile import robot_from_dict
 
     path = resources.files("cdpr_damping") / "data" / "robots" / f"{name}.toml"
     data = tomllib.loads(path.read_text())

@@ -50,7 +50,8 @@ def test_format_table_numbers():
     assert lines[[i for i, s in enumerate(lines) if s.startswith("open-loop")][0]].count(
         "> 10.000") == 3  # fmt: skip
     assert row["open-loop"][-3:] == ["-", "-", "-"]
-    for heading in ("N_s", "T_d [s]", "theta", "[N s]", "Improvement [%]"):
+    for heading in ("N_s", "damping time T_d [s]", "theta", "[thr-s]", "[N s]",
+                    "RMS improvement [%]", "RMS(open loop)", "thruster-seconds"):
         assert heading in text
     # solver block: median / max in ms, share certified in %
     assert "Solver statistics" in text
@@ -60,7 +61,7 @@ def test_format_table_numbers():
 
 def test_format_table_columns_aligned():
     lines = format_table(ROWS[:3], T).splitlines()
-    table = lines[1:]  # header of axis names, rule, rows
+    table = lines[1:6]  # header of axis names, rule, rows (the legend follows)
     assert len({len(s) for s in table}) == 1  # right-aligned, same width
     # the N_s column ends at the same place in every row
     ends = [s.index(tok) + len(tok) for s, tok in zip(table[2:], ["0", "386", "364"], strict=True)]

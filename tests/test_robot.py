@@ -10,7 +10,7 @@ import pytest
 
 from cdpr_damping import RobotFileError, load_robot, shipped_robots
 from cdpr_damping.kinematics import W_ax
-from cdpr_damping.robot import robot_from_dict
+from cdpr_damping.robotfile import robot_from_dict
 
 PLANAR_FILE = (Path(__file__).parents[1] / "src" / "cdpr_damping" / "data" / "robots"
                / "planar-3c4t.toml")
@@ -98,14 +98,14 @@ def _dump(data: dict) -> str:
 @pytest.mark.parametrize(
     ("path", "value", "field", "words"),
     [
-        ("platform.mass", -3.0, "platform.mass", "positive"),
-        ("platform.mass", 0.0, "platform.mass", "positive"),
-        ("cable_defaults.k_s", 0.0, "cables[0].k_s", "positive"),
+        ("platform.mass", -3.0, "platform.mass", "must be > 0"),
+        ("platform.mass", 0.0, "platform.mass", "must be > 0"),
+        ("cable_defaults.k_s", 0.0, "cables[0].k_s", "must be > 0"),
         ("cables.1.anchor", [1.0, 2.0, 3.0], "cables[1].anchor", "2 numbers"),
         ("thrusters.2.position", "left", "thrusters[2].position", "2 numbers"),
         ("platform.colour", "red", "platform.colour", "unknown key"),
         ("kind", "cubic", "kind", "planar"),
-        ("cable_defaults.f_c", -1.0, "cables[0].f_c", "non-negative"),
+        ("cable_defaults.f_c", -1.0, "cables[0].f_c", "must be >= 0"),
     ],
 )
 def test_bad_field_gets_clear_error(tmp_path, path, value, field, words):
@@ -172,9 +172,9 @@ def test_free_lengths_give_same_equilibrium(planar):
 def test_bad_spatial_inertia_and_zero_length_cable(spatial):
     import tomllib
 
-    from cdpr_damping.robot import _robot_dir
+    from cdpr_damping.tomlio import data_dir
 
-    data = tomllib.loads((_robot_dir() / "spatial-8c8t.toml").read_text())
+    data = tomllib.loads((data_dir("robots") / "spatial-8c8t.toml").read_text())
     data["platform"]["inertia"] = [1.0, "a", 2.0]
     with pytest.raises(RobotFileError, match=r"platform.inertia.*3x3"):
         robot_from_dict(data, "s.toml")

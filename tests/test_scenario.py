@@ -27,10 +27,11 @@ def test_paper_table3_is_as_in_spec():
     assert "paper-table3" in shipped_scenarios()
     assert sc.robot.name == "planar-3c4t"
     np.testing.assert_allclose(sc.dx0, [0.030, -0.020, 0.050])
-    assert (sc.t_end, sc.Ts, sc.valve_time) == (10.0, 0.01, 0.0)
+    assert (sc.t_end, sc.Ts, sc.simulation.valve_time) == (10.0, 0.01, 0.0)
     assert [c.name for c in sc.controllers] == ["PWM", "ST", "MPC"]
     mpc = sc.controller("MPC")
-    assert mpc.params["Q"] == [1e7, 4e7, 1e7] and mpc.params["N"] == 40
+    np.testing.assert_array_equal(mpc.settings.Q, np.diag([1e7, 4e7, 1e7]))
+    assert mpc.params["N"] == 40
     assert mpc.params["solver"] == "bnb" and mpc.params["time_limit"] == 0.005
     st = build_controller(sc.controller("ST"))
     assert st.modulator.on == 0.3 and st.modulator.off == 0.1
@@ -50,7 +51,7 @@ def test_load_by_path_with_relative_robot(tmp_path):
     ("mutate", "field", "words"),
     [
         (lambda d: d.update(dx0=[0.1, 0.2]), "dx0", "3 numbers"),
-        (lambda d: d.update(Ts=-0.01), "Ts", "positive"),
+        (lambda d: d.update(Ts=-0.01), "Ts", "must be > 0"),
         (lambda d: d.update(robot="no-such-robot"), "robot", "unknown robot"),
         (lambda d: d.update(colour="red"), "colour", "unknown key"),
         (lambda d: d["controllers"][0].update(type="lqr"), "controllers[0].type", "one of"),
@@ -60,18 +61,20 @@ def test_load_by_path_with_relative_robot(tmp_path):
          "known solvers"),
         (lambda d: d["controllers"][1].update(name="PWM"), "controllers", "unique"),
         (lambda d: d["simulation"].update(valve_time=-1.0), "simulation.valve_time", ">= 0"),
-        (lambda d: d["simulation"].update(valve_time="2ms"), "simulation.valve_time", ">= 0"),
+        (lambda d: d["simulation"].update(valve_time="2ms"), "simulation.valve_time",
+         "must be a number"),
         (lambda d: d.update(t_end=float("inf")), "t_end", "finite"),
         (lambda d: d.update(t_end=10.0005), "t_end", "multiple"),
         (lambda d: d["controllers"][2].update(Q=[1.0, 2.0]), "controllers[2].Q", "3 numbers"),
         (lambda d: d["controllers"][2].update(N="40"), "controllers[2].N", "integer"),
         (lambda d: d["controllers"][2].update(N=0), "controllers[2].N", "integer"),
-        (lambda d: d["controllers"][2].update(r="0.1"), "controllers[2].r", "number > 0"),
+        (lambda d: d["controllers"][2].update(r="0.1"), "controllers[2].r", "must be a number"),
+        (lambda d: d["controllers"][2].update(r=0.0), "controllers[2].r", "must be > 0"),
         (lambda d: d["controllers"][0].update(K_f=[1.0, 2.0]), "controllers[0].K_f",
          "3 numbers"),
         (lambda d: d["controllers"][1].update(on=0.05), "controllers[1].on", "above"),
         (lambda d: d["controllers"][0].update(modulation="sigma-delta"),
-         "controllers[0].modulation", "'pwm' or 'schmitt'"),
+         "controllers[0].modulation", "one of 'pwm', 'schmitt'"),
     ],
 )
 def test_bad_scenarios(mutate, field, words):

@@ -7,7 +7,7 @@ import numpy as np
 from cdpr_damping.controllers.base import ValveCommand
 from cdpr_damping.robot import Robot
 from cdpr_damping.runlog import RunLog
-from cdpr_damping.simulate import Simulator, simulate
+from cdpr_damping.simulate import SimulationSettings, Simulator, simulate
 
 from .conftest import DX0_PLANAR
 
@@ -28,16 +28,20 @@ class DutyController:
 
 
 def test_halving_the_step_changes_nothing(planar):
-    a = simulate(planar, DutyController(), DX0_PLANAR, t_end=10.0, h=1e-3)
-    b = simulate(planar, DutyController(), DX0_PLANAR, t_end=10.0, h=5e-4)
+    a = simulate(planar, DutyController(), DX0_PLANAR, t_end=10.0,
+                 simulation=SimulationSettings(h=1e-3))
+    b = simulate(planar, DutyController(), DX0_PLANAR, t_end=10.0,
+                 simulation=SimulationSettings(h=5e-4))
     assert np.abs(a.x[:, :2] - b.x[:, :2]).max() < 1e-8  # far below 0.01 mm
     assert np.abs(a.x[:, 2] - b.x[:, 2]).max() < 1e-7
 
 
 def test_switching_instants_are_exact(planar):
     # edges rounded to the 1 ms step would move the pose by ~1e-4 m (1e-3 rad) over 1 s
-    a = simulate(planar, DutyController(), DX0_PLANAR, t_end=1.0, h=1e-3)
-    b = simulate(planar, DutyController(), DX0_PLANAR, t_end=1.0, h=1e-4)
+    a = simulate(planar, DutyController(), DX0_PLANAR, t_end=1.0,
+                 simulation=SimulationSettings(h=1e-3))
+    b = simulate(planar, DutyController(), DX0_PLANAR, t_end=1.0,
+                 simulation=SimulationSettings(h=1e-4))
     assert np.abs(a.x - b.x).max() < 1e-9
     rng = np.random.default_rng(7)
     duty0 = rng.uniform(0, 0.6, 4)
@@ -81,7 +85,8 @@ class OpenAt:
 def test_valve_ramp_acts_like_half_delay(planar):
     # a 2 ms linear ramp delivers the impulse of an ideal valve opened 1 ms late, to O(tau^2)
     ideal = simulate(planar, OpenAt(0.0), np.zeros(3), t_end=0.2)
-    ramp = simulate(planar, OpenAt(0.0), np.zeros(3), t_end=0.2, valve_time=2e-3)
+    ramp = simulate(planar, OpenAt(0.0), np.zeros(3), t_end=0.2,
+                    simulation=SimulationSettings(valve_time=2e-3))
     late = simulate(planar, OpenAt(1e-3), np.zeros(3), t_end=0.2)
     gap = np.abs(ideal.x - late.x).max()
     assert gap > 1e-7
@@ -164,7 +169,7 @@ def test_held_valve_has_no_spurious_edges(planar):
 def test_bad_simulate_inputs(planar):
     import pytest
 
-    with pytest.raises(ValueError, match="Ts must be positive"):
+    with pytest.raises(ValueError, match="'Ts': must be > 0"):
         simulate(planar, None, DX0_PLANAR, t_end=1.0, Ts=0.0)
     with pytest.raises(ValueError, match="initial rates"):
         simulate(planar, None, DX0_PLANAR, t_end=1.0, xdot0=np.zeros(2))

@@ -21,7 +21,7 @@ from cdpr_damping.controllers.two_stage import (
 )
 from cdpr_damping.kinematics import W_ax
 from cdpr_damping.linear import linearize
-from cdpr_damping.robot import robot_from_dict
+from cdpr_damping.robotfile import robot_from_dict
 from cdpr_damping.simulate import simulate
 
 TS = 0.01
@@ -159,17 +159,19 @@ def test_forced_lsq_on_planar_robot(lsq_spy, robot, W_t):
 
 
 # -- controller -------------------------------------------------------------------------------
-def test_protocol_names_and_defaults():
+def test_protocol_names_and_defaults(robot):
     pwm, st = two_stage_pwm(), two_stage_schmitt()
     assert isinstance(pwm, Controller) and isinstance(st, Controller)
     assert (pwm.name, st.name) == ("PWM", "ST")
+    for c in (pwm, st):
+        c.reset(robot, linearize(robot), TS)
     np.testing.assert_array_equal(pwm.K_f, np.diag([1000.0, 1000.0, 1000.0]))
     np.testing.assert_array_equal(st.dead_zone, [0.05, 0.05, 0.05])
     assert (st.modulator.on, st.modulator.off) == (0.3, 0.1)
 
 
 def test_velocity_feedback_and_allocation(robot, W_t):
-    ctrl = TwoStageController([2.0, 3.0, 0.5], 0.0, PWM())
+    ctrl = TwoStageController(K_f=[2.0, 3.0, 0.5], dead_zone=0.0, modulator=PWM())
     ctrl.reset(robot, linearize(robot), TS)
     state = np.array([0.01, 0.0, 0.02, 0.1, -0.2, 0.4])
     cmd = ctrl.step(0.0, state)
@@ -177,14 +179,16 @@ def test_velocity_feedback_and_allocation(robot, W_t):
     np.testing.assert_allclose(W_t @ ctrl.last_t, cmd.info["beta"] * ctrl.last_f, atol=1e-12)
     np.testing.assert_array_equal(cmd.close_at, ctrl.last_t / robot.T_max * TS)
     # a full matrix gives the same as its diagonal
-    ctrl_m = TwoStageController(np.diag([2.0, 3.0, 0.5]), 0.0, PWM())
+    ctrl_m = TwoStageController(K_f=np.diag([2.0, 3.0, 0.5]), dead_zone=0.0)
     ctrl_m.reset(robot, linearize(robot), TS)
     ctrl_m.step(0.0, state)
     np.testing.assert_array_equal(ctrl_m.last_t, ctrl.last_t)
-    with pytest.raises(ValueError):
-        TwoStageController(np.ones((2, 3)), 0.0, PWM())
-    with pytest.raises(ValueError):
-        TwoStageController(np.eye(2), 0.0, PWM()).reset(robot, linearize(robot), TS)
+    with pytest.raises(ValueError, match="K_f"):
+        TwoStageController(K_f=np.ones((2, 3)))
+    with pytest.raises(ValueError, match="3x3 matrix for this robot"):
+        TwoStageController(K_f=np.eye(2)).reset(robot, linearize(robot), TS)
+    with pytest.raises(ValueError, match="positive definite"):
+        TwoStageController(K_f=[1000.0, -1000.0, 1000.0])  # positive feedback on z
 
 
 def test_dead_zone(robot):
@@ -204,8 +208,8 @@ def test_dead_zone(robot):
 
 def test_at_current_pose(robot):
     state = np.array([0.0, 0.0, 0.3, 0.1, 0.0, 0.0])
-    fixed = TwoStageController([1.0, 1.0, 1.0], 0.0, PWM())
-    moving = TwoStageController([1.0, 1.0, 1.0], 0.0, PWM(), at_current_pose=True)
+    fixed = TwoStageController(K_f=[1.0, 1.0, 1.0], dead_zone=0.0)
+    moving = TwoStageController(K_f=[1.0, 1.0, 1.0], dead_zone=0.0, at_current_pose=True)
     for c in (fixed, moving):
         c.reset(robot, linearize(robot), TS)
         c.step(0.0, state)

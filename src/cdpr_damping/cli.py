@@ -1,16 +1,23 @@
-"""Command line: ``cdpr-damping robot show|list``, ``simulate``, ``compare``, ``realtime``."""
+"""Command line: ``cdpr-damping robot|scenario list|show``, ``simulate``, ``compare``,
+``realtime``.
+
+Every error a user can cause (a bad file, flag or value) is one ``error:`` line on stderr and
+exit status 2; nothing the user types gives a traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]
 
 
 def _progress(label: str):
@@ -23,7 +30,7 @@ def _progress(label: str):
         if not tty and frac < 1.0 and frac - shown[0] < 0.25:
             return
         shown[0] = frac
-        text = f"  {label:<16s} {100 * frac:5.1f} %  {time.perf_counter() - t0:6.1f} s"
+        text = f"  {label:<24s} {100 * frac:5.1f} %  {time.perf_counter() - t0:6.1f} s"
         if tty:
             sys.stderr.write("\r" + text + ("\n" if frac >= 1.0 else ""))
         else:
@@ -33,24 +40,62 @@ def _progress(label: str):
     return report
 
 
+# -- argument types (checked before anything runs) --------------------------------------------
+def _float(kind: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        if kind == "positive" and not v > 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+        if kind == "nonnegative" and v < 0:
+            raise argparse.ArgumentTypeError(f"must be >= 0 (0: no limit), got {text!r}")
+        return v
+
+    parse.__name__ = f"{kind} number"
+    return parse
+
+
+_positive = _float("positive")
+_nonnegative = _float("nonnegative")
+_finite = _float("finite")
+
+
 # -- robot ------------------------------------------------------------------------------------
 def robot_summary(name: str) -> dict:
-    """Everything ``robot show`` prints, as JSON-friendly data (SI units)."""
+    """Everything ``robot show`` prints, as JSON-friendly data (SI units).
+
+    Parameters
+    ----------
+    name : str
+        Shipped robot name or path.
+
+    Returns
+    -------
+    dict
+    """
     from .kinematics import W_ax
     from .linear import linearize, modal_analysis
-    from .robot import load_robot
+    from .robotfile import load_robot
     from .statics import equilibrium_residual
 
     robot = load_robot(name)
     lm = linearize(robot)
     freqs, modes = modal_analysis(lm.M, lm.K_x)
     W = W_ax(robot, robot.x_e)
-    _, sv, vt = np.linalg.svd(W)
-    rank = int(np.sum(sv > 1e-9 * sv[0])) if sv.size else 0
-    null = vt[rank:].T
+    if robot.n_a:
+        _, sv, vt = np.linalg.svd(W)
+        rank = int(np.sum(sv > 1e-9 * sv[0])) if sv.size else 0
+        null = vt[rank:].T
+    else:
+        rank, null = 0, np.zeros((0, 0))
     return {
         "name": robot.name, "kind": robot.kind, "source": robot.source,
         "description": robot.description, "n": robot.n, "n_c": robot.n_c, "n_a": robot.n_a,
+        "pose_labels": list(robot.pose_labels),
         "mass_kg": robot.mass, "x_e": robot.x_e.tolist(),
         "tau_e_N": robot.tau_e.tolist(), "l2_m": robot.l2.tolist(),
         "equilibrium_residual": float(np.abs(equilibrium_residual(robot)).max()),
@@ -66,7 +111,7 @@ def _fmt_matrix(a, fmt="{:10.4g}") -> str:
 
 
 def cmd_robot(args) -> int:
-    from .robot import shipped_robots
+    from .robotfile import shipped_robots
 
     if args.action == "list":
         for name in shipped_robots():
@@ -80,6 +125,7 @@ def cmd_robot(args) -> int:
           f"  [{s['source']}]")
     if s["description"]:
         print(f"  {s['description']}")
+    print(f"  pose                      : {', '.join(s['pose_labels'])}")
     print(f"  equilibrium pose x_e      : {np.round(s['x_e'], 6).tolist()}  (m, rad)")
     print(f"  tensions tau_e            : {np.round(s['tau_e_N'], 3).tolist()}  N")
     print(f"  free lengths l2           : {np.round(s['l2_m'], 5).tolist()}  m")
@@ -90,8 +136,11 @@ def cmd_robot(args) -> int:
                                                     for f in s["natural_frequencies_Hz"]))
     print("  mode shapes (columns, mass-normalised):")
     print(_fmt_matrix(s["mode_shapes"]))
-    print(f"  thruster wrench matrix W_ax (N, N m per open valve), rank {s['W_ax_rank']}:")
-    print(_fmt_matrix(s["W_ax"]))
+    if s["n_a"]:
+        print(f"  thruster wrench matrix W_ax (N, N m per open valve), rank {s['W_ax_rank']}:")
+        print(_fmt_matrix(s["W_ax"]))
+    else:
+        print("  no thrusters")
     null = np.asarray(s["W_ax_null_space"])
     if null.size:
         print("  null space of W_ax (columns):")
@@ -99,23 +148,51 @@ def cmd_robot(args) -> int:
     return 0
 
 
+# -- scenario ---------------------------------------------------------------------------------
+def cmd_scenario(args) -> int:
+    from .scenario import load_scenario, shipped_scenarios
+
+    if args.action == "list":
+        for name in shipped_scenarios():
+            sc = load_scenario(name)
+            print(f"{name:<24s} {sc.description}")
+        return 0
+    sc = load_scenario(args.name)
+    data = {"source": sc.source, "description": sc.description, **sc.to_dict()}
+    if args.json:
+        print(json.dumps(data, indent=2))
+        return 0
+    print(f"{sc.name}  [{sc.source}]")
+    if sc.description:
+        print(f"  {sc.description}")
+    print(f"  robot {sc.robot.name}; dx0 = {sc.dx0.tolist()} (m, rad); xdot0 = "
+          f"{sc.xdot0.tolist()}; t_end = {sc.t_end:g} s; Ts = {sc.Ts:g} s")
+    print("  simulation: " + ", ".join(f"{k} = {v}" for k, v in sc.simulation.to_dict().items()))
+    for spec in sc.controllers:
+        print(f"  controller {spec.name} ({spec.type}):")
+        for key, value in spec.params.items():
+            print(f"      {key} = {json.dumps(value)}")
+    return 0
+
+
 # -- simulate ---------------------------------------------------------------------------------
 def cmd_simulate(args) -> int:
-    from .robot import load_robot
-    from .simulate import simulate
+    from .robotfile import load_robot
+    from .simulate import SimulationSettings, simulate
 
     robot = load_robot(args.robot)
     if args.dx0 is None:
         dx0 = (np.array([0.030, -0.020, 0.050]) if robot.kind == "planar"
                else np.array([0.02, -0.02, 0.02, 0.02, -0.02, 0.02]))
     else:
-        dx0 = np.array(args.dx0, dtype=float)
-        if dx0.shape != (robot.n,):
-            raise SystemExit(f"error: --dx0 needs {robot.n} numbers for robot {robot.name}")
-    log = simulate(robot, None, dx0, t_end=args.t_end, h=args.h,
+        dx0 = _pose_arg(args.dx0, robot, "--dx0")
+    xdot0 = None if args.xdot0 is None else _pose_arg(args.xdot0, robot, "--xdot0")
+    log = simulate(robot, None, dx0, t_end=args.t_end, xdot0=xdot0,
+                   simulation=SimulationSettings(h=args.h),
                    progress=None if args.quiet else _progress("open loop"))
     if args.out:
-        print(f"wrote {log.save(args.out)}")
+        for path in log.export(args.out):
+            print(f"wrote {path}")
     dx = log.dx
     print(f"open loop of {robot.name}: {args.t_end:g} s from dx0 = {dx0.tolist()}")
     print("  final |dx| (m, rad): " + ", ".join(f"{abs(v):.3g}" for v in dx[-1]))
@@ -127,120 +204,107 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _pose_arg(values, robot, flag: str) -> np.ndarray:
+    from .errors import SettingsError
+
+    if len(values) != robot.n:
+        raise SettingsError(flag, f"needs {robot.n} numbers for robot {robot.name} "
+                            f"({', '.join(robot.pose_labels)})", values)
+    return np.array(values, dtype=float)
+
+
 # -- compare ----------------------------------------------------------------------------------
-def run_scenario(scenario, only=None, solver=None, time_limit=None, quiet=False):
-    """Run the open loop and every controller of ``scenario``; returns the list of RunLogs."""
-    from .scenario import build_controller
-
-    logs = [scenario.simulate(None, progress=None if quiet else _progress("open loop"))]
-    for spec in scenario.controllers:
-        if only and spec.name not in only:
-            continue
-        if spec.type == "mpc":
-            if solver is not None:
-                spec = spec.with_params(solver=solver)
-            if time_limit is not None:
-                spec = spec.with_params(time_limit=time_limit if time_limit > 0 else None)
-        meta = {"scenario": scenario.name, "params": dict(spec.params)}
-        logs.append(scenario.simulate(build_controller(spec), meta=meta,
-                                      progress=None if quiet else _progress(spec.name)))
-    return logs
-
-
-def _reference_logs(scenario, reference: str, quiet: bool) -> list:
-    """The MPC rows of ``scenario`` solved by another backend (``SOLVER[:SECONDS]``, default
-    0.5 s per step), or a saved run log (``path.npz``) of such a run."""
-    from dataclasses import replace
-
-    from .runlog import RunLog
-    from .scenario import build_controller
-
-    if reference.endswith(".npz"):
-        log = RunLog.load(reference)
-        if log.robot != scenario.robot.name or abs(log.t_end - scenario.t_end) > 1e-9:
-            raise ValueError(f"reference log {reference} is a run of {log.robot} over "
-                             f"{log.t_end:g} s, not of scenario {scenario.name}")
-        solver = log.meta.get("params", {}).get("solver", "?")
-        limit = log.meta.get("params", {}).get("time_limit", "?")
-        log.controller = f"{log.controller} ({solver} {limit} s, saved)"
-        return [log]
-    solver, _, limit_text = reference.partition(":")
-    limit = float(limit_text) if limit_text else 0.5
-    logs = []
-    for spec in (s for s in scenario.controllers if s.type == "mpc"):
-        name = f"{spec.name} ({solver} {limit:g} s)"
-        ref = replace(spec.with_params(solver=solver, time_limit=limit), name=name)
-        logs.append(scenario.simulate(
-            build_controller(ref), progress=None if quiet else _progress(name),
-            meta={"scenario": scenario.name, "reference": True, "params": dict(ref.params)}))
-    return logs
-
-
-def cmd_compare(args) -> int:
-    from .metrics import evaluate
-    from .report import format_table, plot_deviations, plot_valves, to_json
+def _scenario_with_overrides(args):
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    changes = {}
+    if getattr(args, "dx0", None) is not None:
+        changes["dx0"] = _pose_arg(args.dx0, scenario.robot, "--dx0")
+    if getattr(args, "xdot0", None) is not None:
+        changes["xdot0"] = _pose_arg(args.xdot0, scenario.robot, "--xdot0")
+    if getattr(args, "t_end", None) is not None:
+        changes["t_end"] = args.t_end
+    return scenario.replace(**changes) if changes else scenario
+
+
+def _mpc_changes(args) -> dict:
+    changes = {}
+    if args.solver is not None:
+        changes["solver"] = args.solver
+    if args.time_limit is not None:
+        changes["time_limit"] = args.time_limit or None  # 0: no limit
+    return changes
+
+
+def cmd_compare(args) -> int:
+    from .experiment import compare
+    from .report import format_table, plot_deviations, plot_valves, to_json
+
+    scenario = _scenario_with_overrides(args)
     if not args.quiet:
         print(f"scenario {scenario.name}: robot {scenario.robot.name}, dx0 = "
               f"{scenario.dx0.tolist()}, {scenario.t_end:g} s, Ts = {scenario.Ts:g} s",
               file=sys.stderr)
-    logs = run_scenario(scenario, args.only, args.solver, args.time_limit, args.quiet)
-    if args.reference:
-        logs.extend(_reference_logs(scenario, args.reference, args.quiet))
-    T_max = float(scenario.robot.T_max.max())
-    mpc = [s for s in scenario.controllers if s.type == "mpc"]
-    weights = None
-    if mpc:
-        from .controllers.mpc import Q_REF, R_REF
-
-        weights = (mpc[0].params.get("Q", Q_REF), float(mpc[0].params.get("r", R_REF)))
-    metrics = [evaluate(log, logs[0], T_max=T_max, weights=weights) for log in logs]
+    result = compare(scenario, only=args.only, mpc_changes=_mpc_changes(args),
+                     reference=args.reference, progress=None if args.quiet else _progress)
+    logs, metrics = result.logs, result.metrics
     print(format_table(metrics, scenario.t_end))
     if args.json:
-        print(f"wrote {to_json(metrics, args.json, extra={'scenario': scenario.name})}")
+        extra = {"scenario": scenario.to_dict(), "command": sys.argv[1:]}
+        print(f"wrote {to_json(metrics, args.json, extra=extra)}")
     if args.plots:
         out = Path(args.plots)
-        out.mkdir(parents=True, exist_ok=True)
         print(f"wrote {plot_deviations(logs, out / 'fig4_deviations.png')}")
-        print(f"wrote {plot_valves(logs[1:], out / 'fig5_valves.png')}")
+        print(f"wrote {plot_valves(logs, out / 'fig5_valves.png')}")
     if args.save_logs:
         out = Path(args.save_logs)
-        out.mkdir(parents=True, exist_ok=True)
         for log in logs:
-            log.save(out / f"{log.controller.replace(' ', '_').replace('/', '_')}.npz")
-        print(f"wrote run logs to {out}")
+            stem = log.controller.replace(" ", "_").replace("/", "_")
+            log.export(out / f"{stem}.{args.log_format}")
+        print(f"wrote run logs ({args.log_format}) to {out}")
     return 0
 
 
 # -- realtime ---------------------------------------------------------------------------------
 def cmd_realtime(args) -> int:
     from .realtime import run_realtime
-    from .scenario import build_controller, load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = _scenario_with_overrides(args)
     spec = scenario.controller(args.controller)
-    if args.solver:
-        spec = spec.with_params(solver=args.solver)
-    if args.time_limit is not None:
-        spec = spec.with_params(time_limit=args.time_limit if args.time_limit > 0 else None)
-    t_end = args.t_end or scenario.t_end
-    result = run_realtime(scenario.robot, build_controller(spec), scenario.dx0, t_end=t_end,
-                          Ts=scenario.Ts, deadline=args.deadline, h=scenario.h,
-                          xdot0=scenario.xdot0, valve_time=scenario.valve_time)
+    if spec.type == "mpc":
+        changes = _mpc_changes(args)
+        if changes:
+            spec = spec.with_params(**changes)
+    elif args.solver is not None or args.time_limit is not None:
+        from .errors import SettingsError
+
+        raise SettingsError("--solver/--time-limit", f"controller {spec.name} is not an MPC")
+    result = run_realtime(scenario.robot, spec.build(), scenario.dx0, t_end=scenario.t_end,
+                          Ts=scenario.Ts, deadline=args.deadline, xdot0=scenario.xdot0,
+                          simulation=scenario.simulation)
     print(result.summary())
     if args.out:
-        print(f"wrote {result.log.save(args.out)}")
+        for path in result.log.export(args.out):
+            print(f"wrote {path}")
     return 1 if (args.strict and result.missed) else 0
 
 
 # -- entry point ------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``cdpr-damping`` command.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
+    from . import __version__
+
     p = argparse.ArgumentParser(
         prog="cdpr-damping",
         description="Elastic cable-driven parallel robots damped by on-off thrusters "
                     "(Khayour et al.): simulate, compare the two-stage and MPC controllers.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("robot", help="inspect robot descriptions")
@@ -251,12 +315,21 @@ def build_parser() -> argparse.ArgumentParser:
     rs.add_parser("list", help="list the shipped robots")
     r.set_defaults(func=cmd_robot)
 
+    sc = sub.add_parser("scenario", help="inspect scenario files")
+    ss = sc.add_subparsers(dest="action", required=True)
+    sshow = ss.add_parser("show", help="robot, disturbance, timing, controllers and settings")
+    sshow.add_argument("name", help="shipped scenario name or path to a .toml file")
+    sshow.add_argument("--json", action="store_true", help="print JSON instead of text")
+    ss.add_parser("list", help="list the shipped scenarios")
+    sc.set_defaults(func=cmd_scenario)
+
     s = sub.add_parser("simulate", help="open-loop run of the nonlinear model")
     s.add_argument("--robot", default="planar-3c4t")
-    s.add_argument("--t-end", type=float, default=10.0, help="duration, s")
-    s.add_argument("--dx0", type=float, nargs="+", help="initial deviation (m, rad)")
-    s.add_argument("--h", type=float, default=1e-3, help="largest RK4 step, s")
-    s.add_argument("--out", help="save the run log (.npz)")
+    s.add_argument("--t-end", type=_positive, default=10.0, help="duration, s")
+    s.add_argument("--dx0", type=_finite, nargs="+", help="initial deviation (m, rad)")
+    s.add_argument("--xdot0", type=_finite, nargs="+", help="initial rates (m/s, rad/s)")
+    s.add_argument("--h", type=_positive, default=1e-3, help="largest RK4 step, s")
+    s.add_argument("--out", help="save the run log: .npz (loadable), .csv or .mat (MATLAB)")
     s.add_argument("--plot", help="save a plot of the deviations (.png)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_simulate)
@@ -266,36 +339,65 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", help="write all metrics to this JSON file")
     c.add_argument("--plots", help="directory for fig4_deviations.png and fig5_valves.png")
     c.add_argument("--solver", help="MIQP backend of the MPC rows (default: the scenario's)")
-    c.add_argument("--time-limit", type=float,
+    c.add_argument("--time-limit", type=_nonnegative,
                    help="MPC solver deadline per step, s (0: none; default: the scenario's)")
     c.add_argument("--reference", metavar="SOLVER[:SECONDS]|LOG.npz",
                    help="add the MPC row solved by another backend, e.g. gurobi:0.5 (about "
                         "8 min for paper-table3), or a saved run log of such a row")
-    c.add_argument("--only", nargs="+", help="run only these controllers")
-    c.add_argument("--save-logs", help="directory to save every run log (.npz)")
+    c.add_argument("--only", nargs="+", metavar="NAME",
+                   help="run only these controllers (names as in the scenario)")
+    c.add_argument("--dx0", type=_finite, nargs="+", help="initial deviation (m, rad)")
+    c.add_argument("--xdot0", type=_finite, nargs="+", help="initial rates (m/s, rad/s)")
+    c.add_argument("--t-end", type=_positive, help="duration, s")
+    c.add_argument("--save-logs", help="directory to save every run log")
+    c.add_argument("--log-format", choices=("npz", "csv", "mat"), default="npz",
+                   help="format of --save-logs: npz (lossless, loadable; default), csv, mat")
     c.add_argument("--quiet", action="store_true", help="no progress on stderr")
     c.set_defaults(func=cmd_compare)
 
     rt = sub.add_parser("realtime", help="software-in-the-loop run paced to wall-clock time")
     rt.add_argument("--scenario", default="paper-table3")
-    rt.add_argument("--controller", default="MPC")
+    rt.add_argument("--controller", default="MPC", help="name of one of the scenario's")
     rt.add_argument("--solver")
-    rt.add_argument("--time-limit", type=float, help="solver deadline per step, s")
-    rt.add_argument("--deadline", type=float, help="step deadline, s (default: Ts)")
-    rt.add_argument("--t-end", type=float, help="duration, s (default: the scenario's)")
-    rt.add_argument("--out", help="save the run log (.npz)")
+    rt.add_argument("--time-limit", type=_nonnegative,
+                    help="solver deadline per step, s (0: none)")
+    rt.add_argument("--deadline", type=_positive, help="step deadline, s (default: Ts)")
+    rt.add_argument("--t-end", type=_positive, help="duration, s (default: the scenario's)")
+    rt.add_argument("--out", help="save the run log (.npz, .csv or .mat)")
     rt.add_argument("--strict", action="store_true", help="exit 1 if a deadline was missed")
     rt.set_defaults(func=cmd_realtime)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 success, 1 ``--strict`` failure, 2 an error (one ``error:`` line).
+    """
+    from .errors import CdprError
+
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, ImportError) as exc:
+    except (CdprError, ImportError) as exc:  # ImportError: a missing optional extra, hinted
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # the reader went away (e.g. `| head`): stop quietly, as the docs of `signal` advise
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -29,25 +29,43 @@ from cdpr_damping.runlog import RunLog
 from cdpr_damping.solvers import STATUS_CODES  # one definition, with the solvers
 
 __all__ = [
-    "STATUS_CODES", "DEFAULT_TOL_PLANAR", "DEFAULT_TOL_SPATIAL", "default_tol", "Metrics",
+    "SETTLING_BAND", "DEFAULT_TOL_PLANAR", "DEFAULT_TOL_SPATIAL", "default_tol", "Metrics",
     "evaluate",
     "switch_counts", "switch_count", "gas", "impulse", "damping_time", "damping_times",
     "rms", "rms_improvement", "solver_statistics",
 ]  # fmt: skip
 
 
-#: Settling bands of the paper: 1 mm, 1 mm, 5 mrad for the planar pose (y, z, theta).
-DEFAULT_TOL_PLANAR: tuple[float, ...] = (1e-3, 1e-3, 5e-3)
-#: The same bands for a spatial pose (x, y, z in m, then three angles in rad).
-DEFAULT_TOL_SPATIAL: tuple[float, ...] = (1e-3, 1e-3, 1e-3, 5e-3, 5e-3, 5e-3)
+#: The paper's settling band (T_d): 1 mm on a position, 5 mrad on an angle.
+SETTLING_BAND: dict[str, float] = {"position": 1e-3, "angle": 5e-3}
 
 
-def default_tol(n: int) -> tuple[float, ...]:
-    """Paper's settling bands for a pose of dimension n = 3 (planar) or 6 (spatial), m and rad."""
-    defaults = {3: DEFAULT_TOL_PLANAR, 6: DEFAULT_TOL_SPATIAL}
-    if n not in defaults:
-        raise ValueError(f"no default settling bands for n = {n}; pass tol")
-    return defaults[n]
+def default_tol(axes: int | Sequence[bool]) -> tuple[float, ...]:
+    """The paper's settling bands per pose axis, m and rad.
+
+    Parameters
+    ----------
+    axes : int or sequence of bool
+        Which axes are angles (e.g. ``robot.angle_axes``), or the pose dimension n = 3
+        (planar) or 6 (spatial).
+
+    Returns
+    -------
+    tuple of float
+    """
+    if isinstance(axes, int | np.integer):
+        from .robot import DIMENSIONS
+
+        dims = {nn: dd for nn, dd in DIMENSIONS.values()}
+        if axes not in dims:
+            raise ValueError(f"no default settling bands for n = {axes}; pass tol")
+        axes = [j >= dims[axes] for j in range(axes)]
+    return tuple(SETTLING_BAND["angle" if a else "position"] for a in axes)
+
+
+#: Settling bands of the planar pose (y, z, theta) and of the spatial one.
+DEFAULT_TOL_PLANAR: tuple[float, ...] = default_tol(3)
+DEFAULT_TOL_SPATIAL: tuple[float, ...] = default_tol(6)
 
 
 def _check_valves(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -246,6 +264,8 @@ class Metrics:
         ``solve_time_median``, ``solve_time_max`` (s), ``n_solves``, ``share_optimal`` (0..1).
     cost : float or None
         :func:`closed_loop_cost` under the MPC weights, when :func:`evaluate` is given them.
+    labels : tuple of str
+        Names of the pose axes (from the log).
     """
 
     controller: str
@@ -262,6 +282,7 @@ class Metrics:
     improvement: np.ndarray | None
     solver: dict[str, float] | None = None
     cost: float | None = None
+    labels: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """Strict-JSON-friendly dict; see the module docstring for the conventions."""
@@ -281,6 +302,7 @@ class Metrics:
             "improvement": None if self.improvement is None else _json_list(self.improvement),
             "solver": None if self.solver is None else dict(self.solver),
             "cost": self.cost,
+            "labels": list(self.labels),
         }
 
 
@@ -301,7 +323,10 @@ def evaluate(
     """
     dx = log.dx
     n = dx.shape[1]
-    tol_arr = np.broadcast_to(np.asarray(default_tol(n) if tol is None else tol, float), (n,))
+    if tol is None and len(log.angles) != n:
+        raise ValueError(f"no default settling bands for a pose of {n} coordinates; pass tol")
+    tol_arr = np.broadcast_to(np.asarray(default_tol(log.angles) if tol is None else tol,
+                                         float), (n,))
     if open_loop.dx.shape[1] != n:
         raise ValueError("log and open_loop have different pose dimensions")
     if not math.isclose(log.t_end, open_loop.t_end, rel_tol=1e-9, abs_tol=1e-9):
@@ -328,4 +353,5 @@ def evaluate(
         improvement=improvement,
         solver=solver_statistics(log.diagnostics),
         cost=None if weights is None else closed_loop_cost(log, *weights),
+        labels=tuple(log.labels),
     )

@@ -20,7 +20,7 @@ from .controllers.base import Controller
 from .linear import linearize
 from .robot import Robot
 from .runlog import RunLog
-from .simulate import Simulator
+from .simulate import SimulationSettings, Simulator
 
 __all__ = ["RealtimeResult", "run_realtime"]
 
@@ -55,17 +55,40 @@ class RealtimeResult:
 
 
 def run_realtime(robot: Robot, controller: Controller, dx0: np.ndarray, t_end: float = 10.0,
-                 Ts: float = 0.01, deadline: float | None = None, h: float = 1e-3,
-                 xdot0: np.ndarray | None = None, valve_time: float = 0.0,
+                 Ts: float = 0.01, deadline: float | None = None,
+                 xdot0: np.ndarray | None = None,
+                 simulation: SimulationSettings | None = None,
                  clock=time.perf_counter, sleep=time.sleep, pause_gc: bool = True
                  ) -> RealtimeResult:
     """Run ``controller`` on the plant with one step every ``Ts`` s of wall-clock time.
 
-    ``pause_gc`` (default) keeps Python's cyclic garbage collector off during the loop, as a
-    real-time target would, so that a collection cannot land inside a step.
+    Parameters
+    ----------
+    robot : Robot
+        The plant.
+    controller : Controller
+    dx0 : ndarray, shape (n,)
+        Initial deviation, m and rad.
+    t_end, Ts : float
+        Duration and period, s.
+    deadline : float, optional
+        Compute budget per step, s (default Ts).
+    xdot0 : ndarray, optional
+        Initial rates.
+    simulation : SimulationSettings, optional
+        Integration settings of the plant.
+    clock, sleep : callable
+        Wall clock and sleep (replaceable in tests).
+    pause_gc : bool
+        Keep Python's cyclic garbage collector off during the loop (default), as a real-time
+        target would, so that a collection cannot land inside a step.
+
+    Returns
+    -------
+    RealtimeResult
     """
     deadline = Ts if deadline is None else float(deadline)
-    sim = Simulator(robot, h=h, valve_time=valve_time)
+    sim = Simulator(robot, simulation)
     sim.reset(dx0, xdot0, t_end=t_end)
     controller.reset(robot, linearize(robot), Ts)
     n_steps = int(round(t_end / Ts))

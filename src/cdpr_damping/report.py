@@ -11,19 +11,19 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: no GUI backend, no global state
 
-from cdpr_damping.metrics import (
-    STATUS_CODES,
-    Metrics,
-    damping_times,
-    default_tol,
-    gas,
-    switch_counts,
-)
+from cdpr_damping.metrics import Metrics, damping_times, default_tol, gas, switch_counts
 from cdpr_damping.runlog import RunLog
+from cdpr_damping.solvers import STATUS_CODES
 
-__all__ = ["axis_labels", "format_table", "to_json", "plot_deviations", "plot_valves"]
+__all__ = ["axis_labels", "controller_colors", "format_table", "plot_deviations",
+           "plot_valves", "to_json"]
 
 OPEN_LOOP = "open-loop"
+#: What the columns of :func:`format_table` mean, printed under it.
+TABLE_LEGEND = ("N_s: valve switches (all valves); T_d: time after which the axis stays within "
+                "1 mm / 5 mrad;\ngas: open-valve time summed over the valves (thruster-seconds)"
+                " and the impulse T_max x that;\nRMS improvement: 100 (1 - RMS(closed loop) / "
+                "RMS(open loop)) per axis.")
 JSON_FORMAT = "cdpr-damping-metrics-1"
 
 
@@ -36,13 +36,25 @@ def axis_labels(n: int) -> list[str]:
     return [f"q{j + 1}" for j in range(n)]
 
 
-def _is_angle(n: int) -> list[bool]:
-    """Which pose axes are angles (plotted in mrad) rather than positions (in mm)."""
-    return {3: [False, False, True], 6: [False] * 3 + [True] * 3}.get(n, [False] * n)
+def controller_colors(logs: Sequence[RunLog]) -> dict[str, str]:
+    """One colour per controller, the same in every figure: the open loop grey, the others
+    ``C0, C1, ...`` in order of first appearance.
 
+    Parameters
+    ----------
+    logs : sequence of RunLog
 
-def _default_tol(n: int) -> np.ndarray:
-    return np.asarray(default_tol(n) if n in (3, 6) else (np.nan,) * n)
+    Returns
+    -------
+    dict of str to str
+        Controller name -> matplotlib colour.
+    """
+    colors: dict[str, str] = {}
+    for log in logs:
+        if log.controller not in colors:
+            colors[log.controller] = ("0.6" if log.controller == OPEN_LOOP
+                                      else f"C{sum(c != '0.6' for c in colors.values())}")
+    return colors
 
 
 def _fmt_td(value: float, T: float) -> str:
@@ -61,11 +73,13 @@ def _layout(groups: list[tuple[str, int]] | None, header: list[str], rows: list[
     """
     table = [header] + rows
     widths = [max(len(r[c]) for r in table) for c in range(len(header))]
-    if groups:  # widen the last column of a span whose label does not fit
+    if groups:  # widen the columns of a span whose label does not fit, evenly
         start = 0
         for label, span in groups:
             room = sum(widths[start : start + span]) + 2 * (span - 1)
-            widths[start + span - 1] += max(0, len(label) - room)
+            extra = max(0, len(label) - room)
+            for c in range(span):
+                widths[start + c] += extra // span + (1 if c < extra % span else 0)
             start += span
     lines = []
     if groups:
@@ -85,17 +99,30 @@ def _layout(groups: list[tuple[str, int]] | None, header: list[str], rows: list[
 def format_table(metrics: Sequence[Metrics], T: float) -> str:
     """Text table like the paper's Table 3, one row per controller.
 
-    Columns: ``N_s`` | ``T_d`` [s] per axis ("> T" if never settled) | gas [s] (thruster-seconds)
-    and [N s] (impulse) | improvement per axis in % ("-" for the open loop). A solver block
+    Columns: ``N_s`` (valve switches) | ``T_d`` [s] per axis ("> T" if never settled) | gas
+    in thruster-seconds (open-valve time summed over valves) and the impulse in N s | RMS
+    improvement against the open loop per axis in % ("-" for the open loop). A solver block
     (median / max solve time in ms, share of steps certified optimal) follows when any run has
-    solver statistics. ``T`` is the run duration in s.
+    solver statistics.
+
+    Parameters
+    ----------
+    metrics : sequence of Metrics
+        One per row.
+    T : float
+        Run duration, s.
+
+    Returns
+    -------
+    str
     """
     if not metrics:
         return "(no runs)"
-    axes = axis_labels(len(metrics[0].T_d))
+    axes = list(metrics[0].labels) or axis_labels(len(metrics[0].T_d))
     n = len(axes)
-    groups = [("", 1), ("", 1), ("T_d [s]", n), ("gas", 2), ("Improvement [%]", n)]
-    header = ["controller", "N_s"] + axes + ["[s]", "[N s]"] + axes
+    groups = [("", 1), ("", 1), ("damping time T_d [s]", n), ("gas", 2),
+              ("RMS improvement [%]", n)]
+    header = ["controller", "N_s"] + axes + ["[thr-s]", "[N s]"] + axes
     rows = []
     for m in metrics:
         imp = [None] * n if m.improvement is None else list(m.improvement)
@@ -105,11 +132,12 @@ def format_table(metrics: Sequence[Metrics], T: float) -> str:
             + [f"{m.gas_s:.3f}", f"{m.gas_Ns:.3f}"]
             + [_fmt_pct(v) for v in imp]
         )
-    text = _layout(groups, header, rows)
+    text = _layout(groups, header, rows) + "\n" + TABLE_LEGEND
     costed = [m for m in metrics if m.cost is not None]
     if costed:
         c_rows = [[m.controller, f"{m.cost:.1f}"] for m in costed]
-        text += ("\n\nClosed-loop cost under the MPC weights (eq. 32 summed over the run)\n"
+        text += ("\n\nClosed-loop cost J_cl under the MPC weights (eq. 32 summed over the run; "
+                 "lower is better)\n"
                  + _layout([("", 2)], ["controller", "J_cl"], c_rows))
     solved = [m for m in metrics if m.solver]
     if solved:
@@ -123,7 +151,7 @@ def format_table(metrics: Sequence[Metrics], T: float) -> str:
             share = f"{100 * s['share_optimal']:.1f}" if "share_optimal" in s else "-"
             s_rows.append([m.controller, str(s.get("n_solves", "-"))] + ms + [share]
                           + [str(s.get("n_errors", "-"))])
-        text += "\n\nSolver statistics\n" + _layout(
+        text += "\n\nSolver statistics (per controller step)\n" + _layout(
             [("", 2), ("solve time", 2), ("", 2)], s_header, s_rows
         )
     return text
@@ -155,10 +183,10 @@ def to_json(
     return path
 
 
-def _style(log: RunLog, index: int) -> dict[str, Any]:
+def _style(log: RunLog, colors: dict[str, str]) -> dict[str, Any]:
     if log.controller == OPEN_LOOP:
-        return {"color": "0.6", "ls": "--", "lw": 1.2, "zorder": 1}
-    return {"color": f"C{index}", "ls": "-", "lw": 1.4, "zorder": 3}
+        return {"color": colors[log.controller], "ls": "--", "lw": 1.2, "zorder": 1}
+    return {"color": colors[log.controller], "ls": "-", "lw": 1.4, "zorder": 3}
 
 
 def plot_deviations(
@@ -175,14 +203,16 @@ def plot_deviations(
     """
     path = Path(path)
     n = logs[0].dx.shape[1]
-    tol_arr = _default_tol(n) if tol is None else np.broadcast_to(np.asarray(tol, float), (n,))
-    angle = _is_angle(n)
-    names = axis_labels(n)
+    angle = list(logs[0].angles)
+    names = list(logs[0].labels)
+    tol_arr = (np.asarray(default_tol(angle)) if tol is None
+               else np.broadcast_to(np.asarray(tol, float), (n,)))
+    colors = controller_colors(logs)
     fig = Figure(figsize=(9, 2.1 * n + 0.8))
     axes = fig.subplots(n, 1, sharex=True, squeeze=False)
     axes = axes[:, 0]
-    for i, log in enumerate(logs):
-        style = _style(log, i)
+    for log in logs:
+        style = _style(log, colors)
         t_d = damping_times(log.t, log.dx, tol_arr) if log.controller != OPEN_LOOP else None
         for j, ax in enumerate(axes):
             ax.plot(log.t, 1e3 * log.dx[:, j], label=log.controller if j == 0 else None, **style)
@@ -231,14 +261,14 @@ def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
     switches and open time of each thruster. Returns the PNG path written.
     """
     path = Path(path)
-    runs = [(i, log) for i, log in enumerate(logs) if log.controller != OPEN_LOOP]
-    runs = runs or list(enumerate(logs))
+    colors = controller_colors(logs)
+    runs = [log for log in logs if log.controller != OPEN_LOOP] or list(logs)
     size = (9, 1.8 * len(runs) + 1.6)
     fig = Figure(figsize=size)
     axes = fig.subplots(len(runs), 1, sharex=True, squeeze=False)
-    for (i, log), ax in zip(runs, axes[:, 0], strict=True):
+    for log, ax in zip(runs, axes[:, 0], strict=True):
         n_a = log.n_thrusters
-        color = f"C{i}"
+        color = colors[log.controller]
         n_sw = switch_counts(log.valve_times, log.valve_states)
         open_s = gas(log.valve_times, log.valve_states)[1]
         for k in range(n_a):
@@ -257,7 +287,7 @@ def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
         ax.set_title(title, fontsize=10)
         ax.grid(True, axis="x", alpha=0.3)
     axes[-1, 0].set_xlabel("time [s]")
-    axes[-1, 0].set_xlim(0.0, max(log.t_end for _, log in runs))
+    axes[-1, 0].set_xlim(0.0, max(log.t_end for log in runs))
     fig.suptitle("On-off thruster commands")
     fig.tight_layout(rect=(0, 0, 0.93, 1))
     Path(path).parent.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RunLog"]
+__all__ = ["LOG_FORMATS", "RunLog"]
+
+#: File formats a run log can be written to (by file suffix); only ``.npz`` loads back.
+LOG_FORMATS: tuple[str, ...] = ("npz", "csv", "mat")
 
 
 @dataclass
@@ -50,6 +53,10 @@ class RunLog:
         solve time in s, node count), empty for controllers that report none.
     meta : dict
         JSON-serialisable extra information (scenario, solver, options, ...).
+    labels : tuple of str
+        Names of the pose coordinates (``("y", "z", "theta")`` for a planar robot).
+    angles : tuple of bool
+        Which pose coordinates are angles (rad); the others are positions (m).
     """
 
     t: np.ndarray
@@ -65,6 +72,23 @@ class RunLog:
     step_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
+    labels: tuple[str, ...] = ()
+    angles: tuple[bool, ...] = ()
+
+    def __post_init__(self) -> None:
+        n = self.x.shape[1]
+        if not self.labels:  # logs written before the labels were kept: the robot kinds
+            from .robot import DIMENSIONS, POSE_LABELS
+
+            kind = next((k for k, (nn, _) in DIMENSIONS.items() if nn == n), None)
+            self.labels = POSE_LABELS[kind] if kind else tuple(f"q{j + 1}" for j in range(n))
+        if not self.angles:  # unknown for a pose that is no robot kind's: left empty
+            from .robot import DIMENSIONS
+
+            d = next((dd for nn, dd in DIMENSIONS.values() if nn == n), None)
+            self.angles = () if d is None else tuple(j >= d for j in range(n))
+        self.labels = tuple(self.labels)
+        self.angles = tuple(bool(a) for a in self.angles)
 
     @property
     def dx(self) -> np.ndarray:
@@ -87,8 +111,19 @@ class RunLog:
         return self.valve_states[idx]
 
     def save(self, path: str | Path) -> Path:
-        """Save to ``path`` (``.npz``); returns the path written."""
+        """Save to ``path`` (``.npz``, lossless).
+
+        Parameters
+        ----------
+        path : str or Path
+
+        Returns
+        -------
+        Path
+            The path written.
+        """
         path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {
             "t": self.t,
             "x": self.x,
@@ -101,21 +136,131 @@ class RunLog:
         }
         for key, value in self.diagnostics.items():
             arrays["diag__" + key] = np.asarray(value)
-        header = {
-            "Ts": self.Ts,
-            "controller": self.controller,
-            "robot": self.robot,
-            "meta": self.meta,
-            "format": "cdpr-damping-runlog-1",
-        }
+        header = {**self._header(), "format": "cdpr-damping-runlog-1"}
         arrays["header"] = np.array(json.dumps(header))
         with path.open("wb") as fh:
             np.savez_compressed(fh, **arrays)
         return path
 
+    def _header(self) -> dict[str, Any]:
+        return {"Ts": self.Ts, "controller": self.controller, "robot": self.robot,
+                "labels": list(self.labels), "angles": list(self.angles), "meta": self.meta}
+
+    def _columns(self) -> tuple[list[str], np.ndarray]:
+        """Names and values of the per-sample columns of the CSV export."""
+        n_a = self.n_thrusters
+        names = (["t"] + [f"x_{a}" for a in self.labels] + [f"xdot_{a}" for a in self.labels]
+                 + [f"dx_{a}" for a in self.labels]
+                 + [f"tension_{i + 1}" for i in range(self.tension.shape[1])]
+                 + [f"u_T{i + 1}" for i in range(n_a)])
+        u = self.valve_at(self.t) if len(self.valve_states) else np.zeros((len(self.t), n_a))
+        values = np.column_stack([self.t, self.x, self.xdot, self.dx, self.tension, u])
+        return names, values
+
+    def to_csv(self, path: str | Path) -> list[Path]:
+        """Write the time histories as CSV: ``path`` (one row per output sample: time, pose,
+        rates, deviation, tensions, valve states at the sample) and ``<stem>_valves.csv``
+        (the exact valve breakpoints and the state on each segment).
+
+        Parameters
+        ----------
+        path : str or Path
+            The ``.csv`` file of the samples.
+
+        Returns
+        -------
+        list of Path
+            The two files written. Units: SI (s, m, rad, N); valve states 0/1.
+        """
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        names, values = self._columns()
+        head = f"# cdpr-damping run log: {json.dumps(self._header())}"
+        np.savetxt(path, values, delimiter=",", header=head + "\n" + ",".join(names),
+                   comments="", fmt="%.10g")
+        valves = path.with_name(path.stem + "_valves.csv")
+        n_a = self.n_thrusters
+        seg = np.column_stack([self.valve_times[:-1], self.valve_times[1:],
+                               self.valve_states.reshape(-1, n_a)])
+        cols = ["t_start", "t_end"] + [f"T{i + 1}" for i in range(n_a)]
+        np.savetxt(valves, seg, delimiter=",", header=",".join(cols), comments="",
+                   fmt="%.12g")
+        return [path, valves]
+
+    def to_mat(self, path: str | Path) -> Path:
+        """Write a MATLAB ``.mat`` file (:func:`scipy.io.savemat`): every array under its
+        name (``t``, ``x``, ``xdot``, ``dx``, ``tension``, ``valve_times``, ``valve_states``,
+        ``step_t``, ``diag_<key>``), the labels, and the header as a JSON string ``header``.
+
+        Parameters
+        ----------
+        path : str or Path
+            The ``.mat`` file.
+
+        Returns
+        -------
+        Path
+        """
+        import scipy.io
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        data: dict[str, Any] = {
+            "t": self.t, "x": self.x, "xdot": self.xdot, "dx": self.dx,
+            "tension": self.tension, "x_e": self.x_e, "valve_times": self.valve_times,
+            "valve_states": self.valve_states.astype(float), "step_t": self.step_t,
+            "Ts": self.Ts, "controller": self.controller, "robot": self.robot,
+            "labels": np.array(self.labels, dtype=object),
+            "header": json.dumps(self._header()),
+        }
+        for key, value in self.diagnostics.items():
+            data["diag_" + key] = np.asarray(value, float)
+        scipy.io.savemat(path, data, do_compression=True)
+        return path
+
+    def export(self, path: str | Path) -> list[Path]:
+        """Write the log in the format its suffix names: ``.npz`` (lossless, loadable with
+        :meth:`load`), ``.csv`` (:meth:`to_csv`) or ``.mat`` (:meth:`to_mat`).
+
+        Parameters
+        ----------
+        path : str or Path
+
+        Returns
+        -------
+        list of Path
+            The files written.
+
+        Raises
+        ------
+        SettingsError
+            An unknown suffix.
+        """
+        path = Path(path)
+        suffix = path.suffix.lower().lstrip(".")
+        if suffix == "npz":
+            return [self.save(path)]
+        if suffix == "csv":
+            return self.to_csv(path)
+        if suffix == "mat":
+            return self.to_mat(path)
+        from .errors import SettingsError
+
+        raise SettingsError("path", "a run log is written as " + ", ".join(
+            "." + f for f in LOG_FORMATS), str(path))
+
     @classmethod
     def load(cls, path: str | Path) -> RunLog:
-        """Load a run log written by :meth:`save`."""
+        """Load a run log written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or Path
+
+        Returns
+        -------
+        RunLog
+        """
         with np.load(Path(path), allow_pickle=False) as data:
             header = json.loads(str(data["header"]))
             diagnostics = {
@@ -135,4 +280,6 @@ class RunLog:
                 step_t=data["step_t"],
                 diagnostics=diagnostics,
                 meta=header["meta"],
+                labels=tuple(header.get("labels", ())),
+                angles=tuple(header.get("angles", ())),
             )

@@ -9,13 +9,13 @@ A scenario is a TOML file (shipped ones in ``data/scenarios``, loaded by name or
     t_end = 10.0                  # s
     Ts = 0.01                     # controller period, s
 
-    [simulation]                  # optional
+    [simulation]                  # optional: SimulationSettings
     h = 0.001                     # largest RK4 step, s
     valve_time = 0.0              # valve opening/closing time, s (0: ideal valves)
 
-    [[controllers]]
+    [[controllers]]               # any number; keys: name, type, and that type's settings
     name = "PWM"
-    type = "two-stage"            # "two-stage" or "mpc"
+    type = "two-stage"            # "two-stage" (TwoStageSettings) or "mpc" (MPCSettings)
     modulation = "pwm"            # two-stage: "pwm" or "schmitt"
     K_f = [1000.0, 1000.0, 1000.0]
     dead_zone = [0.05, 0.05, 0.05]
@@ -27,289 +27,319 @@ A scenario is a TOML file (shipped ones in ``data/scenarios``, loaded by name or
     r = 0.1
     N = 40
     solver = "bnb"
-    time_limit = 0.005            # s per step; 0 or absent in the file means no limit
+    time_limit = 0.005            # s per step; 0 means no limit
 
-Errors name the file, the field and the value.
+The keys of each section are the fields of its settings dataclass (their docstrings give the
+units and the rules); errors name the file, the field and the value.
 """
 
 from __future__ import annotations
 
-import tomllib
-from dataclasses import dataclass, field, replace
-from importlib import resources
+import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from . import settings as chk
 from .controllers.base import Controller
-from .robot import Robot, RobotFileError, load_robot
+from .controllers.registry import CONTROLLER_TYPES, ControllerSpec
+from .errors import NO_VALUE, FileError, NotFoundError, SettingsError
+from .robot import Robot
+from .robotfile import load_robot
+from .runlog import RunLog
+from .simulate import SimulationSettings
+from .tomlio import located, read_toml, shipped_names
 
 __all__ = ["ControllerSpec", "Scenario", "ScenarioFileError", "build_controller",
-           "load_scenario", "shipped_scenarios"]
+           "load_scenario", "scenario_from_dict", "shipped_scenarios"]
+
+#: Top-level keys of a scenario file (the sections map onto settings dataclasses).
+SCENARIO_KEYS: tuple[str, ...] = ("name", "description", "robot", "dx0", "xdot0", "t_end",
+                                  "Ts", "simulation", "controllers")
 
 
-class ScenarioFileError(ValueError):
-    """A scenario is invalid; the message names the file, the field and the value."""
+class ScenarioFileError(FileError):
+    """A scenario file is invalid; the message names the file, the field and the value.
 
-    def __init__(self, source: str, field_name: str, problem: str, value: Any = None):
-        self.field = field_name
-        msg = f"scenario file {source}: field '{field_name}': {problem}"
-        if value is not None:
-            msg += f" (got {value!r})"
-        super().__init__(msg)
+    See :class:`~cdpr_damping.errors.FileError` for the parameters.
+    """
+
+    KIND = "scenario"
 
 
-#: Accepted keys of each controller type (besides ``name`` and ``type``).
-_CONTROLLER_KEYS: dict[str, set[str]] = {
-    "two-stage": {"modulation", "K_f", "dead_zone", "on", "off", "allocation",
-                  "at_current_pose"},
-    "mpc": {"Q", "r", "N", "solver", "time_limit", "switch_penalty", "cable_damping",
-            "solver_options", "terminal"},
-}
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """One controller of a scenario: its name, type and parameters (SI)."""
-
-    name: str
-    type: str
-    params: dict[str, Any] = field(default_factory=dict)
-
-    def with_params(self, **params: Any) -> ControllerSpec:
-        """A copy with some parameters replaced (e.g. another solver)."""
-        return replace(self, params={**self.params, **params})
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scenario:
-    """A reproducible comparison: robot, disturbance, duration, period and controllers."""
+    """A reproducible comparison: robot, disturbance, duration, period and controllers.
+
+    Validated when made (also by :meth:`replace`): the sizes against the robot, the timing,
+    every controller's settings against the robot, unique controller names.
+
+    Parameters
+    ----------
+    name : str
+        Scenario name.
+    robot : Robot
+        The robot the controllers are designed for (nominal).
+    dx0 : array_like, shape (n,)
+        Initial deviation from the equilibrium pose, m and rad.
+    xdot0 : array_like, shape (n,), optional
+        Initial rates, m/s and rad/s (default zero).
+    t_end : float
+        Duration of every run, s.
+    Ts : float
+        Controller period, s.
+    controllers : tuple of ControllerSpec
+        The controllers compared.
+    simulation : SimulationSettings
+        Integration and logging.
+    description : str
+        Free text.
+    source : str
+        Where the scenario came from.
+    """
 
     name: str
     robot: Robot
-    dx0: np.ndarray
-    xdot0: np.ndarray
-    t_end: float
-    Ts: float
-    controllers: tuple[ControllerSpec, ...]
-    h: float = 1e-3
-    valve_time: float = 0.0
+    dx0: Any
+    xdot0: Any = None
+    t_end: float = 10.0
+    Ts: float = 0.01
+    controllers: tuple[ControllerSpec, ...] = ()
+    simulation: SimulationSettings = field(default_factory=SimulationSettings)
+    description: str = ""
     source: str = "<dict>"
 
-    def simulate(self, controller: Controller | None = None, **overrides: Any):
-        """Run ``controller`` (``None``: the open loop) on this scenario's robot, disturbance,
-        duration, period and simulation settings; keyword arguments of
-        :func:`cdpr_damping.simulate.simulate` override them (e.g. ``dx0``, ``progress``)."""
-        from .simulate import simulate
+    def __post_init__(self) -> None:
+        n = self.robot.n
+        set_ = object.__setattr__
+        set_(self, "dx0", chk.vector(self.dx0, "dx0", n))
+        set_(self, "xdot0", np.zeros(n) if self.xdot0 is None
+             else chk.vector(self.xdot0, "xdot0", n))
+        set_(self, "t_end", chk.number(self.t_end, "t_end", low=0.0, low_open=True))
+        set_(self, "Ts", chk.number(self.Ts, "Ts", low=0.0, low_open=True))
+        if not isinstance(self.simulation, SimulationSettings):
+            raise SettingsError("simulation", "must be SimulationSettings", self.simulation)
+        self.simulation.check_timing(self.t_end, self.Ts)
+        specs = tuple(self.controllers)
+        for i, spec in enumerate(specs):
+            try:
+                spec.settings.check_robot(self.robot)
+            except SettingsError as err:
+                raise err.within(f"controllers[{i}]") from err
+        names = [s.name for s in specs]
+        if len(set(names)) != len(names):
+            raise SettingsError("controllers", "controller names must be unique", names)
+        set_(self, "controllers", specs)
 
-        kwargs: dict[str, Any] = dict(dx0=self.dx0, t_end=self.t_end, Ts=self.Ts,
-                                      xdot0=self.xdot0, h=self.h, valve_time=self.valve_time)
-        kwargs.update(overrides)
-        return simulate(self.robot, controller, **kwargs)
-
+    # -- access -----------------------------------------------------------------------------
     def controller(self, name: str) -> ControllerSpec:
+        """The controller called ``name`` (exact, else case-insensitive).
+
+        Parameters
+        ----------
+        name : str
+            Controller name.
+
+        Returns
+        -------
+        ControllerSpec
+
+        Raises
+        ------
+        NotFoundError
+            Listing the scenario's controllers.
+        """
         for spec in self.controllers:
             if spec.name == name:
                 return spec
-        raise KeyError(f"scenario {self.name!r} has no controller {name!r}; it has "
-                       f"{', '.join(s.name for s in self.controllers)}")
+        folded = [s for s in self.controllers if s.name.lower() == name.lower()]
+        if len(folded) == 1:
+            return folded[0]
+        raise NotFoundError(f"scenario {self.name!r} has no controller {name!r}; it has: "
+                            f"{', '.join(s.name for s in self.controllers) or 'none'}")
+
+    @property
+    def cost_weights(self) -> tuple[np.ndarray, float]:
+        """``(Q, r)`` of the closed-loop cost J_cl that scores every row: the weights of the
+        scenario's first MPC, or the reference weights when it has none.
+
+        Returns
+        -------
+        tuple
+            ``Q`` (n, n) and ``r``.
+        """
+        from .controllers.mpc import MPCSettings
+
+        mpc = [s for s in self.controllers if s.type == "mpc"]
+        settings = mpc[0].settings if mpc else MPCSettings()
+        Q = np.asarray(settings.Q)  # type: ignore[attr-defined]
+        if Q.shape != (self.robot.n, self.robot.n):
+            Q = np.eye(self.robot.n) * np.mean(np.diag(Q))
+        return Q, float(settings.r)  # type: ignore[attr-defined]
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A validated copy with some fields changed (``dx0``, ``t_end``, ``controllers``...).
+
+        Parameters
+        ----------
+        **changes
+            New field values.
+
+        Returns
+        -------
+        Scenario
+        """
+        return dataclasses.replace(self, **changes)
+
+    def simulate(self, controller: Controller | None = None, **overrides: Any) -> RunLog:
+        """Run ``controller`` (``None``: the open loop) on this scenario.
+
+        Parameters
+        ----------
+        controller : Controller or None
+            The controller (fresh or reusable: it is reset).
+        **overrides
+            Keyword arguments of :func:`cdpr_damping.simulate.simulate` that replace the
+            scenario's (e.g. ``dx0``, ``progress``, ``meta``).
+
+        Returns
+        -------
+        RunLog
+        """
+        from .simulate import simulate
+
+        kwargs: dict[str, Any] = dict(dx0=self.dx0, t_end=self.t_end, Ts=self.Ts,
+                                      xdot0=self.xdot0, simulation=self.simulation)
+        kwargs.update(overrides)
+        return simulate(self.robot, controller, **kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly summary (what a run log or a result table keeps of the scenario).
+
+        Returns
+        -------
+        dict
+        """
+        return {"name": self.name, "robot": self.robot.name, "dx0": self.dx0.tolist(),
+                "xdot0": self.xdot0.tolist(), "t_end": self.t_end, "Ts": self.Ts,
+                "simulation": self.simulation.to_dict(),
+                "controllers": [{"name": s.name, "type": s.type, **s.params}
+                                for s in self.controllers]}
 
 
 def build_controller(spec: ControllerSpec) -> Controller:
-    """Instantiate the controller described by ``spec``."""
-    p = dict(spec.params)
-    if spec.type == "two-stage":
-        from .controllers.two_stage import two_stage_pwm, two_stage_schmitt
+    """Instantiate the controller described by ``spec``.
 
-        modulation = p.pop("modulation", "pwm")
-        if modulation == "pwm":
-            p.pop("on", None)
-            p.pop("off", None)
-            return two_stage_pwm(name=spec.name, **p)
-        if modulation == "schmitt":
-            return two_stage_schmitt(name=spec.name, **p)
-        raise ValueError(f"controller {spec.name!r}: unknown modulation {modulation!r} "
-                         "(use 'pwm' or 'schmitt')")
-    if spec.type == "mpc":
-        from .controllers.mpc import MPCController
+    Parameters
+    ----------
+    spec : ControllerSpec
 
-        if p.get("time_limit", None) == 0:
-            p["time_limit"] = None
-        return MPCController(name=spec.name, **p)
-    raise ValueError(f"unknown controller type {spec.type!r}; known: "
-                     f"{', '.join(_CONTROLLER_KEYS)}")
-
-
-def _scenario_dir():
-    return resources.files("cdpr_damping") / "data" / "scenarios"
+    Returns
+    -------
+    Controller
+    """
+    return spec.build()
 
 
 def shipped_scenarios() -> list[str]:
-    """Names of the scenario files shipped with the package."""
-    return sorted(p.name.removesuffix(".toml") for p in _scenario_dir().iterdir()
-                  if p.name.endswith(".toml"))
+    """Names of the scenario files shipped with the package.
 
-
-def _vector(source, data, key, n, default=None):
-    if key not in data:
-        if default is None:
-            raise ScenarioFileError(source, key, "is missing")
-        return np.asarray(default, dtype=float)
-    v = data[key]
-    if not isinstance(v, list) or len(v) != n or not all(
-            isinstance(x, int | float) and not isinstance(x, bool) for x in v):
-        raise ScenarioFileError(source, key, f"must be a list of {n} numbers", v)
-    return np.asarray(v, dtype=float)
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
-
-
-def _positive(source, data, key, default=None, where=""):
-    v = data.get(key, default)
-    name = f"{where}.{key}" if where else key
-    if v is None:
-        raise ScenarioFileError(source, name, "is missing")
-    if not _is_number(v) or not v > 0:
-        raise ScenarioFileError(source, name, "must be a positive finite number", v)
-    return float(v)
-
-
-def _check_params(source: str, where: str, ctype: str, p: dict[str, Any], n: int) -> None:
-    """Types, ranges and sizes (against the robot's n) of one controller's parameters."""
-    def fail(key, problem):
-        raise ScenarioFileError(source, f"{where}.{key}", problem, p[key])
-
-    def sized(key, scalar_ok):
-        v = p[key]
-        if scalar_ok and _is_number(v):
-            return
-        a = np.asarray(v, dtype=object)
-        flat = a.ravel().tolist()
-        if not flat or not all(_is_number(x) for x in flat) or a.shape not in ((n,), (n, n)):
-            fail(key, f"must be a list of {n} numbers" + (" or one number" if scalar_ok else ""))
-
-    def number(key, minimum, strict):
-        v = p[key]
-        if not _is_number(v) or (v <= minimum if strict else v < minimum):
-            fail(key, f"must be a number {'>' if strict else '>='} {minimum}")
-
-    if ctype == "two-stage":
-        for key, scalar_ok in (("K_f", False), ("dead_zone", True)):
-            if key in p:
-                sized(key, scalar_ok)
-        if p.get("modulation", "pwm") not in ("pwm", "schmitt"):
-            fail("modulation", "must be 'pwm' or 'schmitt'")
-        for key in ("on", "off"):
-            if key in p:
-                number(key, 0.0, False)
-        if p.get("on", 0.3) <= p.get("off", 0.1):
-            raise ScenarioFileError(source, f"{where}.on", "must be above 'off'",
-                                    p.get("on", 0.3))
-    else:
-        if "Q" in p:
-            sized("Q", False)
-        if "r" in p:
-            number("r", 0.0, True)
-        if "N" in p and (not isinstance(p["N"], int) or isinstance(p["N"], bool) or p["N"] < 1):
-            fail("N", "must be a positive integer (steps)")
-        if "time_limit" in p:
-            number("time_limit", 0.0, False)
-        if "switch_penalty" in p:
-            number("switch_penalty", 0.0, False)
-        if "cable_damping" in p and not isinstance(p["cable_damping"], bool):
-            fail("cable_damping", "must be true or false")
-        if "solver_options" in p and not isinstance(p["solver_options"], dict):
-            fail("solver_options", "must be a table")
+    Returns
+    -------
+    list of str
+    """
+    return shipped_names("scenarios")
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<dict>",
                        base_dir: Path | None = None) -> Scenario:
-    """Build a :class:`Scenario` from parsed TOML (robot paths relative to ``base_dir``)."""
-    allowed = {"name", "description", "robot", "dx0", "xdot0", "t_end", "Ts", "simulation",
-               "controllers"}
+    """Build a :class:`Scenario` from a parsed scenario file.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML document (schema in the module docstring).
+    source : str
+        Where it came from, for error messages.
+    base_dir : Path, optional
+        Directory a relative robot path is resolved against.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioFileError
+        Naming the file, the field and the value.
+    """
+    def fail(field_name: str, problem: str, value: Any = NO_VALUE) -> ScenarioFileError:
+        return ScenarioFileError(source, field_name, problem, value)
+
+    if not isinstance(data, dict):
+        raise fail("", "must be a table", data)
     for key in data:
-        if key not in allowed:
-            raise ScenarioFileError(source, key,
-                                    f"unknown key; allowed: {', '.join(sorted(allowed))}")
+        if key not in SCENARIO_KEYS:
+            raise fail(key, "unknown key; allowed: " + ", ".join(sorted(SCENARIO_KEYS)))
     robot_ref = data.get("robot")
     if not isinstance(robot_ref, str):
-        raise ScenarioFileError(source, "robot", "must be a robot name or a path", robot_ref)
-    path = Path(robot_ref)
-    if base_dir is not None and path.suffix == ".toml" and not path.is_absolute():
-        path = base_dir / path
+        raise fail("robot", "must be a robot name or a path", robot_ref)
     try:
-        robot = load_robot(path if path.suffix == ".toml" else robot_ref)
-    except (RobotFileError, ValueError, FileNotFoundError) as exc:
-        raise ScenarioFileError(source, "robot", str(exc), robot_ref) from exc
-    n = robot.n
-    dx0 = _vector(source, data, "dx0", n)
-    xdot0 = _vector(source, data, "xdot0", n, default=np.zeros(n))
-    t_end = _positive(source, data, "t_end")
-    if abs(t_end / 1e-3 - round(t_end / 1e-3)) > 1e-6:
-        raise ScenarioFileError(source, "t_end", "must be a multiple of the 1 ms output step",
-                                t_end)
-    Ts = _positive(source, data, "Ts")
-    if not (np.all(np.isfinite(dx0)) and np.all(np.isfinite(xdot0))):
-        raise ScenarioFileError(source, "dx0", "dx0 and xdot0 must be finite", dx0.tolist())
-    sim = data.get("simulation", {})
-    for key in sim:
-        if key not in {"h", "valve_time"}:
-            raise ScenarioFileError(source, f"simulation.{key}",
-                                    "unknown key; allowed: h, valve_time")
-    h = _positive(source, sim, "h", 1e-3, where="simulation")
-    valve_time = sim.get("valve_time", 0.0)
-    if not _is_number(valve_time) or valve_time < 0:
-        raise ScenarioFileError(source, "simulation.valve_time", "must be >= 0", valve_time)
+        robot = load_robot(robot_ref, base_dir)
+    except (FileError, NotFoundError) as exc:
+        raise fail("robot", str(exc), robot_ref) from exc
+    for key in ("dx0", "t_end", "Ts"):
+        if key not in data:
+            raise fail(key, "is missing")
+    with located(source, ScenarioFileError, "simulation"):
+        simulation = SimulationSettings.from_dict(data.get("simulation", {}))
+    raw = data.get("controllers", [])
+    if not isinstance(raw, list):
+        raise fail("controllers", "must be an array of tables ([[controllers]])", raw)
     specs = []
-    for i, raw in enumerate(data.get("controllers", [])):
-        where = f"controllers[{i}]"
-        if not isinstance(raw, dict):
-            raise ScenarioFileError(source, where, "must be a table", raw)
-        ctype = raw.get("type")
-        if ctype not in _CONTROLLER_KEYS:
-            raise ScenarioFileError(source, f"{where}.type",
-                                    f"must be one of {', '.join(_CONTROLLER_KEYS)}", ctype)
-        name = raw.get("name", ctype)
-        params = {k: v for k, v in raw.items() if k not in {"name", "type"}}
-        for key in params:
-            if key not in _CONTROLLER_KEYS[ctype]:
-                raise ScenarioFileError(
-                    source, f"{where}.{key}",
-                    f"unknown key for a {ctype} controller; allowed: "
-                    f"{', '.join(sorted(_CONTROLLER_KEYS[ctype]))}")
-        _check_params(source, where, ctype, params, n)
-        spec = ControllerSpec(str(name), ctype, params)
-        try:
-            build_controller(spec)  # validate parameters now, not mid-comparison
-        except (TypeError, ValueError) as exc:
-            raise ScenarioFileError(source, where, str(exc)) from exc
-        specs.append(spec)
-    names = [s.name for s in specs]
-    if len(set(names)) != len(names):
-        raise ScenarioFileError(source, "controllers", "controller names must be unique", names)
-    return Scenario(name=str(data.get("name", Path(source).stem)), robot=robot, dx0=dx0,
-                    xdot0=xdot0, t_end=t_end, Ts=Ts, controllers=tuple(specs), h=h,
-                    valve_time=float(valve_time), source=source)
+    for i, table in enumerate(raw):
+        with located(source, ScenarioFileError, f"controllers[{i}]"):
+            specs.append(ControllerSpec.from_dict(table))
+    name = data.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        raise fail("name", "must be a non-empty string", name)
+    with located(source, ScenarioFileError):
+        return Scenario(name=name, robot=robot, dx0=data["dx0"], xdot0=data.get("xdot0"),
+                        t_end=data["t_end"], Ts=data["Ts"], controllers=tuple(specs),
+                        simulation=simulation,
+                        description=str(data.get("description", "")), source=source)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a scenario by shipped name (e.g. ``"paper-table3"``) or by path to a TOML file."""
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
-        if not path.exists():
-            raise FileNotFoundError(f"scenario file {path} does not exist")
-        text, source, base = path.read_text(), str(path), path.parent
-    else:
-        candidate = _scenario_dir() / f"{name_or_path}.toml"
-        if not candidate.is_file():
-            raise ValueError(f"unknown scenario {str(name_or_path)!r}; shipped scenarios: "
-                             f"{', '.join(shipped_scenarios())}; or give a path to a .toml file")
-        text, source, base = candidate.read_text(), f"{name_or_path}.toml (shipped)", None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioFileError(source, "<syntax>", str(exc)) from exc
-    return scenario_from_dict(data, source, base)
+    """Load a scenario by shipped name (e.g. ``"paper-table3"``) or by path to a TOML file.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        Shipped name or path.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    NotFoundError
+        Unknown name or missing file.
+    ScenarioFileError
+        Invalid file (names the file, the field and the value).
+    """
+    doc = read_toml(name_or_path, "scenarios", ScenarioFileError)
+    return scenario_from_dict(doc.data, doc.source, doc.base_dir)
+
+
+def controller_types() -> dict[str, str]:
+    """The controller types a scenario can name, with a one-line description each.
+
+    Returns
+    -------
+    dict of str to str
+    """
+    return {k: v.description for k, v in CONTROLLER_TYPES.items()}

@@ -22,16 +22,84 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from . import _kernels
+from . import settings as chk
 from .controllers.base import Controller, ValveCommand
+from .errors import SettingsError
 from .linear import LinearModel, linearize
 from .robot import Robot
 from .runlog import RunLog
+from .settings import Settings
 
-__all__ = ["Simulator", "simulate", "stuck_valves"]
+__all__ = ["SimulationSettings", "Simulator", "simulate", "stuck_valves"]
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationSettings(Settings):
+    """How the nonlinear plant is integrated and logged.
+
+    Parameters
+    ----------
+    h : float
+        Largest RK4 step, s (default 1 ms; steps are also cut at valve edges and grid points).
+    dt_out : float
+        Output grid of the log, s (default 1 ms).
+    valve_time : float
+        Opening and closing time of the valves, s: the thrust ramps linearly from 0 to T_max
+        over this time after the valve is commanded open, and back after it is commanded
+        closed; 0 for ideal valves (default).
+    """
+
+    h: float = 1e-3
+    dt_out: float = 1e-3
+    valve_time: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "h", chk.number(self.h, "h", low=0.0, low_open=True,
+                                                 high=0.1))
+        object.__setattr__(self, "dt_out", chk.number(self.dt_out, "dt_out", low=0.0,
+                                                      low_open=True, high=1.0))
+        object.__setattr__(self, "valve_time", chk.number(self.valve_time, "valve_time",
+                                                          low=0.0, high=1.0))
+
+    def check_timing(self, t_end: float, Ts: float) -> None:
+        """Refuse a duration and period that do not fit this output grid.
+
+        Parameters
+        ----------
+        t_end : float
+            Duration, s.
+        Ts : float
+            Controller period, s.
+
+        Raises
+        ------
+        SettingsError
+        """
+        chk.number(t_end, "t_end", low=0.0, low_open=True)
+        chk.number(Ts, "Ts", low=0.0, low_open=True)
+        steps = t_end / self.dt_out
+        if abs(steps - round(steps)) > 1e-6:
+            raise SettingsError("t_end", f"must be a multiple of the output step dt_out = "
+                                f"{self.dt_out:g} s", t_end)
+        if Ts > t_end + 1e-12:
+            raise SettingsError("Ts", f"must not exceed the duration t_end = {t_end:g} s", Ts)
+        if self.valve_time > Ts:
+            raise SettingsError("valve_time", f"must not exceed the period Ts = {Ts:g} s",
+                                self.valve_time)
+        if round(steps) + 1 > MAX_OUTPUT_SAMPLES:
+            raise SettingsError("t_end", f"makes {round(steps) + 1} log samples (limit "
+                                f"{MAX_OUTPUT_SAMPLES}: a longer run or a coarser dt_out)",
+                                t_end)
+
+
+#: Largest number of samples on a run's output grid (memory of the log: about 1 GiB).
+MAX_OUTPUT_SAMPLES = 10_000_000
 
 #: Valve edges closer than this (s) to the start or the end of a period are at the boundary.
 _EDGE_TOL = 1e-12
@@ -43,26 +111,22 @@ class Simulator:
     Parameters
     ----------
     robot : Robot
-    h : float
-        Largest RK4 step in s (default 1 ms; steps are also cut at valve edges and grid points).
-    dt_out : float
-        Output grid of the log in s (default 1 ms).
-    valve_time : float
-        Opening and closing time of the valves in s (thrust ramps linearly from 0 to T_max over
-        this time after the valve is commanded open, and back after it is commanded closed);
-        0 for ideal valves (default).
+        The plant (the robot as built).
+    settings : SimulationSettings, optional
+        Integration and logging; built from ``**fields`` when not given.
+    **fields
+        Fields of :class:`SimulationSettings` (``h``, ``dt_out``, ``valve_time``).
     """
 
-    def __init__(self, robot: Robot, h: float = 1e-3, dt_out: float = 1e-3,
-                 valve_time: float = 0.0):
-        if not h > 0 or not dt_out > 0:
-            raise ValueError(f"h and dt_out must be positive, got h={h!r}, dt_out={dt_out!r}")
-        if valve_time < 0:
-            raise ValueError(f"valve_time must be non-negative, got {valve_time!r}")
+    def __init__(self, robot: Robot, settings: SimulationSettings | None = None,
+                 **fields: Any):
+        settings = SimulationSettings(**fields) if settings is None else settings.replace(
+            **fields)
+        self.settings = settings
         self.robot = robot
-        self.h = float(h)
-        self.dt_out = float(dt_out)
-        self.valve_time = float(valve_time)
+        self.h = settings.h
+        self.dt_out = settings.dt_out
+        self.valve_time = settings.valve_time
         self.P = _kernels.pack_params(
             robot.kind, robot.mass, robot.inertia_body, robot.gravity, robot.anchors,
             robot.attachments, robot.k_s, robot.l2, robot.f_c, robot.thruster_positions,
@@ -73,8 +137,17 @@ class Simulator:
     # -- state ------------------------------------------------------------------------------
     def reset(self, dx0: np.ndarray, xdot0: np.ndarray | None = None, t_end: float = 10.0
               ) -> None:
-        """Start a run at pose ``x_e + dx0`` (m, rad) and rates ``xdot0`` (default 0), to end at
-        ``t_end`` s."""
+        """Start a run at pose ``x_e + dx0`` and rates ``xdot0``.
+
+        Parameters
+        ----------
+        dx0 : ndarray, shape (n,)
+            Initial deviation from the equilibrium, m and rad.
+        xdot0 : ndarray, shape (n,), optional
+            Initial rates, m/s and rad/s (default zero).
+        t_end : float
+            End of the run, s (a multiple of ``dt_out``).
+        """
         n = self.robot.n
         dx0 = np.asarray(dx0, dtype=float)
         if dx0.shape != (n,):
@@ -86,12 +159,9 @@ class Simulator:
                              f"{self.robot.name!r}, got {xdot0.shape}")
         if not (np.all(np.isfinite(dx0)) and np.all(np.isfinite(xdot0))):
             raise ValueError("initial deviation and rates must be finite")
-        if not 0 < t_end < math.inf:
-            raise ValueError(f"t_end must be positive and finite, got {t_end!r}")
+        self.settings.check_timing(t_end, min(t_end, 1.0))
         self.t_end = float(t_end)
         self._n_out = int(round(self.t_end / self.dt_out)) + 1
-        if abs((self._n_out - 1) * self.dt_out - self.t_end) > 1e-9:
-            raise ValueError(f"t_end={t_end} must be a multiple of dt_out={self.dt_out}")
         self._s = np.concatenate([self.robot.x_e + dx0, xdot0])
         self._out = np.empty((self._n_out, 2 * n))
         self._out[0] = self._s
@@ -119,7 +189,15 @@ class Simulator:
 
     # -- stepping ---------------------------------------------------------------------------
     def make_step(self, command: ValveCommand, Ts: float) -> None:
-        """Integrate one period of ``Ts`` s (cut at ``t_end``) under ``command``."""
+        """Integrate one period of ``Ts`` s (cut at ``t_end``) under ``command``.
+
+        Parameters
+        ----------
+        command : ValveCommand
+            When each valve opens and closes in the period.
+        Ts : float
+            Length of the period, s.
+        """
         if not self._reset_called:
             raise RuntimeError("call reset() before make_step()")
         t0 = self.t
@@ -171,7 +249,21 @@ class Simulator:
     # -- results ----------------------------------------------------------------------------
     def log(self, controller: str = "open-loop", Ts: float = 0.0,
             meta: dict | None = None) -> RunLog:
-        """The :class:`RunLog` of the run so far (up to the last completed grid point)."""
+        """The :class:`RunLog` of the run so far (up to the last completed grid point).
+
+        Parameters
+        ----------
+        controller : str
+            Name of the controller, for the log.
+        Ts : float
+            Controller period, s.
+        meta : dict, optional
+            JSON-serialisable extras.
+
+        Returns
+        -------
+        RunLog
+        """
         n = self.robot.n
         states = self._out[: self._k_next]
         tension = np.empty((len(states), self.robot.n_c))
@@ -187,14 +279,14 @@ class Simulator:
             xdot=states[:, n:].copy(), tension=tension, x_e=self.robot.x_e.copy(),
             valve_times=vt, valve_states=vu, Ts=float(Ts), controller=controller,
             robot=self.robot.name, step_t=np.array(self._step_t), diagnostics=diagnostics,
-            meta={"h": self.h, "dt_out": self.dt_out, "valve_time": self.valve_time,
-                  **(meta or {})})
+            labels=self.robot.pose_labels,
+            meta={**self.settings.to_dict(), **(meta or {})})
 
 
 def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end: float = 10.0,
              Ts: float = 0.01, *, xdot0: np.ndarray | None = None,
-             model: LinearModel | None = None, h: float = 1e-3, dt_out: float = 1e-3,
-             valve_time: float = 0.0,
+             model: LinearModel | None = None,
+             simulation: SimulationSettings | None = None,
              sensor: Callable[[float, np.ndarray], np.ndarray] | None = None,
              actuator: Callable[[float, ValveCommand], ValveCommand] | None = None,
              progress: Callable[[float], None] | None = None,
@@ -211,18 +303,30 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
         Duration and controller period in s.
     model : LinearModel, optional
         Linear model handed to ``controller.reset`` (default: :func:`linearize` of the robot).
+    simulation : SimulationSettings, optional
+        Integration step, output grid and valve time (default: :class:`SimulationSettings`).
     sensor : callable, optional
         ``sensor(t, state) -> measured state``: what the controller sees (default: the exact
         state). Hook for noise and state estimation.
+    actuator : callable, optional
+        ``actuator(t, command) -> command``: what the valves do with a command (e.g.
+        :func:`stuck_valves`).
     progress : callable, optional
         Called with the fraction of the run done, about every 5 %.
+    meta : dict, optional
+        JSON-serialisable extras stored in the log.
+
+    Returns
+    -------
+    RunLog
     """
     from .controllers.base import OpenLoop
 
-    if not Ts > 0:
-        raise ValueError(f"controller period Ts must be positive, got {Ts!r}")
+    chk.number(Ts, "Ts", low=0.0, low_open=True)
+    settings = SimulationSettings() if simulation is None else simulation
+    settings.check_timing(t_end, Ts)
     ctrl = OpenLoop() if controller is None else controller
-    sim = Simulator(robot, h=h, dt_out=dt_out, valve_time=valve_time)
+    sim = Simulator(robot, settings)
     sim.reset(dx0, xdot0, t_end)
     ctrl.reset(robot, model if model is not None else linearize(robot), Ts)
     n_steps = math.ceil(t_end / Ts - 1e-9)
@@ -241,8 +345,20 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
 
 def stuck_valves(closed: tuple[int, ...] = (), opened: tuple[int, ...] = (),
                  t_fault: float = 0.0) -> Callable[[float, ValveCommand], ValveCommand]:
-    """An ``actuator`` hook for :func:`simulate`: from ``t_fault`` s on, the valves listed in
-    ``closed`` stay closed and those in ``opened`` stay open, whatever the controller says."""
+    """An ``actuator`` hook for :func:`simulate`: valves stuck closed or open.
+
+    Parameters
+    ----------
+    closed, opened : tuple of int
+        0-based indices of the valves that stay closed / open from ``t_fault`` on, whatever
+        the controller says.
+    t_fault : float
+        Time the fault starts, s.
+
+    Returns
+    -------
+    callable
+    """
     closed_idx, opened_idx = list(closed), list(opened)
 
     def apply(t: float, command: ValveCommand) -> ValveCommand:

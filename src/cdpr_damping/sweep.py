@@ -58,19 +58,30 @@ def _scenario(name: str):
 
 @lru_cache(maxsize=64)
 def _open_loop(name: str, dx0: tuple[float, ...]):
-    return _scenario(name).simulate(None, dx0=np.array(dx0))
+    from .experiment import run_open_loop
+
+    return run_open_loop(_scenario(name).replace(dx0=np.array(dx0)))
 
 
 def run_case(case: Case) -> dict[str, Any]:
-    """Run one case on the nonlinear model; its metrics (against the open loop) as a dict."""
-    from .metrics import evaluate
-    from .scenario import build_controller
+    """Run one case on the nonlinear model; its metrics (against the open loop) as a dict.
 
-    sc = _scenario(case.scenario)
-    dx0 = tuple(float(v) for v in (sc.dx0 if case.dx0 is None else case.dx0))
-    spec = sc.controller(case.controller).with_params(**case.params)
-    log = sc.simulate(build_controller(spec), dx0=np.array(dx0))
-    metrics = evaluate(log, _open_loop(case.scenario, dx0), T_max=float(sc.robot.T_max.max()))
+    Parameters
+    ----------
+    case : Case
+
+    Returns
+    -------
+    dict
+        ``{"case": ..., "metrics": Metrics.to_dict()}``.
+    """
+    from .experiment import run_controller, score
+
+    dx0 = tuple(float(v) for v in (_scenario(case.scenario).dx0 if case.dx0 is None
+                                   else case.dx0))
+    sc = _scenario(case.scenario).replace(dx0=np.array(dx0))
+    log = run_controller(sc, case.controller, **case.params)
+    metrics = score(sc, [log], _open_loop(case.scenario, dx0))[0]
     return {"case": {"scenario": case.scenario, "controller": case.controller,
                      "dx0": list(dx0), "params": dict(case.params), "tag": case.tag},
             "metrics": metrics.to_dict()}
@@ -78,8 +89,21 @@ def run_case(case: Case) -> dict[str, Any]:
 
 def run_cases(cases: Sequence[Case] | Iterable[Case], executor: Executor | None = None,
               max_workers: int | None = None) -> list[dict[str, Any]]:
-    """Run every case, in order; on ``executor`` if given, else a local process pool
-    (``max_workers=1`` runs in this process)."""
+    """Run every case, in order; on ``executor`` if given, else a local process pool.
+
+    Parameters
+    ----------
+    cases : iterable of Case
+    executor : concurrent.futures.Executor, optional
+        Where to run them (e.g. Dask's ``client.get_executor()``).
+    max_workers : int, optional
+        Size of the local process pool (``1``: in this process).
+
+    Returns
+    -------
+    list of dict
+        :func:`run_case` results, in the order of ``cases``.
+    """
     cases = list(cases)
     if executor is not None:
         return list(executor.map(run_case, cases))

@@ -18,9 +18,36 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from .. import settings as chk
+from ..errors import SettingsError
 from .base import ValveCommand
 
-__all__ = ["Modulator", "PWM", "SchmittTrigger"]
+__all__ = ["Modulator", "PWM", "SchmittTrigger", "check_thresholds"]
+
+
+def check_thresholds(on: float, off: float) -> tuple[float, float]:
+    """The one rule for Schmitt-trigger thresholds: ``0 <= off < on`` (N), finite.
+
+    Parameters
+    ----------
+    on, off : float
+        Opening and closing thresholds on the thrust, N.
+
+    Returns
+    -------
+    tuple of float
+        ``(on, off)`` as floats.
+
+    Raises
+    ------
+    SettingsError
+        Naming ``on`` or ``off``.
+    """
+    off = chk.number(off, "off", low=0.0)
+    on = chk.number(on, "on", low=0.0)
+    if not on > off:
+        raise SettingsError("on", f"must be above off = {off:g} N (a hysteresis band)", on)
+    return on, off
 
 
 @runtime_checkable
@@ -97,16 +124,13 @@ class SchmittTrigger(_Base):
     ----------
     on, off : float
         Upper and lower thresholds on the thrust t_i in N (paper Sec. 4.1: 0.3 N and 0.1 N),
-        ``0 <= off <= on``. The comparisons are strict (``t_i > on`` opens, ``t_i < off``
-        closes), as in the paper. The valves start closed.
+        ``0 <= off < on`` (:func:`check_thresholds`). The comparisons are strict (``t_i > on``
+        opens, ``t_i < off`` closes), as in the paper. The valves start closed.
     """
 
     def __init__(self, on: float = 0.3, off: float = 0.1):
         super().__init__()
-        if not 0.0 <= off <= on:
-            raise ValueError(f"need 0 <= off <= on, got on={on!r}, off={off!r}")
-        self.on = float(on)
-        self.off = float(off)
+        self.on, self.off = check_thresholds(on, off)
         self.state = np.zeros(0, dtype=np.int8)
 
     def reset(self, n_a: int | None = None, T_max: np.ndarray | float | None = None,

@@ -26,23 +26,137 @@ from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.linalg
 
+from .. import settings as chk
+from ..errors import SettingsError
 from ..linear import LinearModel, linearize
+from ..settings import Settings
 from ..solvers import STATUS_CODES, Solution, known_solvers, make_solver
 from .base import ValveCommand
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..robot import Robot
 
-__all__ = ["CondensedMPC", "MPCController", "condense", "prediction_matrices"]
+__all__ = ["CondensedMPC", "MPCController", "MPCSettings", "condense", "prediction_matrices"]
 
-#: Reference weights of ``shared/SPEC.md`` (the paper's Table 2 converted to SI).
+#: Reference weights (the paper's Table 2 converted to SI, docs/reference.md).
 Q_REF = (1e7, 4e7, 1e7)  # per m^2, m^2, rad^2
 R_REF = 0.1
+TERMINALS: tuple[str, ...] = ("paper", "free-response")
+#: Largest condensed problem the MPC builds (bytes of its dense matrices, about 2 GiB).
+MAX_PROBLEM_BYTES = 2 * 1024**3
+
+
+@dataclass(frozen=True, eq=False)
+class MPCSettings(Settings):
+    """Settings of the MIQP-based MPC allocation (paper Sec. 3.2 and 4.2), SI units.
+
+    Parameters
+    ----------
+    Q : sequence of float or (n, n) array
+        Weight on the pose deviation (per m^2, per rad^2): the diagonal or a symmetric
+        positive semidefinite matrix, not zero. Default ``diag(1e7, 4e7, 1e7)``.
+    r : float
+        Weight on each open valve per step (``R = r I``), > 0. Default 0.1.
+    N : int
+        Horizon in steps, >= 1. Default 40.
+    solver : str
+        Backend of :mod:`cdpr_damping.solvers` (default ``"bnb"``).
+    time_limit : float or None
+        Per-step solver deadline in s; ``None`` or 0: solve to optimality. Default 5 ms.
+    switch_penalty : float
+        ``w_s`` of the optional switching penalty, >= 0 (default 0, as in the paper).
+    cable_damping : bool
+        Predict with the cable damping in the linear model (default off, as in the paper).
+    terminal : {"paper", "free-response"}
+        Terminal weight: ``diag(Q, 0)`` (eq. 33), or the cost-to-go of coasting with the
+        cable-damped model (see :class:`MPCController`).
+    solver_options : dict
+        Options of the backend (checked against it when the settings are made).
+    """
+
+    Q: Any = Q_REF
+    r: float = R_REF
+    N: int = 40
+    solver: str = "bnb"
+    time_limit: float | None = 5e-3
+    switch_penalty: float = 0.0
+    cable_damping: bool = False
+    terminal: str = "paper"
+    solver_options: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        Q = chk.matrix(self.Q, "Q", definite="psd", symmetric=True)
+        if not np.any(Q):
+            raise SettingsError("Q", "must not be zero (the MPC would never act)", Q.tolist())
+        tl = self.time_limit
+        if tl is not None:
+            tl = chk.number(tl, "time_limit", low=0.0) or None  # 0: no limit
+        if self.solver not in known_solvers:
+            raise SettingsError("solver", "unknown MIQP solver; known solvers: "
+                                + ", ".join(known_solvers), self.solver)
+        opts = chk.table(self.solver_options, "solver_options")
+        for name, value in (("Q", Q), ("r", chk.number(self.r, "r", low=0.0, low_open=True)),
+                            ("N", chk.integer(self.N, "N", low=1)), ("time_limit", tl),
+                            ("switch_penalty", chk.number(self.switch_penalty,
+                                                          "switch_penalty", low=0.0)),
+                            ("cable_damping", chk.boolean(self.cable_damping,
+                                                          "cable_damping")),
+                            ("terminal", chk.choice(self.terminal, "terminal", TERMINALS)),
+                            ("solver_options", opts)):
+            object.__setattr__(self, name, value)
+        self._check_solver_options()
+
+    def _check_solver_options(self) -> None:
+        """Refuse options the backend does not accept, now rather than at the first sample."""
+        from ..solvers import SolverNotInstalledError
+
+        try:
+            make_solver(self.solver, np.eye(2), **{"block_size": 1, **self.solver_options})
+        except SolverNotInstalledError:
+            raise
+        except (TypeError, ValueError) as exc:
+            raise SettingsError("solver_options", str(exc), self.solver_options) from exc
+
+    def check_robot(self, robot: Robot) -> None:
+        """Refuse settings that do not fit ``robot``: size of Q, problem too large to build.
+
+        Parameters
+        ----------
+        robot : Robot
+
+        Raises
+        ------
+        SettingsError
+        """
+        n = robot.n
+        if np.shape(self.Q) != (n, n):
+            raise SettingsError("Q", f"must be {n} numbers or a {n}x{n} matrix for this robot",
+                                np.asarray(self.Q).tolist())
+        if robot.n_a == 0:
+            raise SettingsError("", f"robot {robot.name!r} has no thrusters: nothing to plan")
+        nb = self.N * robot.n_a
+        nx = 2 * n
+        size = 8 * (nb * nb + 2 * (self.N + 1) * nx * nb + 2 * nb * nx)
+        if size > MAX_PROBLEM_BYTES:
+            raise SettingsError("N", f"a horizon of {self.N} steps makes {nb} binaries and "
+                                f"{size / 1024**3:.1f} GiB of dense matrices (limit "
+                                f"{MAX_PROBLEM_BYTES / 1024**3:.0f} GiB)", self.N)
+
+    @property
+    def weight_matrix(self) -> np.ndarray:
+        """Q as an (n, n) matrix.
+
+        Returns
+        -------
+        ndarray
+        """
+        return np.array(self.Q)
 
 
 def prediction_matrices(Ad: np.ndarray, Bd: np.ndarray, N: int
@@ -155,72 +269,68 @@ class MPCController:
 
     Parameters
     ----------
-    Q : sequence of float or ndarray
-        Weight on the pose deviation, SI (default ``diag(1e7, 4e7, 1e7)``, SPEC.md).
-    r : float
-        Weight on each open valve per step (``R = r I``).
-    N : int
-        Horizon in steps (default 40).
-    solver : str
-        Backend of :mod:`cdpr_damping.solvers` (default ``"bnb"``).
-    time_limit : float or None
-        Per-step solver deadline in s (default 5 ms); ``None``: solve to optimality.
-    switch_penalty : float
-        ``w_s`` of the optional switching penalty (default 0, as in the paper).
-    cable_damping : bool
-        Predict with the cable damping in the linear model (default off, as in the paper).
-    solver_options : dict
-        Passed to :func:`cdpr_damping.solvers.make_solver`.
-    terminal : {"paper", "free-response"}
-        Terminal weight P. ``"paper"`` (default): ``P = diag(Q, 0)`` (eq. 33), blind to the
-        velocity left at the end of the horizon. ``"free-response"``: the cost-to-go of
-        letting the platform coast afterwards, ``P = sum_k (A_c^k)' C'QC A_c^k`` with ``A_c``
-        the zero-order-hold model *with* cable damping (a discrete Lyapunov equation; it
-        converges because the cables damp every mode).
+    settings : MPCSettings, optional
+        Weights, horizon, solver; built from ``**fields`` when not given.
+    name : str
+        Name logged with the run (default ``"MPC"``).
     record_problems : bool
-        Keep every sample's QP data in :attr:`problems` (list of dicts with ``t``, ``state``,
+        Keep every sample's QP data in :attr:`problems` (list of dicts with ``state``,
         ``f``, ``warm_start``), e.g. to benchmark solvers on a closed-loop run's instances.
+    **fields
+        Fields of :class:`MPCSettings` (``Q``, ``r``, ``N``, ``solver``, ``time_limit``,
+        ...), when ``settings`` is not given.
+
+    Notes
+    -----
+    ``terminal="free-response"`` sets ``P = sum_k (A_c^k)' C'QC A_c^k`` with ``A_c`` the
+    zero-order-hold model *with* cable damping (a discrete Lyapunov equation; it converges
+    because the cables damp every mode): the cost-to-go of letting the platform coast after
+    the horizon, instead of the paper's ``diag(Q, 0)``, which is blind to the velocity left.
     """
 
-    def __init__(self, Q=Q_REF, r: float = R_REF, N: int = 40, solver: str = "bnb",
-                 time_limit: float | None = 5e-3, switch_penalty: float = 0.0,
-                 cable_damping: bool = False, solver_options: dict[str, Any] | None = None,
-                 name: str = "MPC", record_problems: bool = False, terminal: str = "paper"):
-        if not r > 0:
-            raise ValueError(f"MPC input weight r must be positive, got {r!r}")
-        if terminal not in ("paper", "free-response"):
-            raise ValueError(f"terminal must be 'paper' or 'free-response', got {terminal!r}")
-        self.terminal = terminal
-        if solver not in known_solvers:
-            raise ValueError(f"unknown MIQP solver {solver!r}; known solvers: "
-                             f"{', '.join(known_solvers)}")
-        if time_limit is not None and not time_limit > 0:
-            raise ValueError(f"time_limit must be positive or None, got {time_limit!r}")
-        self.Q = np.asarray(Q, dtype=float)
-        self.r = float(r)
-        self.N = int(N)
-        self.solver_name = solver
-        self.time_limit = time_limit
-        self.switch_penalty = float(switch_penalty)
-        self.cable_damping = cable_damping
-        self.solver_options = dict(solver_options or {})
+    def __init__(self, settings: MPCSettings | None = None, *, name: str = "MPC",
+                 record_problems: bool = False, **fields: Any):
+        if settings is None:
+            settings = MPCSettings(**fields)
+        elif fields:
+            settings = settings.replace(**fields)
+        self.settings = settings
         self.name = name
         self.problem: CondensedMPC | None = None
         self.last_solution: Solution | None = None
         self.record_problems = record_problems
         self.problems: list[dict[str, Any]] = []
 
+    # the settings as attributes, read-only (one definition: the settings object)
+    Q = property(lambda self: self.settings.weight_matrix, doc="Q, (n, n).")
+    r = property(lambda self: self.settings.r, doc="Weight on an open valve per step.")
+    N = property(lambda self: self.settings.N, doc="Horizon, steps.")
+    solver_name = property(lambda self: self.settings.solver, doc="Backend name.")
+    time_limit = property(lambda self: self.settings.time_limit, doc="Deadline per step, s.")
+    switch_penalty = property(lambda self: self.settings.switch_penalty, doc="w_s.")
+    cable_damping = property(lambda self: self.settings.cable_damping, doc="Damped model.")
+    terminal = property(lambda self: self.settings.terminal, doc="Terminal weight kind.")
+    solver_options = property(lambda self: self.settings.solver_options, doc="Backend options.")
+
     # -- set-up -----------------------------------------------------------------------------
     def reset(self, robot: Robot, model: LinearModel | None, Ts: float) -> None:
-        """Discretise the model at Ts, condense the QP and build the solver (once per run)."""
+        """Discretise the model at Ts, condense the QP and build the solver (once per run).
+
+        Parameters
+        ----------
+        robot : Robot
+            The robot the controller is told about (nominal).
+        model : LinearModel or None
+            Its linear model (default: :func:`~cdpr_damping.linear.linearize` of ``robot``).
+        Ts : float
+            Sampling period, s.
+        """
+        self.settings.check_robot(robot)
         if model is None or (self.cable_damping and not np.any(model.D_x)):
             model = linearize(robot, cable_damping=self.cable_damping)
         disc = model if model.dt == Ts else model.c2d(Ts)
         n = robot.n
-        Q = np.diag(self.Q) if self.Q.ndim == 1 else self.Q
-        if Q.shape != (n, n):
-            raise ValueError(f"MPC weight Q must be {n}x{n} for robot {robot.name!r}, "
-                             f"got shape {self.Q.shape}")
+        Q = self.Q
         self.Ts = Ts
         self.n_a = robot.n_a
         P = None
@@ -239,7 +349,17 @@ class MPCController:
 
     # -- one sample -------------------------------------------------------------------------
     def solve(self, state: np.ndarray) -> Solution:
-        """Solve the MPC problem for the measured state, warm-started from the shifted plan."""
+        """Solve the MPC problem for the measured state, warm-started from the shifted plan.
+
+        Parameters
+        ----------
+        state : ndarray, shape (2 n,)
+            ``[dx, xdot]``, SI.
+
+        Returns
+        -------
+        Solution
+        """
         if self.problem is None:
             raise RuntimeError("call reset(robot, model, Ts) before solving")
         f = self.problem.linear_term(np.asarray(state, dtype=float), self._u_prev)
@@ -264,6 +384,19 @@ class MPCController:
         return sol
 
     def step(self, t: float, state: np.ndarray) -> ValveCommand:
+        """Solve, apply the first move of the plan for the coming period.
+
+        Parameters
+        ----------
+        t : float
+            Sample time, s.
+        state : ndarray, shape (2 n,)
+            ``[dx, xdot]``, SI.
+
+        Returns
+        -------
+        ValveCommand
+        """
         t0 = time.perf_counter()
         sol = self.solve(state)
         self._plan = np.asarray(sol.x, dtype=float)

@@ -19,14 +19,18 @@ newton of thrust, column i divided by T_max_i), so that ``t`` is in newtons and
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from scipy.optimize import lsq_linear
 
+from .. import settings as chk
+from ..errors import SettingsError
 from ..kinematics import W_ax
+from ..settings import Settings
 from .base import ValveCommand
-from .modulation import PWM, Modulator, SchmittTrigger
+from .modulation import PWM, Modulator, SchmittTrigger, check_thresholds
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..linear import LinearModel
@@ -34,6 +38,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "TwoStageController",
+    "TwoStageSettings",
     "allocate",
     "positive_null_vector",
     "two_stage_pwm",
@@ -41,10 +46,98 @@ __all__ = [
 ]
 
 Allocation = Literal["auto", "null-space", "lsq"]
+ALLOCATIONS: tuple[str, ...] = ("auto", "null-space", "lsq")
+MODULATIONS: tuple[str, ...] = ("pwm", "schmitt")
 
-#: Reference gains of ``shared/SPEC.md`` (planar robot, SI).
-K_F_REF = (1000.0, 1000.0, 1000.0)  # N s/m, N s/m, N m s/rad
-DEAD_ZONE_REF = (0.05, 0.05, 0.05)  # N, N, N m
+#: Reference gains (the paper's, converted to SI; docs/reference.md): the same on every axis.
+K_F_REF = 1000.0  # N s/m (translations), N m s/rad (rotations)
+DEAD_ZONE_REF = 0.05  # N, N m
+
+
+@dataclass(frozen=True, eq=False)
+class TwoStageSettings(Settings):
+    """Settings of the two-stage controller (paper Sec. 3.1 and 4.1), SI units.
+
+    Parameters
+    ----------
+    K_f : float, sequence of float or (n, n) array
+        Velocity-feedback gain of eq. 14: one number (the same on every axis), the diagonal,
+        or a full matrix; N s/m for translations, N m s/rad for rotations. Positive definite
+        (a negative gain is positive feedback and is refused). Default 1000 on every axis.
+    dead_zone : float or sequence of float
+        Thresholds on ``|f_j|`` (N, N m): when every component is within its threshold all
+        thrusts are zero; 0 disables it. Default 0.05.
+    modulation : {"pwm", "schmitt"}
+        PWM at the sampling period, or the Schmitt trigger.
+    on, off : float
+        Schmitt-trigger thresholds on each thrust, N, ``0 <= off < on`` (default 0.3 / 0.1;
+        unused by PWM).
+    allocation : {"auto", "null-space", "lsq"}
+        Allocation method of :func:`allocate`.
+    at_current_pose : bool
+        Evaluate the thruster wrench matrix at the measured pose every sample instead of once
+        at the equilibrium (default False, as the paper's eq. 30).
+    """
+
+    K_f: Any = K_F_REF
+    dead_zone: Any = DEAD_ZONE_REF
+    modulation: str = "pwm"
+    on: float = 0.3
+    off: float = 0.1
+    allocation: str = "auto"
+    at_current_pose: bool = False
+
+    def __post_init__(self) -> None:
+        K = self.K_f
+        if isinstance(K, int | float | np.integer | np.floating) and not isinstance(K, bool):
+            K = chk.number(K, "K_f", low=0.0, low_open=True)
+        else:
+            K = chk.matrix(K, "K_f", definite="pd")
+        dz = chk.vector(self.dead_zone, "dead_zone", scalar=True, low=0.0)
+        on, off = check_thresholds(self.on, self.off)
+        for name, value in (("K_f", K), ("dead_zone", dz), ("on", on), ("off", off),
+                            ("modulation", chk.choice(self.modulation, "modulation",
+                                                      MODULATIONS)),
+                            ("allocation", chk.choice(self.allocation, "allocation",
+                                                      ALLOCATIONS)),
+                            ("at_current_pose", chk.boolean(self.at_current_pose,
+                                                            "at_current_pose"))):
+            object.__setattr__(self, name, value)
+
+    def gain(self, n: int) -> np.ndarray:
+        """K_f as an (n, n) matrix for a robot with n pose coordinates.
+
+        Parameters
+        ----------
+        n : int
+            Number of pose coordinates.
+
+        Returns
+        -------
+        ndarray, shape (n, n)
+        """
+        K = np.asarray(self.K_f, dtype=float)
+        if K.ndim == 0:
+            return float(K) * np.eye(n)
+        if K.shape != (n, n):
+            raise SettingsError("K_f", f"must be one number, {n} numbers or a {n}x{n} matrix "
+                                "for this robot", K.tolist() if K.shape[0] != n else
+                                np.diag(K).tolist())
+        return np.array(K)
+
+    def check_robot(self, robot: Robot) -> None:
+        """Refuse settings whose sizes do not fit ``robot``.
+
+        Parameters
+        ----------
+        robot : Robot
+
+        Raises
+        ------
+        SettingsError
+        """
+        self.gain(robot.n)
+        chk.sized(self.dead_zone, robot.n, "dead_zone")
 
 
 def positive_null_vector(W_t: np.ndarray, tol: float | None = None) -> np.ndarray | None:
@@ -154,24 +247,16 @@ class TwoStageController:
 
     Parameters
     ----------
-    K_f : array_like
-        Velocity-feedback gain of eq. 14: a vector (the diagonal) or an (n, n) matrix, in SI
-        (N s/m for translations, N m s/rad for rotations).
-    dead_zone : float or array_like
-        Thresholds on ``|f_j|`` (N, N m): when every component is within its threshold all
-        thrusts are zero (0 disables the dead zone).
-    modulator : Modulator
-        :class:`~cdpr_damping.controllers.modulation.PWM` or
-        :class:`~cdpr_damping.controllers.modulation.SchmittTrigger` (or any object with the
-        same two methods).
+    settings : TwoStageSettings, optional
+        Gains and options; built from ``**fields`` when not given.
     name : str, optional
-        Name logged with the run (default ``"two-stage-<Modulator class>"``).
-    allocation : {"auto", "null-space", "lsq"}
-        Allocation method passed to :func:`allocate`.
-    at_current_pose : bool
-        False (default): the wrench matrix is evaluated once, at the equilibrium pose x_e (as
-        the paper's linear model, eq. 30). True: recomputed at every sample at the measured pose
-        ``x_e + dx``.
+        Name logged with the run (default ``"PWM"`` or ``"ST"`` after the modulation).
+    modulator : Modulator, optional
+        A modulator object to use instead of the one ``settings.modulation`` names (any
+        object with the two methods of :class:`~cdpr_damping.controllers.modulation.Modulator`).
+    **fields
+        Fields of :class:`TwoStageSettings` (``K_f``, ``dead_zone``, ``modulation``, ...),
+        when ``settings`` is not given.
 
     Notes
     -----
@@ -180,26 +265,25 @@ class TwoStageController:
     (1.0 when the dead zone zeroed the thrusts).
     """
 
-    def __init__(self, K_f: np.ndarray, dead_zone: np.ndarray | float, modulator: Modulator,
-                 name: str | None = None, allocation: Allocation = "auto",
-                 at_current_pose: bool = False):
-        K = np.asarray(K_f, dtype=float)
-        if K.ndim == 1:
-            K = np.diag(K)
-        if K.ndim != 2 or K.shape[0] != K.shape[1]:
-            raise ValueError(f"K_f must be a vector or a square matrix, got shape {K.shape}")
-        dz = np.asarray(dead_zone, dtype=float)
-        if np.any(dz < 0):
-            raise ValueError(f"dead_zone must be non-negative, got {dead_zone!r}")
-        if allocation not in ("auto", "null-space", "lsq"):
-            raise ValueError(f"unknown allocation method {allocation!r}")
-        self.K_f = K
-        self.dead_zone = dz
+    def __init__(self, settings: TwoStageSettings | None = None, *, name: str | None = None,
+                 modulator: Modulator | None = None, **fields: Any):
+        if settings is None:
+            settings = TwoStageSettings(**fields)
+        elif fields:
+            settings = settings.replace(**fields)
+        self.settings = settings
+        if modulator is None:
+            modulator = (PWM() if settings.modulation == "pwm"
+                         else SchmittTrigger(settings.on, settings.off))
         self.modulator = modulator
-        self.allocation: Allocation = allocation
-        self.at_current_pose = bool(at_current_pose)
-        self.name = name or f"two-stage-{type(modulator).__name__}"
+        self.allocation: Allocation = settings.allocation  # type: ignore[assignment]
+        self.at_current_pose = settings.at_current_pose
+        self.name = name or ("PWM" if isinstance(modulator, PWM) else
+                             "ST" if isinstance(modulator, SchmittTrigger) else
+                             f"two-stage-{type(modulator).__name__}")
         self.robot: Robot | None = None
+        self.K_f = np.zeros((0, 0))
+        self.dead_zone = np.zeros(0)
         self.W_t = np.zeros((0, 0))
         self.last_f = np.zeros(0)
         self.last_t = np.zeros(0)
@@ -209,12 +293,21 @@ class TwoStageController:
         return W_ax(self.robot, x) / self.robot.T_max
 
     def reset(self, robot: Robot, model: LinearModel, Ts: float) -> None:
-        """Check the sizes, evaluate ``W_t`` at x_e and reset the modulator."""
+        """Check the sizes, evaluate ``W_t`` at x_e and reset the modulator.
+
+        Parameters
+        ----------
+        robot : Robot
+            The robot the controller is told about (nominal).
+        model : LinearModel
+            Its linear model (unused: the two-stage controller needs only ``W_ax``).
+        Ts : float
+            Sampling period, s.
+        """
         n = robot.n
-        if self.K_f.shape != (n, n):
-            raise ValueError(f"K_f must be {n}x{n} for robot {robot.name!r}, "
-                             f"got {self.K_f.shape}")
-        self.dead_zone = np.broadcast_to(self.dead_zone, (n,)).copy()
+        self.settings.check_robot(robot)
+        self.K_f = self.settings.gain(n)
+        self.dead_zone = chk.sized(self.settings.dead_zone, n, "dead_zone")
         self.robot = robot
         self.Ts = float(Ts)
         self.W_t = self._unit_thrust_matrix(robot.x_e)
@@ -237,6 +330,19 @@ class TwoStageController:
         return f, t, beta, False
 
     def step(self, t: float, state: np.ndarray) -> ValveCommand:
+        """Valve command of the coming period for the (estimated) state ``[dx, xdot]``.
+
+        Parameters
+        ----------
+        t : float
+            Sample time, s.
+        state : ndarray, shape (2 n,)
+            Deviation from the equilibrium and rates (m, rad, m/s, rad/s).
+
+        Returns
+        -------
+        ValveCommand
+        """
         f, thrust, beta, dz = self.thrusts(state)
         self.last_f, self.last_t = f, thrust
         cmd = self.modulator(thrust)
@@ -244,19 +350,35 @@ class TwoStageController:
         return ValveCommand(cmd.open_at, cmd.close_at, info)
 
 
-def two_stage_pwm(K_f: np.ndarray = K_F_REF, dead_zone: np.ndarray | float = DEAD_ZONE_REF,
-                  name: str = "PWM", **kwargs) -> TwoStageController:
-    """Two-stage controller with PWM, reference gains of ``shared/SPEC.md`` by default.
+def two_stage_pwm(name: str = "PWM", **fields: Any) -> TwoStageController:
+    """Two-stage controller with PWM (reference gains by default).
 
-    ``K_f = diag(1000 N s/m, 1000 N s/m, 1000 N m s/rad)``, dead zone (0.05 N, 0.05 N,
-    0.05 N m); extra keyword arguments go to :class:`TwoStageController`.
+    Parameters
+    ----------
+    name : str
+        Name logged with the run.
+    **fields
+        Fields of :class:`TwoStageSettings` other than ``modulation``.
+
+    Returns
+    -------
+    TwoStageController
     """
-    return TwoStageController(K_f, dead_zone, PWM(), name=name, **kwargs)
+    return TwoStageController(TwoStageSettings(modulation="pwm", **fields), name=name)
 
 
-def two_stage_schmitt(K_f: np.ndarray = K_F_REF, dead_zone: np.ndarray | float = DEAD_ZONE_REF,
-                      on: float = 0.3, off: float = 0.1, name: str = "ST",
-                      **kwargs) -> TwoStageController:
-    """Two-stage controller with a Schmitt trigger (on above ``on`` N, off below ``off`` N),
-    reference gains of ``shared/SPEC.md`` by default (see :func:`two_stage_pwm`)."""
-    return TwoStageController(K_f, dead_zone, SchmittTrigger(on, off), name=name, **kwargs)
+def two_stage_schmitt(name: str = "ST", **fields: Any) -> TwoStageController:
+    """Two-stage controller with a Schmitt trigger (reference gains and thresholds by default).
+
+    Parameters
+    ----------
+    name : str
+        Name logged with the run.
+    **fields
+        Fields of :class:`TwoStageSettings` other than ``modulation`` (``on``, ``off`` in N).
+
+    Returns
+    -------
+    TwoStageController
+    """
+    return TwoStageController(TwoStageSettings(modulation="schmitt", **fields), name=name)

@@ -1,0 +1,256 @@
+"""One definition of "run a scenario's controllers and score them".
+
+``compare`` (the CLI), sweeps, campaigns and the real-time run all go through this module:
+
+* :func:`run_open_loop` and :func:`run_controller` simulate a scenario without and with one
+  of its controllers (settings overrides allowed, validated);
+* :func:`score` turns run logs into Table 3 :class:`~cdpr_damping.metrics.Metrics` against
+  the open loop, with the closed-loop cost J_cl under the scenario's MPC weights;
+* :func:`compare` does both for every (or some) controller, plus reference rows (the MPC
+  solved by another backend, or a saved run log of one).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from .controllers.registry import ControllerSpec
+from .errors import NotFoundError, SettingsError
+from .metrics import Metrics, evaluate
+from .runlog import RunLog
+from .scenario import Scenario
+
+__all__ = ["Comparison", "compare", "reference_plan", "reference_runs", "run_controller",
+           "run_open_loop", "score", "select"]
+
+#: A progress callback factory: ``progress(label) -> (fraction -> None)`` or ``None``.
+ProgressFactory = Callable[[str], Callable[[float], None]] | None
+
+OPEN_LOOP = "open-loop"
+
+
+def _progress(factory: ProgressFactory, label: str) -> Callable[[float], None] | None:
+    return None if factory is None else factory(label)
+
+
+def run_open_loop(scenario: Scenario, progress: ProgressFactory = None) -> RunLog:
+    """The uncontrolled run of ``scenario`` (valves closed): the reference of every row.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    progress : callable, optional
+        Progress factory ``label -> callback``.
+
+    Returns
+    -------
+    RunLog
+    """
+    return scenario.simulate(None, progress=_progress(progress, OPEN_LOOP),
+                             meta={"scenario": scenario.name})
+
+
+def run_controller(scenario: Scenario, spec: ControllerSpec | str,
+                   progress: ProgressFactory = None, **changes: Any) -> RunLog:
+    """Run one controller of ``scenario`` on the plant.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    spec : ControllerSpec or str
+        The controller, or the name of one of the scenario's.
+    progress : callable, optional
+        Progress factory ``label -> callback``.
+    **changes
+        Settings of the controller to change for this run (validated), e.g. ``solver``.
+
+    Returns
+    -------
+    RunLog
+        With the controller's settings in ``meta["params"]``.
+    """
+    if isinstance(spec, str):
+        spec = scenario.controller(spec)
+    if changes:
+        spec = spec.with_params(**changes)
+    meta = {"scenario": scenario.name, "type": spec.type, "params": spec.params}
+    return scenario.simulate(spec.build(), meta=meta, progress=_progress(progress, spec.name))
+
+
+def score(scenario: Scenario, logs: Sequence[RunLog], open_loop: RunLog) -> list[Metrics]:
+    """Table 3 metrics of each log against the open loop, J_cl under the scenario's weights.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    logs : sequence of RunLog
+        Runs of the scenario (the open loop may be among them).
+    open_loop : RunLog
+        The uncontrolled run of the same scenario.
+
+    Returns
+    -------
+    list of Metrics
+    """
+    T_max = float(scenario.robot.T_max.max()) if scenario.robot.n_a else 0.0
+    return [evaluate(log, open_loop, T_max=T_max, weights=scenario.cost_weights)
+            for log in logs]
+
+
+def select(scenario: Scenario, only: Sequence[str] | None) -> list[ControllerSpec]:
+    """The scenario's controllers named in ``only`` (all when ``None``), in file order.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    only : sequence of str or None
+        Names (exact, else case-insensitive).
+
+    Returns
+    -------
+    list of ControllerSpec
+
+    Raises
+    ------
+    NotFoundError
+        A name the scenario does not have (its controllers are listed).
+    """
+    if only is None:
+        return list(scenario.controllers)
+    chosen = {scenario.controller(name).name for name in only}
+    return [s for s in scenario.controllers if s.name in chosen]
+
+
+@dataclass
+class Comparison:
+    """The runs of a comparison and their metrics (open loop first).
+
+    Attributes
+    ----------
+    scenario : Scenario
+    logs : list of RunLog
+    metrics : list of Metrics
+    """
+
+    scenario: Scenario
+    logs: list[RunLog]
+    metrics: list[Metrics]
+
+
+def reference_plan(scenario: Scenario, reference: str) -> list[ControllerSpec] | RunLog:
+    """Check a reference request before anything runs: the specs to run, or the saved log.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    reference : str
+        ``SOLVER[:SECONDS]`` (default 0.5 s per step): the scenario's MPC rows solved by
+        another backend; or the path of a saved run log (``.npz``) of an MPC run of this
+        scenario.
+
+    Returns
+    -------
+    list of ControllerSpec or RunLog
+
+    Raises
+    ------
+    SettingsError
+        A log of another robot or duration, a log that is not an MPC's, a bad time or solver.
+    NotFoundError
+        A log file that does not exist.
+    """
+    if reference.endswith(".npz"):
+        path = Path(reference)
+        if not path.is_file():
+            raise NotFoundError(f"reference log {reference} does not exist")
+        log = RunLog.load(path)
+        if log.robot != scenario.robot.name or abs(log.t_end - scenario.t_end) > 1e-9:
+            raise SettingsError("reference", f"log {reference} is a run of {log.robot} over "
+                                f"{log.t_end:g} s, not of scenario {scenario.name}")
+        params = log.meta.get("params", {})
+        if log.meta.get("type") not in (None, "mpc") or "solver" not in params:
+            raise SettingsError("reference", f"log {reference} is not a run of an MPC "
+                                f"(controller {log.controller!r})")
+        log.controller = (f"{log.controller} ({params['solver']} "
+                          f"{params.get('time_limit')} s, saved)")
+        return log
+    solver, _, limit_text = reference.partition(":")
+    try:
+        limit = float(limit_text) if limit_text else 0.5
+    except ValueError as exc:
+        raise SettingsError("reference", "must be SOLVER[:SECONDS] or a .npz log",
+                            reference) from exc
+    mpcs = [s for s in scenario.controllers if s.type == "mpc"]
+    if not mpcs:
+        raise SettingsError("reference", f"scenario {scenario.name} has no MPC to re-solve")
+    specs = []
+    for spec in mpcs:
+        try:
+            ref = spec.with_params(solver=solver, time_limit=limit)
+        except SettingsError as err:
+            raise err.within("reference") from err
+        specs.append(replace(ref, name=f"{spec.name} ({solver} {limit:g} s)"))
+    return specs
+
+
+def reference_runs(scenario: Scenario, reference: str | list[ControllerSpec] | RunLog,
+                   progress: ProgressFactory = None) -> list[RunLog]:
+    """Reference rows: the scenario's MPC rows solved by another backend, or a saved log.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    reference : str, list of ControllerSpec or RunLog
+        A request (see :func:`reference_plan`) or its checked plan.
+    progress : callable, optional
+        Progress factory ``label -> callback``.
+
+    Returns
+    -------
+    list of RunLog
+    """
+    plan = reference_plan(scenario, reference) if isinstance(reference, str) else reference
+    if isinstance(plan, RunLog):
+        return [plan]
+    logs = []
+    for spec in plan:
+        log = run_controller(scenario, spec, progress)
+        log.meta["reference"] = True
+        logs.append(log)
+    return logs
+
+
+def compare(scenario: Scenario, only: Sequence[str] | None = None,
+            mpc_changes: dict[str, Any] | None = None, reference: str | None = None,
+            progress: ProgressFactory = None) -> Comparison:
+    """Run the open loop and the scenario's controllers, score every run (Table 3).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    only : sequence of str, optional
+        Names of the controllers to run (default: all).
+    mpc_changes : dict, optional
+        Settings changed on every MPC row (e.g. ``{"solver": "gurobi"}``), validated before
+        any run starts.
+    reference : str, optional
+        Reference rows, see :func:`reference_runs`.
+    progress : callable, optional
+        Progress factory ``label -> callback``.
+
+    Returns
+    -------
+    Comparison
+    """
+    specs = select(scenario, only)  # everything checked before the first run
+    if mpc_changes:
+        specs = [s.with_params(**mpc_changes) if s.type == "mpc" else s for s in specs]
+    plan = reference_plan(scenario, reference) if reference else None
+    open_loop = run_open_loop(scenario, progress)
+    logs = [open_loop] + [run_controller(scenario, s, progress) for s in specs]
+    if plan is not None:
+        logs.extend(reference_runs(scenario, plan, progress))
+    return Comparison(scenario, logs, score(scenario, logs, open_loop))
