@@ -20,9 +20,13 @@ def test_kernel_matches_reference(name, request):
     for _ in range(20):
         s = np.concatenate([robot.x_e + rng.normal(0, 0.05, n), rng.normal(0, 0.5, n)])
         thrust = rng.uniform(0, 2, robot.n_a)
+        wrench = rng.normal(0, 3, n)  # a kick: world force and moment about G
         out, tau = np.empty(2 * n), np.empty(robot.n_c)
-        _kernels.rhs(sim.P, s, thrust, out, tau)
+        _kernels.rhs(sim.P, s, thrust, np.zeros(n), out, tau)
         np.testing.assert_allclose(out, state_derivative(robot, s, thrust), atol=1e-9)
+        _kernels.rhs(sim.P, s, thrust, wrench, out, tau)
+        np.testing.assert_allclose(out, state_derivative(robot, s, thrust, wrench=wrench),
+                                   atol=1e-9)
         np.testing.assert_allclose(tau, cable_tensions(robot, s[:n], s[n:]), atol=1e-9)
 
 

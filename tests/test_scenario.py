@@ -27,7 +27,8 @@ def test_paper_table3_is_as_in_spec():
     assert "paper-table3" in shipped_scenarios()
     assert sc.robot.name == "planar-3c4t"
     np.testing.assert_allclose(sc.dx0, [0.030, -0.020, 0.050])
-    assert (sc.t_end, sc.Ts, sc.simulation.valve_time) == (10.0, 0.01, 0.0)
+    assert (sc.t_end, sc.Ts) == (10.0, 0.01)
+    assert sc.valves.ideal and sc.plant.nominal and sc.estimator.type == "exact"
     assert [c.name for c in sc.controllers] == ["PWM", "ST", "MPC"]
     mpc = sc.controller("MPC")
     np.testing.assert_array_equal(mpc.settings.Q, np.diag([1e7, 4e7, 1e7]))
@@ -60,9 +61,24 @@ def test_load_by_path_with_relative_robot(tmp_path):
         (lambda d: d["controllers"][2].update(solver="cplex"), "controllers[2]",
          "known solvers"),
         (lambda d: d["controllers"][1].update(name="PWM"), "controllers", "unique"),
-        (lambda d: d["simulation"].update(valve_time=-1.0), "simulation.valve_time", ">= 0"),
-        (lambda d: d["simulation"].update(valve_time="2ms"), "simulation.valve_time",
+        (lambda d: d.update(valves={"rise_time": -1.0}), "valves.rise_time", ">= 0"),
+        (lambda d: d.update(valves={"rise_time": "2ms"}), "valves.rise_time",
          "must be a number"),
+        (lambda d: d["simulation"].update(valve_time=0.002), "simulation.valve_time",
+         "unknown key"),
+        (lambda d: d.update(sensor={"rate": 333.0}), "sensor.rate", "multiple"),
+        (lambda d: d.update(estimator={"type": "particle"}), "estimator.type", "one of"),
+        (lambda d: d.update(plant={"mass": 0.0}), "plant.mass", "> 0"),
+        (lambda d: d.update(plant={"k_s": [1.0, 1.0]}), "plant.k_s", "3 entries"),
+        (lambda d: d.update(faults=[{"valve": 5, "kind": "stuck_open"}]), "faults[0].valve",
+         "T1..T4"),
+        (lambda d: d.update(faults=[{"valve": 1, "kind": "melted"}]), "faults[0].kind",
+         "one of"),
+        (lambda d: d.update(kicks=[{"t": 1.0, "duration": 0.01, "wrench": [1.0]}]),
+         "kicks[0].wrench", "3 entries"),
+        (lambda d: d.update(tank={"volume": -1.0}), "tank.volume", "> 0"),
+        (lambda d: d.update(simulation=5), "simulation", "must be a table"),
+        (lambda d: d.update(controllers=5), "controllers", "array of tables"),
         (lambda d: d.update(t_end=float("inf")), "t_end", "finite"),
         (lambda d: d.update(t_end=10.0005), "t_end", "multiple"),
         (lambda d: d["controllers"][2].update(Q=[1.0, 2.0]), "controllers[2].Q", "3 numbers"),

@@ -8,6 +8,7 @@ from cdpr_damping.controllers.base import ValveCommand
 from cdpr_damping.robot import Robot
 from cdpr_damping.runlog import RunLog
 from cdpr_damping.simulate import SimulationSettings, Simulator, simulate
+from cdpr_damping.valves import FaultSettings, ValveSettings
 
 from .conftest import DX0_PLANAR
 
@@ -86,7 +87,7 @@ def test_valve_ramp_acts_like_half_delay(planar):
     # a 2 ms linear ramp delivers the impulse of an ideal valve opened 1 ms late, to O(tau^2)
     ideal = simulate(planar, OpenAt(0.0), np.zeros(3), t_end=0.2)
     ramp = simulate(planar, OpenAt(0.0), np.zeros(3), t_end=0.2,
-                    simulation=SimulationSettings(valve_time=2e-3))
+                    valves=ValveSettings(rise_time=2e-3))
     late = simulate(planar, OpenAt(1e-3), np.zeros(3), t_end=0.2)
     gap = np.abs(ideal.x - late.x).max()
     assert gap > 1e-7
@@ -133,17 +134,17 @@ def test_spatial_restricted_to_plane_matches_planar(planar):
     np.testing.assert_allclose(b.tension, a.tension, atol=1e-9)
 
 
-def test_stuck_valves_hook(planar):
-    from cdpr_damping.simulate import stuck_valves
-
-    hook = stuck_valves(closed=(0,), opened=(3,), t_fault=0.2)
-    log = simulate(planar, DutyController(), DX0_PLANAR, t_end=0.5, actuator=hook)
+def test_stuck_valve_faults(planar):
+    faults = (FaultSettings(valve=1, kind="stuck_closed", t=0.2),
+              FaultSettings(valve=4, kind="stuck_open", t=0.2))
+    log = simulate(planar, DutyController(), DX0_PLANAR, t_end=0.5, faults=faults)
     after = log.valve_times[:-1] >= 0.2 - 1e-12
     assert np.all(log.valve_states[after, 0] == 0)
     assert np.all(log.valve_states[after, 3] == 1)
     before = ~after
-    assert np.any(log.valve_states[before, 0] == 1)  # the duty controller did use valve 0
-    assert np.all(log.diagnostics["fault"][log.step_t >= 0.2 - 1e-12] == 1.0)
+    assert np.any(log.valve_states[before, 0] == 1)  # the duty controller did use valve 1
+    # the commands are logged beside the physical states: valve 1 was still commanded
+    assert np.any(log.cmd_close[log.step_t >= 0.2, 0] > log.cmd_open[log.step_t >= 0.2, 0])
 
 
 class Hold:
@@ -171,7 +172,7 @@ def test_bad_simulate_inputs(planar):
 
     with pytest.raises(ValueError, match="'Ts': must be > 0"):
         simulate(planar, None, DX0_PLANAR, t_end=1.0, Ts=0.0)
-    with pytest.raises(ValueError, match="initial rates"):
+    with pytest.raises(ValueError, match="xdot0.*3 numbers"):
         simulate(planar, None, DX0_PLANAR, t_end=1.0, xdot0=np.zeros(2))
     with pytest.raises(ValueError, match="finite"):
         simulate(planar, None, DX0_PLANAR, t_end=np.inf)

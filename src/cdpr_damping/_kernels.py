@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["pack_params", "rhs", "rk4_span", "tensions"]
+__all__ = ["pack_params", "rhs", "rk4_span", "tensions", "valve_fraction"]
 
 _HDR = 23  # kind, n_c, n_a, m, g, I (9), I^-1 (9)
 
@@ -64,13 +64,13 @@ def _layout(P):
 
 
 @njit(cache=True)
-def _planar(P, s, thrust, out, tau):
+def _planar(P, s, thrust, ext, out, tau):
     n_c, n_a, m, g, oA, oB, oK, oL, oF, oTp, oTd = _layout(P)
     inertia = P[5]
     c, sn = math.cos(s[2]), math.sin(s[2])
-    Fy = 0.0
-    Fz = -m * g
-    N = 0.0
+    Fy = ext[0]
+    Fz = -m * g + ext[1]
+    N = ext[2]
     for i in range(n_c):
         by, bz = P[oB + 3 * i], P[oB + 3 * i + 1]
         ry = c * by - sn * bz
@@ -108,7 +108,7 @@ def _planar(P, s, thrust, out, tau):
 
 
 @njit(cache=True)
-def _spatial(P, s, thrust, out, tau):
+def _spatial(P, s, thrust, ext, out, tau):
     n_c, n_a, m, g, oA, oB, oK, oL, oF, oTp, oTd = _layout(P)
     oI = 5  # body inertia (row-major 3x3)
     oJ = 14  # its inverse
@@ -125,8 +125,8 @@ def _spatial(P, s, thrust, out, tau):
     w0 = dphi + st * dpsi
     w1 = cf * dth - sf * ct * dpsi
     w2 = sf * dth + cf * ct * dpsi
-    F0, F1, F2 = 0.0, 0.0, -m * g
-    N0, N1, N2 = 0.0, 0.0, 0.0
+    F0, F1, F2 = ext[0], ext[1], ext[2] - m * g
+    N0, N1, N2 = ext[3], ext[4], ext[5]
     for i in range(n_c):
         b0, b1, b2 = P[oB + 3 * i], P[oB + 3 * i + 1], P[oB + 3 * i + 2]
         x0 = r00 * b0 + r01 * b1 + r02 * b2
@@ -204,12 +204,13 @@ def _spatial(P, s, thrust, out, tau):
 
 
 @njit(cache=True)
-def rhs(P, s, thrust, out, tau):
-    """State derivative ``out = d[x, xdot]/dt`` for thrusts ``thrust`` (N); writes tensions."""
+def rhs(P, s, thrust, ext, out, tau):
+    """State derivative ``out = d[x, xdot]/dt`` for thrusts ``thrust`` (N) and an external
+    world-frame wrench ``ext`` (force N, moment about G N m; shape (n,)); writes tensions."""
     if P[0] == 0.0:
-        _planar(P, s, thrust, out, tau)
+        _planar(P, s, thrust, ext, out, tau)
     else:
-        _spatial(P, s, thrust, out, tau)
+        _spatial(P, s, thrust, ext, out, tau)
 
 
 @njit(cache=True)
@@ -218,28 +219,45 @@ def tensions(P, states, out):
     nx = states.shape[1]
     d = np.empty(nx)
     thrust = np.zeros(int(P[2]))
+    ext = np.zeros(nx // 2)
     for k in range(states.shape[0]):
-        rhs(P, states[k], thrust, d, out[k])
+        rhs(P, states[k], thrust, ext, d, out[k])
 
 
 @njit(cache=True)
-def _thrusts(a0, rate, T_max, dt, out):
-    """Thrusts (N) ``dt`` s into a span: ``T_max * clip(a0 + rate dt, 0, 1)`` per valve."""
+def valve_fraction(a0, rate, target, k, dt):
+    """Opening fraction of a valve ``dt`` s into a span, in [0, 1].
+
+    ``clip(target + (a0 - target) exp(-k dt) + rate dt, 0, 1)``: constant (``rate = k = 0``)
+    for an ideal valve, a linear ramp (``rate = +-1 / rise_time``, ``k = 0``) or a first-order
+    lag towards ``target`` (``rate = 0``, ``k = 1 / time constant``).
+    """
+    v = target + (a0 - target) * math.exp(-k * dt) + rate * dt
+    return min(max(v, 0.0), 1.0)
+
+
+@njit(cache=True)
+def _thrusts(a0, rate, target, k, T_max, dt, out):
+    """Thrusts (N) ``dt`` s into a span: ``T_max * valve_fraction(...)`` per valve."""
     for j in range(T_max.shape[0]):
-        out[j] = T_max[j] * min(max(a0[j] + rate[j] * dt, 0.0), 1.0)
+        out[j] = T_max[j] * valve_fraction(a0[j], rate[j], target[j], k[j], dt)
 
 
 @njit(cache=True)
-def rk4_span(P, s, t0, t1, h, a0, rate, T_max, grid_dt, k_next, out):
+def rk4_span(P, s, t0, t1, h, a0, rate, target, k_lag, T_max, ext, grid_dt, k_next, out,
+             acc):
     """Integrate from t0 to t1 (s) with classical RK4, steps of at most ``h`` aligned with the
     output grid ``k * grid_dt``; store the state at each grid point reached in ``out[k]``.
 
-    The thrust of thruster j over the span is ``T_max[j] * clip(a0[j] + rate[j] (t - t0))``
-    (valve opening fraction, linear in time: constant for ideal valves, a ramp while a slow
-    valve opens or closes). The span never contains a switching instant: the caller splits
-    the period there, so the right-hand side is smooth on every step.
+    The thrust of thruster j over the span is ``T_max[j] * valve_fraction(a0[j], rate[j],
+    target[j], k_lag[j], t - t0)`` (constant for ideal valves, a ramp or a first-order lag
+    while a real valve opens or closes); ``ext`` is a constant external world wrench (N, N m).
+    The span never contains a switching instant: the caller splits the period there, so the
+    right-hand side is smooth on every step.
 
-    Returns the updated state and the index of the next grid point to store.
+    ``acc[k]`` receives the pose accelerations at grid point k (with the thrust there).
+
+    Returns the index of the next grid point to store (the state ``s`` is updated in place).
     """
     nx = s.shape[0]
     n_a = T_max.shape[0]
@@ -266,19 +284,19 @@ def rk4_span(P, s, t0, t1, h, a0, rate, T_max, grid_dt, k_next, out):
             nsub = 1
         dt = (t_stop - t) / nsub
         for _ in range(nsub):
-            _thrusts(a0, rate, T_max, t - t0, thrust)
-            rhs(P, s, thrust, k1, tau)
+            _thrusts(a0, rate, target, k_lag, T_max, t - t0, thrust)
+            rhs(P, s, thrust, ext, k1, tau)
             for q in range(nx):
                 tmp[q] = s[q] + 0.5 * dt * k1[q]
-            _thrusts(a0, rate, T_max, t + 0.5 * dt - t0, thrust)
-            rhs(P, tmp, thrust, k2, tau)
+            _thrusts(a0, rate, target, k_lag, T_max, t + 0.5 * dt - t0, thrust)
+            rhs(P, tmp, thrust, ext, k2, tau)
             for q in range(nx):
                 tmp[q] = s[q] + 0.5 * dt * k2[q]
-            rhs(P, tmp, thrust, k3, tau)
-            _thrusts(a0, rate, T_max, t + dt - t0, thrust)
+            rhs(P, tmp, thrust, ext, k3, tau)
+            _thrusts(a0, rate, target, k_lag, T_max, t + dt - t0, thrust)
             for q in range(nx):
                 tmp[q] = s[q] + dt * k3[q]
-            rhs(P, tmp, thrust, k4, tau)
+            rhs(P, tmp, thrust, ext, k4, tau)
             for q in range(nx):
                 s[q] += dt / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
             t += dt
@@ -286,5 +304,9 @@ def rk4_span(P, s, t0, t1, h, a0, rate, T_max, grid_dt, k_next, out):
         if on_grid:
             for q in range(nx):
                 out[k_next, q] = s[q]
+            _thrusts(a0, rate, target, k_lag, T_max, t - t0, thrust)
+            rhs(P, s, thrust, ext, k1, tau)
+            for q in range(nx // 2):
+                acc[k_next, q] = k1[nx // 2 + q]
             k_next += 1
     return k_next

@@ -90,11 +90,29 @@ def gravity_term(robot: Robot) -> np.ndarray:
 
 
 def state_derivative(robot: Robot, state: np.ndarray, thrust: np.ndarray | None = None,
-                     l2: np.ndarray | None = None) -> np.ndarray:
-    """Time derivative of ``state = [x, xdot]`` under thrusts ``thrust`` (N, one per thruster).
+                     l2: np.ndarray | None = None,
+                     wrench: np.ndarray | None = None) -> np.ndarray:
+    """Time derivative of ``state = [x, xdot]`` under thrusts and an external wrench.
 
     Solves eq. 9 for ``xddot`` with the tensions of eq. 13 and the thruster wrench of eq. 1-2
     (``thrust = T_max * u`` for binary valve commands, eq. 3).
+
+    Parameters
+    ----------
+    robot : Robot
+    state : ndarray, shape (2 n,)
+        Absolute pose and rates (m, rad, m/s, rad/s).
+    thrust : ndarray, shape (n_a,), optional
+        Thrust of each thruster, N.
+    l2 : ndarray, shape (n_c,), optional
+        Free lengths, m (default the robot's).
+    wrench : ndarray, shape (n,), optional
+        External wrench on the platform in the world frame: force (N) then moment about G
+        (N m), e.g. a kick.
+
+    Returns
+    -------
+    ndarray, shape (2 n,)
     """
     n = robot.n
     state = np.asarray(state, dtype=float)
@@ -104,6 +122,9 @@ def state_derivative(robot: Robot, state: np.ndarray, thrust: np.ndarray | None 
     if thrust is not None and robot.n_a:
         Wa = generalized_wrench_matrix(robot, x, thruster_wrench_matrix(robot, x))
         Q = Q + Wa @ np.asarray(thrust, dtype=float)
+    if wrench is not None:
+        Q = Q + generalized_wrench_matrix(robot, x, np.diag(np.ones(n))) @ np.asarray(
+            wrench, dtype=float)
     xddot = np.linalg.solve(mass_matrix(robot, x), Q)
     return np.concatenate([xdot, xddot])
 

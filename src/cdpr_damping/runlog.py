@@ -15,6 +15,11 @@ import numpy as np
 
 __all__ = ["LOG_FORMATS", "RunLog"]
 
+#: The array fields of a run log (saved and loaded under these names).
+ARRAY_FIELDS: tuple[str, ...] = ("t", "x", "xdot", "tension", "x_e", "valve_times",
+                                 "valve_states", "step_t", "acc", "cmd_start", "cmd_open",
+                                 "cmd_close", "est_t", "est", "est_offset", "meas_t", "meas")
+
 #: File formats a run log can be written to (by file suffix); only ``.npz`` loads back.
 LOG_FORMATS: tuple[str, ...] = ("npz", "csv", "mat")
 
@@ -36,10 +41,10 @@ class RunLog:
     x_e : ndarray, shape (n,)
         Equilibrium pose (m, rad); ``dx = x - x_e`` is the paper's deviation.
     valve_times : ndarray, shape (M + 1,)
-        Breakpoints of the valve commands in s, increasing, from 0 to the end of the run.
+        Breakpoints of the physical valve states in s, increasing, from 0 to the end.
     valve_states : ndarray, shape (M, n_a), int8
-        Valve command ``u_i`` (0 closed, 1 open) on ``[valve_times[j], valve_times[j+1])``.
-        Consecutive rows may be equal (a breakpoint where nothing changed is allowed).
+        Physical state of valve i (0 closed, 1 open: after the delays, minimum pulses and
+        faults) on ``[valve_times[j], valve_times[j+1])``. Consecutive rows may be equal.
     Ts : float
         Controller sampling period in s.
     controller : str
@@ -57,6 +62,23 @@ class RunLog:
         Names of the pose coordinates (``("y", "z", "theta")`` for a planar robot).
     angles : tuple of bool
         Which pose coordinates are angles (rad); the others are positions (m).
+    acc : ndarray, shape (K, n)
+        Pose accelerations at ``t`` (m/s^2, rad/s^2).
+    cmd_start : ndarray, shape (S,)
+        Start of each commanded period (the sample plus the computation delay), s.
+    cmd_open, cmd_close : ndarray, shape (S, n_a)
+        What the controller commanded: valve i open on ``[cmd_open, cmd_close)`` from the
+        period's start (s; ``cmd_close >= Ts``: to the end).
+    est_t : ndarray, shape (S,)
+        Time each controller input refers to, s.
+    est : ndarray, shape (S, 2 n)
+        The state the controller acted on: ``[dx, xdot]`` from its estimate of the rest pose.
+    est_offset : ndarray, shape (S, n)
+        Estimated rest pose minus the nominal one, m and rad.
+    meas_t : ndarray, shape (F,)
+        Acquisition times of the sensor frames, s.
+    meas : ndarray, shape (F, m)
+        The frames (absolute pose, then gyroscope and accelerometer), NaN where lost.
     """
 
     t: np.ndarray
@@ -74,6 +96,15 @@ class RunLog:
     meta: dict[str, Any] = field(default_factory=dict)
     labels: tuple[str, ...] = ()
     angles: tuple[bool, ...] = ()
+    acc: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    cmd_start: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cmd_open: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    cmd_close: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    est_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    est: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    est_offset: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    meas_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    meas: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     def __post_init__(self) -> None:
         n = self.x.shape[1]
@@ -124,16 +155,7 @@ class RunLog:
         """
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {
-            "t": self.t,
-            "x": self.x,
-            "xdot": self.xdot,
-            "tension": self.tension,
-            "x_e": self.x_e,
-            "valve_times": self.valve_times,
-            "valve_states": self.valve_states,
-            "step_t": self.step_t,
-        }
+        arrays = {name: np.asarray(getattr(self, name)) for name in ARRAY_FIELDS}
         for key, value in self.diagnostics.items():
             arrays["diag__" + key] = np.asarray(value)
         header = {**self._header(), "format": "cdpr-damping-runlog-1"}
@@ -205,14 +227,14 @@ class RunLog:
 
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        data: dict[str, Any] = {
-            "t": self.t, "x": self.x, "xdot": self.xdot, "dx": self.dx,
-            "tension": self.tension, "x_e": self.x_e, "valve_times": self.valve_times,
-            "valve_states": self.valve_states.astype(float), "step_t": self.step_t,
+        data: dict[str, Any] = {name: np.asarray(getattr(self, name), float)
+                                for name in ARRAY_FIELDS}
+        data.update({
+            "dx": self.dx,
             "Ts": self.Ts, "controller": self.controller, "robot": self.robot,
             "labels": np.array(self.labels, dtype=object),
             "header": json.dumps(self._header()),
-        }
+        })
         for key, value in self.diagnostics.items():
             data["diag_" + key] = np.asarray(value, float)
         scipy.io.savemat(path, data, do_compression=True)
@@ -266,18 +288,12 @@ class RunLog:
             diagnostics = {
                 k[len("diag__"):]: data[k] for k in data.files if k.startswith("diag__")
             }
+            arrays = {name: data[name] for name in ARRAY_FIELDS if name in data.files}
             return cls(
-                t=data["t"],
-                x=data["x"],
-                xdot=data["xdot"],
-                tension=data["tension"],
-                x_e=data["x_e"],
-                valve_times=data["valve_times"],
-                valve_states=data["valve_states"],
+                **arrays,
                 Ts=float(header["Ts"]),
                 controller=header["controller"],
                 robot=header["robot"],
-                step_t=data["step_t"],
                 diagnostics=diagnostics,
                 meta=header["meta"],
                 labels=tuple(header.get("labels", ())),

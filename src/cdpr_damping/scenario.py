@@ -11,7 +11,16 @@ A scenario is a TOML file (shipped ones in ``data/scenarios``, loaded by name or
 
     [simulation]                  # optional: SimulationSettings
     h = 0.001                     # largest RK4 step, s
-    valve_time = 0.0              # valve opening/closing time, s (0: ideal valves)
+    compute_delay = 0.0           # s from a sample to its command taking effect
+
+    # the real robot (all optional; defaults: the ideal world)
+    [plant]                       # PlantSettings: the robot as built (factors, errors, seed)
+    [sensor]                      # SensorSettings: pose noise, rate, latency, bias, IMU, seed
+    [estimator]                   # EstimatorSettings: type = "exact" | "kalman", tuning
+    [valves]                      # ValveSettings: delays, rise, min_on/off, scatter, seed
+    [tank]                        # TankSettings: volume, pressure, regulator, ...
+    [[faults]]                    # FaultSettings: valve (1-based), kind, t, factor
+    [[kicks]]                     # Kick: t, duration, wrench (force N, moment N m)
 
     [[controllers]]               # any number; keys: name, type, and that type's settings
     name = "PWM"
@@ -45,19 +54,31 @@ import numpy as np
 from . import settings as chk
 from .controllers.base import Controller
 from .controllers.registry import CONTROLLER_TYPES, ControllerSpec
+from .disturbances import Kick
 from .errors import NO_VALUE, FileError, NotFoundError, SettingsError
+from .estimation import EstimatorSettings
+from .plant import PlantSettings
 from .robot import Robot
 from .robotfile import load_robot
 from .runlog import RunLog
+from .sensing import SensorSettings
 from .simulate import SimulationSettings
 from .tomlio import located, read_toml, shipped_names
+from .valves import FaultSettings, TankSettings, ValveSettings
 
 __all__ = ["ControllerSpec", "Scenario", "ScenarioFileError", "build_controller",
            "load_scenario", "scenario_from_dict", "shipped_scenarios"]
 
 #: Top-level keys of a scenario file (the sections map onto settings dataclasses).
 SCENARIO_KEYS: tuple[str, ...] = ("name", "description", "robot", "dx0", "xdot0", "t_end",
-                                  "Ts", "simulation", "controllers")
+                                  "Ts", "simulation", "controllers", "plant", "sensor",
+                                  "estimator", "valves", "tank", "faults", "kicks")
+#: The scenario's settings sections: key -> settings class (one table each).
+SECTIONS: dict[str, type] = {"simulation": SimulationSettings, "plant": PlantSettings,
+                             "sensor": SensorSettings, "estimator": EstimatorSettings,
+                             "valves": ValveSettings}
+#: The scenario's arrays of tables: key -> settings class of each entry.
+LISTS: dict[str, type] = {"faults": FaultSettings, "kicks": Kick}
 
 
 class ScenarioFileError(FileError):
@@ -93,7 +114,21 @@ class Scenario:
     controllers : tuple of ControllerSpec
         The controllers compared.
     simulation : SimulationSettings
-        Integration and logging.
+        Integration, logging and the computation delay.
+    plant : PlantSettings
+        The robot as built (default: the nominal robot).
+    sensor : SensorSettings
+        The sensors (default: perfect).
+    estimator : EstimatorSettings
+        How the controllers' state is obtained (default: exact).
+    valves : ValveSettings
+        The valves (default: ideal).
+    tank : TankSettings or None
+        The gas tank (default: none, unlimited supply).
+    faults : tuple of FaultSettings
+        Valve faults.
+    kicks : tuple of Kick
+        Impulsive disturbances.
     description : str
         Free text.
     source : str
@@ -108,6 +143,13 @@ class Scenario:
     Ts: float = 0.01
     controllers: tuple[ControllerSpec, ...] = ()
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
+    plant: PlantSettings = field(default_factory=PlantSettings)
+    sensor: SensorSettings = field(default_factory=SensorSettings)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    valves: ValveSettings = field(default_factory=ValveSettings)
+    tank: TankSettings | None = None
+    faults: tuple[FaultSettings, ...] = ()
+    kicks: tuple[Kick, ...] = ()
     description: str = ""
     source: str = "<dict>"
 
@@ -119,9 +161,36 @@ class Scenario:
              else chk.vector(self.xdot0, "xdot0", n))
         set_(self, "t_end", chk.number(self.t_end, "t_end", low=0.0, low_open=True))
         set_(self, "Ts", chk.number(self.Ts, "Ts", low=0.0, low_open=True))
-        if not isinstance(self.simulation, SimulationSettings):
-            raise SettingsError("simulation", "must be SimulationSettings", self.simulation)
-        self.simulation.check_timing(self.t_end, self.Ts)
+        for key, cls in SECTIONS.items():
+            if not isinstance(getattr(self, key), cls):
+                raise SettingsError(key, f"must be {cls.__name__}", getattr(self, key))
+        if self.tank is not None and not isinstance(self.tank, TankSettings):
+            raise SettingsError("tank", "must be TankSettings or None", self.tank)
+        checks = [("", lambda: self.simulation.check_timing(self.t_end, self.Ts)),
+                  ("valves", lambda: self.valves.check_timing(self.Ts)),
+                  ("sensor", lambda: self.sensor.check_timing(self.Ts,
+                                                              self.simulation.dt_out))]
+        checks += [(key, lambda key=key: getattr(self, key).check_robot(self.robot))
+                   for key in ("plant", "sensor", "estimator")]
+        for prefix, check in checks:
+            try:
+                check()
+            except SettingsError as err:
+                raise err.within(prefix) from err
+        for key, cls in LISTS.items():
+            entries = tuple(getattr(self, key))
+            for i, entry in enumerate(entries):
+                if not isinstance(entry, cls):
+                    raise SettingsError(f"{key}[{i}]", f"must be {cls.__name__}", entry)
+                if isinstance(entry, FaultSettings) and entry.valve > self.robot.n_a:
+                    raise SettingsError(f"{key}[{i}].valve", f"robot {self.robot.name} has "
+                                        f"valves T1..T{self.robot.n_a}", entry.valve)
+                if isinstance(entry, Kick):
+                    try:
+                        entry.check_robot(self.robot)
+                    except SettingsError as err:
+                        raise err.within(f"{key}[{i}]") from err
+            set_(self, key, entries)
         specs = tuple(self.controllers)
         for i, spec in enumerate(specs):
             try:
@@ -210,8 +279,11 @@ class Scenario:
         """
         from .simulate import simulate
 
-        kwargs: dict[str, Any] = dict(dx0=self.dx0, t_end=self.t_end, Ts=self.Ts,
-                                      xdot0=self.xdot0, simulation=self.simulation)
+        kwargs: dict[str, Any] = dict(
+            dx0=self.dx0, t_end=self.t_end, Ts=self.Ts, xdot0=self.xdot0,
+            simulation=self.simulation, plant=self.plant, sensor=self.sensor,
+            estimator=self.estimator, valves=self.valves, tank=self.tank, faults=self.faults,
+            kicks=self.kicks)
         kwargs.update(overrides)
         return simulate(self.robot, controller, **kwargs)
 
@@ -224,7 +296,9 @@ class Scenario:
         """
         return {"name": self.name, "robot": self.robot.name, "dx0": self.dx0.tolist(),
                 "xdot0": self.xdot0.tolist(), "t_end": self.t_end, "Ts": self.Ts,
-                "simulation": self.simulation.to_dict(),
+                **{key: getattr(self, key).to_dict() for key in SECTIONS},
+                "tank": None if self.tank is None else self.tank.to_dict(),
+                **{key: [e.to_dict() for e in getattr(self, key)] for key in LISTS},
                 "controllers": [{"name": s.name, "type": s.type, **s.params}
                                 for s in self.controllers]}
 
@@ -293,8 +367,22 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>",
     for key in ("dx0", "t_end", "Ts"):
         if key not in data:
             raise fail(key, "is missing")
-    with located(source, ScenarioFileError, "simulation"):
-        simulation = SimulationSettings.from_dict(data.get("simulation", {}))
+    sections: dict[str, Any] = {}
+    for key, cls in SECTIONS.items():
+        with located(source, ScenarioFileError, key):
+            sections[key] = cls.from_dict(data.get(key, {}))
+    if "tank" in data:
+        with located(source, ScenarioFileError, "tank"):
+            sections["tank"] = TankSettings.from_dict(data["tank"])
+    for key, cls in LISTS.items():
+        raw_list = data.get(key, [])
+        if not isinstance(raw_list, list):
+            raise fail(key, f"must be an array of tables ([[{key}]])", raw_list)
+        entries = []
+        for i, table in enumerate(raw_list):
+            with located(source, ScenarioFileError, f"{key}[{i}]"):
+                entries.append(cls.from_dict(table))
+        sections[key] = tuple(entries)
     raw = data.get("controllers", [])
     if not isinstance(raw, list):
         raise fail("controllers", "must be an array of tables ([[controllers]])", raw)
@@ -308,7 +396,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>",
     with located(source, ScenarioFileError):
         return Scenario(name=name, robot=robot, dx0=data["dx0"], xdot0=data.get("xdot0"),
                         t_end=data["t_end"], Ts=data["Ts"], controllers=tuple(specs),
-                        simulation=simulation,
+                        **sections,
                         description=str(data.get("description", "")), source=source)
 
 

@@ -1,10 +1,18 @@
 """Closed-loop simulation of the nonlinear plant with exact valve switching instants.
 
-The plant (paper eq. 5-13) is integrated with classical RK4 (compiled kernels, steps of at most
-``h``). The controller is sampled every ``Ts`` and returns a :class:`ValveCommand` for the coming
-period; the period is split at every valve edge (and, with slow valves, at the end of every
-opening or closing ramp), so that each RK4 step sees a smooth right-hand side and the switching
+The plant (paper eq. 5-13, the robot *as built*, :mod:`cdpr_damping.plant`) is integrated with
+classical RK4 (compiled kernels, steps of at most ``h``). Between the controller and the
+thrust sit the valves (:mod:`cdpr_damping.valves`: delays, minimum pulses, transients,
+scatter, tank, faults); between the plant and the controller the sensor
+(:mod:`cdpr_damping.sensing`) and the estimator (:mod:`cdpr_damping.estimation`). Every
+span of integration ends at a physical valve edge, the end of a linear ramp, a kick's start or
+end, or a grid point, so that each RK4 step sees a smooth right-hand side and the switching
 instants are resolved exactly instead of being rounded to the step.
+
+Time line of one sample ``t_k = k Ts``: the sensor frames that have arrived by ``t_k`` go to
+the estimator, which predicts the state at ``t_k + compute_delay``; the controller's command
+for the period ``[t_k + compute_delay, t_k + compute_delay + Ts)`` goes to the valves; the
+plant moves on to ``t_{k+1}``.
 
 Two ways to use it, in the manner of do-mpc::
 
@@ -15,13 +23,13 @@ Two ways to use it, in the manner of do-mpc::
         sim.make_step(cmd, Ts)
     log = sim.log()
 
-or simply ``log = simulate(robot, controller, dx0, t_end=10.0, Ts=0.01)``.
+or ``log = simulate(robot, controller, dx0, t_end=10.0, Ts=0.01, sensor=..., ...)``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,19 +37,21 @@ import numpy as np
 
 from . import _kernels
 from . import settings as chk
-from .controllers.base import Controller, ValveCommand
+from .controllers.base import ActuatorInfo, Controller, ValveCommand
+from .disturbances import Kick, external_wrench, next_kick_event
 from .errors import SettingsError
 from .linear import LinearModel, linearize
 from .robot import Robot
 from .runlog import RunLog
 from .settings import Settings
+from .valves import FaultSettings, TankSettings, ValveBank, ValveSettings
 
-__all__ = ["SimulationSettings", "Simulator", "simulate", "stuck_valves"]
+__all__ = ["SimulationSettings", "Simulator", "simulate"]
 
 
 @dataclass(frozen=True, eq=False)
 class SimulationSettings(Settings):
-    """How the nonlinear plant is integrated and logged.
+    """How the nonlinear plant is integrated and logged, and the loop's timing.
 
     Parameters
     ----------
@@ -49,23 +59,22 @@ class SimulationSettings(Settings):
         Largest RK4 step, s (default 1 ms; steps are also cut at valve edges and grid points).
     dt_out : float
         Output grid of the log, s (default 1 ms).
-    valve_time : float
-        Opening and closing time of the valves, s: the thrust ramps linearly from 0 to T_max
-        over this time after the valve is commanded open, and back after it is commanded
-        closed; 0 for ideal valves (default).
+    compute_delay : float
+        Time from a sample to its command taking effect, s (the controller's computation
+        budget on the real target; default 0: at once). Must be below Ts.
     """
 
     h: float = 1e-3
     dt_out: float = 1e-3
-    valve_time: float = 0.0
+    compute_delay: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "h", chk.number(self.h, "h", low=0.0, low_open=True,
                                                  high=0.1))
         object.__setattr__(self, "dt_out", chk.number(self.dt_out, "dt_out", low=0.0,
                                                       low_open=True, high=1.0))
-        object.__setattr__(self, "valve_time", chk.number(self.valve_time, "valve_time",
-                                                          low=0.0, high=1.0))
+        object.__setattr__(self, "compute_delay", chk.number(self.compute_delay,
+                                                             "compute_delay", low=0.0))
 
     def check_timing(self, t_end: float, Ts: float) -> None:
         """Refuse a duration and period that do not fit this output grid.
@@ -89,24 +98,21 @@ class SimulationSettings(Settings):
                                 f"{self.dt_out:g} s", t_end)
         if Ts > t_end + 1e-12:
             raise SettingsError("Ts", f"must not exceed the duration t_end = {t_end:g} s", Ts)
-        if self.valve_time > Ts:
-            raise SettingsError("valve_time", f"must not exceed the period Ts = {Ts:g} s",
-                                self.valve_time)
+        if self.compute_delay >= Ts:
+            raise SettingsError("compute_delay", f"must be below the period Ts = {Ts:g} s",
+                                self.compute_delay)
         if round(steps) + 1 > MAX_OUTPUT_SAMPLES:
             raise SettingsError("t_end", f"makes {round(steps) + 1} log samples (limit "
-                                f"{MAX_OUTPUT_SAMPLES}: a longer run or a coarser dt_out)",
+                                f"{MAX_OUTPUT_SAMPLES}: a shorter run or a coarser dt_out)",
                                 t_end)
 
 
 #: Largest number of samples on a run's output grid (memory of the log: about 1 GiB).
 MAX_OUTPUT_SAMPLES = 10_000_000
 
-#: Valve edges closer than this (s) to the start or the end of a period are at the boundary.
-_EDGE_TOL = 1e-12
-
 
 class Simulator:
-    """The nonlinear plant of one robot, stepped one controller period at a time.
+    """The nonlinear plant of one robot and its valves, stepped by commands.
 
     Parameters
     ----------
@@ -114,63 +120,69 @@ class Simulator:
         The plant (the robot as built).
     settings : SimulationSettings, optional
         Integration and logging; built from ``**fields`` when not given.
+    valves : ValveSettings or ValveBank, optional
+        The valves (default: ideal).
+    tank : TankSettings, optional
+        The tank feeding them (default: unlimited supply).
+    faults : sequence of FaultSettings
+        Valve faults.
+    kicks : sequence of Kick
+        Impulsive disturbances.
     **fields
-        Fields of :class:`SimulationSettings` (``h``, ``dt_out``, ``valve_time``).
+        Fields of :class:`SimulationSettings`.
     """
 
     def __init__(self, robot: Robot, settings: SimulationSettings | None = None,
-                 **fields: Any):
+                 valves: ValveSettings | ValveBank | None = None,
+                 tank: TankSettings | None = None, faults: Sequence[FaultSettings] = (),
+                 kicks: Sequence[Kick] = (), **fields: Any):
         settings = SimulationSettings(**fields) if settings is None else settings.replace(
             **fields)
         self.settings = settings
         self.robot = robot
         self.h = settings.h
         self.dt_out = settings.dt_out
-        self.valve_time = settings.valve_time
+        if isinstance(valves, ValveBank):
+            self.bank = valves
+        else:
+            self.bank = ValveBank(valves or ValveSettings(), robot.T_max, tank, tuple(faults))
+        for k in kicks:
+            k.check_robot(robot)
+        self.kicks = tuple(kicks)
         self.P = _kernels.pack_params(
             robot.kind, robot.mass, robot.inertia_body, robot.gravity, robot.anchors,
             robot.attachments, robot.k_s, robot.l2, robot.f_c, robot.thruster_positions,
             robot.thruster_directions)
-        self._T_max = np.ascontiguousarray(robot.T_max, dtype=float)
         self._reset_called = False
 
     # -- state ------------------------------------------------------------------------------
     def reset(self, dx0: np.ndarray, xdot0: np.ndarray | None = None, t_end: float = 10.0
               ) -> None:
-        """Start a run at pose ``x_e + dx0`` and rates ``xdot0``.
+        """Start a run at pose ``x_e + dx0`` and rates ``xdot0`` (the plant's rest pose).
 
         Parameters
         ----------
         dx0 : ndarray, shape (n,)
-            Initial deviation from the equilibrium, m and rad.
+            Initial deviation from the rest pose, m and rad.
         xdot0 : ndarray, shape (n,), optional
             Initial rates, m/s and rad/s (default zero).
         t_end : float
             End of the run, s (a multiple of ``dt_out``).
         """
         n = self.robot.n
-        dx0 = np.asarray(dx0, dtype=float)
-        if dx0.shape != (n,):
-            raise ValueError(f"initial deviation must have shape ({n},) for robot "
-                             f"{self.robot.name!r}, got {dx0.shape}")
-        xdot0 = np.zeros(n) if xdot0 is None else np.asarray(xdot0, dtype=float)
-        if xdot0.shape != (n,):
-            raise ValueError(f"initial rates must have shape ({n},) for robot "
-                             f"{self.robot.name!r}, got {xdot0.shape}")
-        if not (np.all(np.isfinite(dx0)) and np.all(np.isfinite(xdot0))):
-            raise ValueError("initial deviation and rates must be finite")
+        dx0 = chk.vector(dx0, "dx0", n)
+        xdot0 = np.zeros(n) if xdot0 is None else chk.vector(xdot0, "xdot0", n)
         self.settings.check_timing(t_end, min(t_end, 1.0))
         self.t_end = float(t_end)
         self._n_out = int(round(self.t_end / self.dt_out)) + 1
         self._s = np.concatenate([self.robot.x_e + dx0, xdot0])
         self._out = np.empty((self._n_out, 2 * n))
+        self._acc = np.zeros((self._n_out, n))
         self._out[0] = self._s
         self._k_next = 1
         self.t = 0.0
-        self._a = np.zeros(self.robot.n_a)  # valve opening fractions
-        self._valve_t: list[float] = [0.0]
-        self._valve_u: list[np.ndarray] = []
-        self._step_t: list[float] = []
+        self.bank.reset()
+        self._cmd: list[tuple[float, float, np.ndarray, np.ndarray]] = []
         self._info: list[dict[str, float]] = []
         self._reset_called = True
 
@@ -181,15 +193,38 @@ class Simulator:
 
     @property
     def state(self) -> np.ndarray:
-        """Current state ``[dx, xdot]`` (deviation from x_e, rates), shape (2 n,)."""
+        """Current state ``[dx, xdot]`` (deviation from the plant's rest pose, rates)."""
         n = self.robot.n
         out = self._s.copy()
         out[:n] -= self.robot.x_e
         return out
 
+    @property
+    def absolute_state(self) -> np.ndarray:
+        """Current absolute state ``[x, xdot]``."""
+        return self._s.copy()
+
+    def history(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Absolute state and pose accelerations at a past grid time ``t``.
+
+        Parameters
+        ----------
+        t : float
+            A multiple of ``dt_out`` not after the current time, s.
+
+        Returns
+        -------
+        tuple of ndarray
+        """
+        k = int(round(t / self.dt_out))
+        if k >= self._k_next or abs(k * self.dt_out - t) > 1e-9:
+            raise ValueError(f"no logged state at t = {t!r} s (grid {self.dt_out} s, "
+                             f"now {self.t} s)")
+        return self._out[k], self._acc[k]
+
     # -- stepping ---------------------------------------------------------------------------
-    def make_step(self, command: ValveCommand, Ts: float) -> None:
-        """Integrate one period of ``Ts`` s (cut at ``t_end``) under ``command``.
+    def command(self, command: ValveCommand, Ts: float, t_start: float | None = None) -> None:
+        """Give the valves the command of the period ``[t_start, t_start + Ts)``.
 
         Parameters
         ----------
@@ -197,54 +232,58 @@ class Simulator:
             When each valve opens and closes in the period.
         Ts : float
             Length of the period, s.
+        t_start : float, optional
+            Start of the period, s (default now).
         """
         if not self._reset_called:
-            raise RuntimeError("call reset() before make_step()")
-        t0 = self.t
-        t1 = min(t0 + Ts, self.t_end)
-        k1 = round(t1 / self.dt_out)
-        if abs(t1 - k1 * self.dt_out) < 1e-9:  # snap to the grid: no drift over long runs
-            t1 = min(k1 * self.dt_out, self.t_end)
+            raise RuntimeError("call reset() before command()")
         n_a = self.robot.n_a
         open_at = np.asarray(command.open_at, dtype=float)
         close_at = np.asarray(command.close_at, dtype=float)
         if open_at.shape != (n_a,) or close_at.shape != (n_a,):
             raise ValueError(f"valve command must have {n_a} entries per field")
-        self._step_t.append(t0)
+        t_start = self.t if t_start is None else float(t_start)
+        self._cmd.append((self.t, t_start, open_at.copy(), close_at.copy()))
         self._info.append(command.info)
-        # valve edges strictly inside the period, compared in time relative to its start so
-        # that a valve held open to the end (close_at = Ts) adds no spurious edge at t1
-        length = t1 - t0
-        inner = sorted({float(tt) for tt in np.concatenate([open_at, close_at])
-                        if _EDGE_TOL < tt < length - _EDGE_TOL})
-        edges = [t0, *(t0 + tt for tt in inner), t1]
-        tau_v = self.valve_time
-        for ta, tb in zip(edges[:-1], edges[1:], strict=True):
-            u = command.states_at(0.5 * (ta + tb) - t0)
-            self._valve_t.append(tb)
-            self._valve_u.append(u)
-            cur = ta
-            while cur < tb - 1e-13:
-                if tau_v == 0.0:
-                    self._a = u.astype(float)
-                    rate = np.zeros(n_a)
-                    t_next = tb
-                else:
-                    rate = np.where(u > 0, 1.0, -1.0) / tau_v
-                    moving = np.where(u > 0, self._a < 1.0, self._a > 0.0)
-                    rate = np.where(moving, rate, 0.0)
-                    remaining = np.where(u > 0, 1.0 - self._a, self._a) * tau_v
-                    ends = cur + remaining[moving]
-                    t_next = min(tb, float(ends.min())) if ends.size else tb
-                self._k_next = _kernels.rk4_span(
-                    self.P, self._s, cur, t_next, self.h, self._a, rate, self._T_max,
-                    self.dt_out, self._k_next, self._out)
-                if tau_v > 0.0:
-                    self._a = np.clip(self._a + rate * (t_next - cur), 0.0, 1.0)
-                    self._a[np.isclose(self._a, 1.0, atol=1e-12)] = 1.0
-                    self._a[np.isclose(self._a, 0.0, atol=1e-12)] = 0.0
-                cur = t_next
+        self.bank.command(self.t, t_start, Ts, command)
+
+    def advance(self, t1: float) -> None:
+        """Integrate the plant up to ``t1`` (cut at ``t_end``), s.
+
+        Parameters
+        ----------
+        t1 : float
+        """
+        t1 = min(t1, self.t_end)
+        k1 = round(t1 / self.dt_out)
+        if abs(t1 - k1 * self.dt_out) < 1e-9:  # snap to the grid: no drift over long runs
+            t1 = min(k1 * self.dt_out, self.t_end)
+        n = self.robot.n
+        bank = self.bank
+        while self.t < t1 - 1e-13:
+            form = bank.span(self.t)
+            t_next = min(t1, bank.next_event(self.t), next_kick_event(self.kicks, self.t))
+            t_next = max(t_next, self.t + 1e-12)
+            ext = external_wrench(self.kicks, self.t, n)
+            a0, rate, target, k, T = form
+            self._k_next = _kernels.rk4_span(
+                self.P, self._s, self.t, t_next, self.h, a0, rate, target, k,
+                np.ascontiguousarray(T), ext, self.dt_out, self._k_next, self._out, self._acc)
+            bank.finish(self.t, t_next, form)
+            self.t = t_next
         self.t = t1
+
+    def make_step(self, command: ValveCommand, Ts: float) -> None:
+        """Command the period starting now and integrate it (cut at ``t_end``).
+
+        Parameters
+        ----------
+        command : ValveCommand
+        Ts : float
+            Length of the period, s.
+        """
+        self.command(command, Ts)
+        self.advance(self.t + Ts)
 
     # -- results ----------------------------------------------------------------------------
     def log(self, controller: str = "open-loop", Ts: float = 0.0,
@@ -264,53 +303,77 @@ class Simulator:
         -------
         RunLog
         """
-        n = self.robot.n
+        n, n_a = self.robot.n, self.robot.n_a
         states = self._out[: self._k_next]
         tension = np.empty((len(states), self.robot.n_c))
         _kernels.tensions(self.P, np.ascontiguousarray(states), tension)
         keys = sorted({k for info in self._info for k in info})
         diagnostics = {k: np.array([info.get(k, np.nan) for info in self._info], dtype=float)
                        for k in keys}
-        vt = np.array(self._valve_t)
-        vu = (np.array(self._valve_u, dtype=np.int8).reshape(-1, self.robot.n_a)
-              if self._valve_u else np.zeros((0, self.robot.n_a), np.int8))
+        bank = self.bank
+        vt = np.array(bank.history_t)
+        vu = (np.array(bank.history_p, dtype=np.int8).reshape(-1, n_a)
+              if bank.history_p else np.zeros((0, n_a), np.int8))
+        cmd = self._cmd
+        extra = {"thrust_scatter": bank.scatter.tolist()}
+        if bank.tank is not None:
+            extra["tank"] = {"used_kg": bank.tank.used, "remaining_kg": bank.tank.mass,
+                             "pressure_Pa": bank.tank.pressure,
+                             "usable_kg": bank.tank.settings.usable_mass}
         return RunLog(
             t=np.arange(len(states)) * self.dt_out, x=states[:, :n].copy(),
             xdot=states[:, n:].copy(), tension=tension, x_e=self.robot.x_e.copy(),
             valve_times=vt, valve_states=vu, Ts=float(Ts), controller=controller,
-            robot=self.robot.name, step_t=np.array(self._step_t), diagnostics=diagnostics,
-            labels=self.robot.pose_labels,
-            meta={**self.settings.to_dict(), **(meta or {})})
+            robot=self.robot.name, step_t=np.array([c[0] for c in cmd]),
+            diagnostics=diagnostics, labels=self.robot.pose_labels,
+            acc=self._acc[: self._k_next].copy(),
+            cmd_start=np.array([c[1] for c in cmd]),
+            cmd_open=np.array([c[2] for c in cmd]).reshape(-1, n_a),
+            cmd_close=np.array([c[3] for c in cmd]).reshape(-1, n_a),
+            meta={**self.settings.to_dict(), "valves": bank.settings.to_dict(), **extra,
+                  **(meta or {})})
 
 
 def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end: float = 10.0,
              Ts: float = 0.01, *, xdot0: np.ndarray | None = None,
              model: LinearModel | None = None,
              simulation: SimulationSettings | None = None,
-             sensor: Callable[[float, np.ndarray], np.ndarray] | None = None,
-             actuator: Callable[[float, ValveCommand], ValveCommand] | None = None,
+             plant: Any = None, sensor: Any = None, estimator: Any = None,
+             valves: ValveSettings | None = None, tank: TankSettings | None = None,
+             faults: Sequence[FaultSettings] = (), kicks: Sequence[Kick] = (),
              progress: Callable[[float], None] | None = None,
              meta: dict | None = None) -> RunLog:
-    """Run ``controller`` on the nonlinear plant of ``robot`` from deviation ``dx0``.
+    """Run ``controller`` on the plant of ``robot`` from deviation ``dx0`` of its rest pose.
 
     Parameters
     ----------
+    robot : Robot
+        The nominal robot: what the controller and the estimator know.
     controller : Controller or None
         ``None`` runs the open loop (valves closed).
     dx0, xdot0 : ndarray
-        Initial pose deviation from x_e (m, rad) and rates (default zero).
+        Initial deviation from the plant's rest pose (m, rad) and rates (default zero).
     t_end, Ts : float
         Duration and controller period in s.
     model : LinearModel, optional
-        Linear model handed to ``controller.reset`` (default: :func:`linearize` of the robot).
+        Linear model handed to ``controller.reset`` (default: :func:`linearize` of ``robot``).
     simulation : SimulationSettings, optional
-        Integration step, output grid and valve time (default: :class:`SimulationSettings`).
-    sensor : callable, optional
-        ``sensor(t, state) -> measured state``: what the controller sees (default: the exact
-        state). Hook for noise and state estimation.
-    actuator : callable, optional
-        ``actuator(t, command) -> command``: what the valves do with a command (e.g.
-        :func:`stuck_valves`).
+        Integration step, output grid, computation delay.
+    plant : PlantSettings or Robot, optional
+        The robot as built (changes of :func:`cdpr_damping.plant.build_plant`, or a robot);
+        default: ``robot`` itself.
+    sensor : SensorSettings, optional
+        The sensors (default: a perfect pose sensor at every sample).
+    estimator : EstimatorSettings, optional
+        How the controller's state is obtained (default: the exact state).
+    valves : ValveSettings, optional
+        The valves (default: ideal).
+    tank : TankSettings, optional
+        The gas tank (default: unlimited supply).
+    faults : sequence of FaultSettings
+        Valve faults.
+    kicks : sequence of Kick
+        Impulsive disturbances.
     progress : callable, optional
         Called with the fraction of the run done, about every 5 %.
     meta : dict, optional
@@ -321,55 +384,75 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
     RunLog
     """
     from .controllers.base import OpenLoop
+    from .estimation import EstimatorSettings, make_estimator
+    from .plant import build_plant
+    from .sensing import Sensor, SensorSettings
 
     chk.number(Ts, "Ts", low=0.0, low_open=True)
     settings = SimulationSettings() if simulation is None else simulation
     settings.check_timing(t_end, Ts)
+    valves = ValveSettings() if valves is None else valves
+    sensor = SensorSettings() if sensor is None else sensor
+    estimator = EstimatorSettings() if estimator is None else estimator
+    built = plant if isinstance(plant, Robot) else build_plant(robot, plant)
     ctrl = OpenLoop() if controller is None else controller
-    sim = Simulator(robot, settings)
+    sim = Simulator(built, settings, valves, tank, faults, kicks)
     sim.reset(dx0, xdot0, t_end)
-    ctrl.reset(robot, model if model is not None else linearize(robot), Ts)
+    model = model if model is not None else linearize(robot)
+    ctrl.reset(robot, model, Ts)
+    told = valves.told()
+    est = make_estimator(estimator, sensor, robot, model, told, Ts)
+    sens = Sensor(sensor, built, Ts) if est.name == "kalman" else None
+    d_on, d_off = told.effective_delays()
+    T_told = np.asarray(robot.T_max, dtype=float)
+    info = ActuatorInfo(T_max=T_told, delay_open=d_on, delay_close=d_off, min_on=told.min_on,
+                        min_off=told.min_off)
+    notify = getattr(ctrl, "set_actuators", None)
+    if notify is not None:
+        notify(info)
+    inform_tank = tank is not None and tank.inform
+    c = settings.compute_delay
     n_steps = math.ceil(t_end / Ts - 1e-9)
     report_every = max(1, n_steps // 20)
+    n = robot.n
+    est_t, est_x, est_off, frames_log = [], [], [], []
+    tank_mass = []
     for k in range(n_steps):
-        state = sim.state
-        measured = state if sensor is None else sensor(sim.t, state)
-        command = ctrl.step(sim.t, measured)
-        if actuator is not None:
-            command = actuator(sim.t, command)
-        sim.make_step(command, Ts)
+        t = sim.t
+        frames = sens.deliver(t, sim.history) if sens is not None else []
+        frames_log.extend(frames)
+        if inform_tank:
+            T_now = T_told * sim.bank.tank.factor
+            if np.max(np.abs(T_now - info.T_max) / T_told) > 0.005:
+                info = ActuatorInfo(T_max=T_now, delay_open=d_on, delay_close=d_off,
+                                    min_on=told.min_on, min_off=told.min_off)
+                est.set_thrust(T_now)
+                if notify is not None:
+                    notify(info)
+        xhat = est.estimate(t, t + c, sim.absolute_state, frames)
+        est_t.append(t + c if est.name == "kalman" else t)
+        est_x.append(xhat)
+        est_off.append(est.offset_pose)
+        command = ctrl.step(t, xhat)
+        sim.command(command, Ts, t_start=t + c)
+        est.command(t, t + c, Ts, command)
+        if sim.bank.tank is not None:
+            tank_mass.append(sim.bank.tank.mass)
+        sim.advance(t + Ts)
         if progress is not None and (k + 1) % report_every == 0:
             progress((k + 1) / n_steps)
-    return sim.log(ctrl.name, Ts, meta)
-
-
-def stuck_valves(closed: tuple[int, ...] = (), opened: tuple[int, ...] = (),
-                 t_fault: float = 0.0) -> Callable[[float, ValveCommand], ValveCommand]:
-    """An ``actuator`` hook for :func:`simulate`: valves stuck closed or open.
-
-    Parameters
-    ----------
-    closed, opened : tuple of int
-        0-based indices of the valves that stay closed / open from ``t_fault`` on, whatever
-        the controller says.
-    t_fault : float
-        Time the fault starts, s.
-
-    Returns
-    -------
-    callable
-    """
-    closed_idx, opened_idx = list(closed), list(opened)
-
-    def apply(t: float, command: ValveCommand) -> ValveCommand:
-        if t < t_fault - 1e-12:
-            return command
-        open_at = np.array(command.open_at, dtype=float)
-        close_at = np.array(command.close_at, dtype=float)
-        close_at[closed_idx] = open_at[closed_idx]
-        if opened_idx:
-            open_at[opened_idx] = 0.0
-            close_at[opened_idx] = np.inf  # open through the whole period
-        return ValveCommand(open_at, close_at, {**command.info, "fault": 1.0})
-
-    return apply
+    extra = {"estimator": estimator.to_dict(), "sensor": sensor.to_dict(),
+             "x_e_nominal": robot.x_e.tolist(),
+             "frames": int(est.processed), "rejected": int(est.rejected)}
+    if plant is not None and not isinstance(plant, Robot):
+        extra["plant"] = plant.to_dict()
+    log = sim.log(ctrl.name, Ts, {**extra, **(meta or {})})
+    log.est_t = np.array(est_t)
+    log.est = np.array(est_x).reshape(-1, 2 * n)
+    log.est_offset = np.array(est_off).reshape(-1, n)
+    if frames_log:
+        log.meas_t = np.array([f.t for f in frames_log])
+        log.meas = np.array([f.vector() for f in frames_log])
+    if tank_mass:
+        log.diagnostics["tank_mass"] = np.array(tank_mass)
+    return log

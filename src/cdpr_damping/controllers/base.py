@@ -16,7 +16,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..linear import LinearModel
     from ..robot import Robot
 
-__all__ = ["Controller", "OpenLoop", "ValveCommand"]
+__all__ = ["ActuatorInfo", "Controller", "OpenLoop", "ValveCommand"]
 
 
 @dataclass(frozen=True)
@@ -57,13 +57,58 @@ class ValveCommand:
         return ((self.open_at <= tau) & (tau < self.close_at)).astype(np.int8)
 
 
+@dataclass(frozen=True, eq=False)
+class ActuatorInfo:
+    """What a controller is told about its valves (from the datasheet, a tank model, a fault
+    detector); passed to a controller's optional ``set_actuators`` method.
+
+    Attributes
+    ----------
+    T_max : ndarray, shape (n_a,)
+        Thrust of each valve when open now, N.
+    delay_open, delay_close : float
+        Effective delays from a commanded edge to the thrust (the valve's delays plus the
+        mean delay of its transient), s.
+    min_on, min_off : float
+        Shortest physical pulse and gap of the valves, s.
+    healthy : ndarray of bool, shape (n_a,)
+        Valves the controller may use.
+    stuck_open : ndarray of bool, shape (n_a,)
+        Valves known to be stuck open (a constant thrust the controller cannot stop).
+    """
+
+    T_max: np.ndarray
+    delay_open: float = 0.0
+    delay_close: float = 0.0
+    min_on: float = 0.0
+    min_off: float = 0.0
+    healthy: np.ndarray | None = None
+    stuck_open: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n_a = len(self.T_max)
+        object.__setattr__(self, "T_max", np.asarray(self.T_max, dtype=float))
+        for name, default in (("healthy", True), ("stuck_open", False)):
+            value = getattr(self, name)
+            object.__setattr__(self, name, np.full(n_a, default) if value is None
+                               else np.asarray(value, dtype=bool))
+
+    @property
+    def delay(self) -> float:
+        """Mean effective delay of the thrust after a command, s."""
+        return 0.5 * (self.delay_open + self.delay_close)
+
+
 @runtime_checkable
 class Controller(Protocol):
     """What the simulator needs of a controller.
 
     ``reset`` is called once before a run; ``step`` at every sample ``t = k Ts`` with the
-    measured state ``[dx, xdot]`` (deviation of the pose from the equilibrium, m and rad, and
-    the pose rates, m/s and rad/s, shape (2 n,)).
+    estimated state ``[dx, xdot]`` (deviation of the pose from the rest pose, m and rad, and
+    the pose rates, m/s and rad/s, shape (2 n,)) at the instant the command takes effect.
+    A controller may also have ``set_actuators(info: ActuatorInfo)``: it is then called after
+    ``reset`` with what it is told about its valves, and again when that changes (tank
+    blow-down, a detected fault).
     """
 
     name: str

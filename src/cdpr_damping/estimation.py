@@ -1,0 +1,603 @@
+"""State estimation: from sensor frames to the state the controllers act on.
+
+Two estimators (``[estimator] type``):
+
+* ``"exact"``: the controller sees the true state (deviation from the *nominal* rest pose),
+  as in the paper: the ideal world.
+* ``"kalman"``: a Kalman filter on the nominal linear model (with the cables' damping),
+  driven by what the valves were commanded: the exact open interval of each valve in each
+  period, through the valve model the controllers are told (delays, minimum pulses, the
+  effective delay of the thrust transient), so that PWM's partial periods are modelled, not
+  averaged away. Its state is ``[dx, xdot]`` plus, by default, a constant generalised force
+  ``d`` (N, N m; ``offset = true``): the model error that makes the real robot rest
+  elsewhere than the model says, as offset-free MPC estimates it. The controllers get the
+  state relative to the estimated rest pose ``dx_s = K_x^-1 d`` (and the rates), so they damp
+  around the real rest pose instead of spending gas pushing towards the model's. With an IMU
+  it also estimates the gyroscope and accelerometer biases.
+
+The filter runs at the measurement times (acquisition time stamps): it propagates exactly
+between them (matrix exponentials in modal form, inputs integrated over each valve's open
+intervals), rejects a frame that is lost (NaN) or whose innovation is an outlier (a
+chi-square gate) and keeps going on the prediction, and predicts from the last frame over the
+latency and the controller's computation delay to the instant the command takes effect.
+Its gain is the steady-state one from :func:`scipy.linalg.solve_discrete_are` at the
+sensor's period (default), or time-varying (``gain = "time-varying"``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+from scipy.special import erfc
+from scipy.stats import chi2
+
+from . import settings as chk
+from .controllers.base import ValveCommand
+from .kinematics import euler_rate_matrix, rotation_matrix
+from .linear import LinearModel
+from .robot import Robot
+from .sensing import Measurement, SensorSettings, imu_size
+from .settings import Settings
+from .valves import ValveDriver, ValveSettings
+
+__all__ = ["ESTIMATORS", "EstimatorSettings", "ExactEstimator", "KalmanFilter",
+           "ModalPropagator", "make_estimator"]
+
+ESTIMATORS: tuple[str, ...] = ("exact", "kalman")
+GAINS: tuple[str, ...] = ("steady", "time-varying")
+#: Smallest measurement noise standard deviation the filter assumes (a perfect sensor).
+NOISE_FLOOR = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class EstimatorSettings(Settings):
+    """How the controllers' state is obtained (default: the exact state).
+
+    Parameters
+    ----------
+    type : {"exact", "kalman"}
+        The true state, or a Kalman filter on the sensor frames.
+    gain : {"steady", "time-varying"}
+        Steady-state gain (DARE at the sensor period) or the time-varying filter.
+    process_noise : float or sequence of float
+        Spectral density of an unmodelled generalised force on each axis, N/sqrt(Hz)
+        (N m/sqrt(Hz) on angles): how much the filter trusts its model.
+    offset : bool
+        Estimate a constant generalised force (the rest-pose offset of the real robot).
+    offset_noise : float
+        Random-walk density of that force, N/sqrt(s) (how fast it may drift).
+    imu_bias : bool
+        Estimate the IMU biases (when the sensor has an IMU).
+    bias_noise : float
+        Random-walk density of the IMU biases (rad/s or m/s^2 per sqrt(s)).
+    gate : float
+        Outlier gate in standard deviations (a frame whose innovation is less likely than a
+        ``gate``-sigma event of a normal variable is rejected); 0 disables it.
+    predict : bool
+        Predict over the latency and the computation delay (default). False: hand the
+        controllers the estimate at the last frame's time, as if it were now.
+    cable_damping : bool
+        Model the cables' damping (known, nominal) in the filter.
+    measurement_noise : float, sequence of float or None
+        Pose noise std the filter assumes, m and rad (default: the sensor's).
+    initial_pose_std, initial_rate_std : float
+        Uncertainty of the initial estimate (zero deviation, zero rates), m (rad) and m/s
+        (rad/s); used by the time-varying filter.
+    """
+
+    type: str = "exact"
+    gain: str = "steady"
+    process_noise: Any = 0.2
+    offset: bool = True
+    offset_noise: float = 0.05
+    imu_bias: bool = True
+    bias_noise: float = 1e-3
+    gate: float = 5.0
+    predict: bool = True
+    cable_damping: bool = True
+    measurement_noise: Any = None
+    initial_pose_std: float = 0.05
+    initial_rate_std: float = 0.3
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "type", chk.choice(self.type, "type", ESTIMATORS))
+        set_(self, "gain", chk.choice(self.gain, "gain", GAINS))
+        set_(self, "process_noise", chk.vector(self.process_noise, "process_noise",
+                                               scalar=True, low=0.0))
+        for name in ("offset", "imu_bias", "predict", "cable_damping"):
+            set_(self, name, chk.boolean(getattr(self, name), name))
+        for name in ("offset_noise", "bias_noise", "gate"):
+            set_(self, name, chk.number(getattr(self, name), name, low=0.0))
+        if self.measurement_noise is not None:
+            set_(self, "measurement_noise", chk.vector(self.measurement_noise,
+                                                       "measurement_noise", scalar=True,
+                                                       low=0.0))
+        for name in ("initial_pose_std", "initial_rate_std"):
+            set_(self, name, chk.number(getattr(self, name), name, low=0.0, low_open=True))
+
+    def check_robot(self, robot: Robot) -> None:
+        """Refuse per-axis values of the wrong size.
+
+        Parameters
+        ----------
+        robot : Robot
+
+        Raises
+        ------
+        SettingsError
+        """
+        chk.sized(self.process_noise, robot.n, "process_noise")
+        if self.measurement_noise is not None:
+            chk.sized(self.measurement_noise, robot.n, "measurement_noise")
+
+
+class ModalPropagator:
+    """Exact propagation of ``z' = A z + B u(t)`` for piecewise-constant ``u``, in modal form.
+
+    ``A = V diag(lam) V^-1`` (checked; a defective or badly conditioned ``A`` falls back to
+    matrix exponentials): ``e^{A h} = V e^{lam h} V^-1`` and the response to an input held on
+    ``[s, e]`` and observed at ``t`` is ``(Gamma(t - s) - Gamma(t - e)) B`` with
+    ``Gamma(h) = int_0^h e^{A r} dr = V diag((e^{lam h} - 1) / lam) V^-1``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (m, m)
+    B : ndarray, shape (m, p)
+    """
+
+    def __init__(self, A: np.ndarray, B: np.ndarray):
+        self.A = np.asarray(A, float)
+        self.B = np.asarray(B, float)
+        lam, V = scipy.linalg.eig(self.A)
+        self.modal = bool(np.isfinite(np.linalg.cond(V)) and np.linalg.cond(V) < 1e8)
+        if self.modal:
+            Vinv = np.linalg.inv(V)
+            err = np.abs((V * lam) @ Vinv - self.A).max()
+            self.modal = err <= 1e-8 * max(1.0, np.abs(self.A).max())
+        if self.modal:
+            self.lam, self.V, self.Vinv = lam, V, Vinv
+            self.VinvB = Vinv @ self.B
+            self._zero = np.abs(lam) < 1e-12
+
+    def _gamma_diag(self, h: float) -> np.ndarray:
+        lam = self.lam
+        safe = np.where(self._zero, 1.0, lam)
+        return np.where(self._zero, h, np.expm1(lam * h) / safe)
+
+    @lru_cache(maxsize=256)  # noqa: B019 - one propagator per run, a few distinct steps
+    def _expm_pair(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        m = self.A.shape[0]
+        aug = np.zeros((2 * m, 2 * m))
+        aug[:m, :m] = self.A
+        aug[:m, m:] = np.eye(m)
+        E = scipy.linalg.expm(aug * h)
+        return E[:m, :m], E[:m, m:]
+
+    def transition(self, h: float) -> np.ndarray:
+        """``e^{A h}``.
+
+        Parameters
+        ----------
+        h : float
+            Time step, s.
+
+        Returns
+        -------
+        ndarray
+        """
+        if self.modal:
+            return np.real((self.V * np.exp(self.lam * h)) @ self.Vinv)
+        return self._expm_pair(round(h, 12))[0]
+
+    def propagate(self, z: np.ndarray, h: float,
+                  pulses: list[tuple[int, float, float, float]]) -> np.ndarray:
+        """``z`` after ``h`` seconds with input ``i`` held at ``level`` on ``[s, e]``.
+
+        Parameters
+        ----------
+        z : ndarray, shape (m,)
+            State at the start.
+        h : float
+            Duration, s.
+        pulses : list of (int, float, float, float)
+            ``(input index, s, e, level)`` with ``0 <= s <= e <= h`` (times from the start).
+
+        Returns
+        -------
+        ndarray, shape (m,)
+        """
+        if self.modal:
+            q = np.exp(self.lam * h) * (self.Vinv @ z)
+            for i, s, e, level in pulses:
+                q = q + level * (self._gamma_diag(h - s) - self._gamma_diag(h - e)) \
+                    * self.VinvB[:, i]
+            return np.real(self.V @ q)
+        out = self.transition(h) @ z
+        for i, s, e, level in pulses:
+            g = self._expm_pair(round(h - s, 12))[1] - self._expm_pair(round(h - e, 12))[1]
+            out = out + level * (g @ self.B[:, i])
+        return out
+
+
+def _van_loan(A: np.ndarray, GQG: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Transition and discrete process-noise covariance over ``h`` (Van Loan's method)."""
+    m = A.shape[0]
+    M = np.zeros((2 * m, 2 * m))
+    M[:m, :m] = -A
+    M[:m, m:] = GQG
+    M[m:, m:] = A.T
+    E = scipy.linalg.expm(M * h)
+    Phi = E[m:, m:].T
+    Qd = Phi @ E[:m, m:]
+    return Phi, 0.5 * (Qd + Qd.T)
+
+
+class ExactEstimator:
+    """The true state, relative to the nominal rest pose (the ideal world).
+
+    Parameters
+    ----------
+    x_e : ndarray, shape (n,)
+        Nominal rest pose the controllers' deviation is measured from.
+    """
+
+    name = "exact"
+
+    def __init__(self, x_e: np.ndarray):
+        self.x_e = np.asarray(x_e, float)
+        self.n = len(self.x_e)
+        self.rejected = 0
+        self.processed = 0
+
+    def command(self, t_now: float, t_start: float, Ts: float, cmd: ValveCommand) -> None:
+        """Nothing to do (the exact estimator does not model the inputs).
+
+        Parameters
+        ----------
+        t_now, t_start, Ts : float
+        cmd : ValveCommand
+        """
+
+    def estimate(self, t_now: float, t_target: float, true_state: np.ndarray,
+                 frames: list[Measurement]) -> np.ndarray:
+        """The true state ``[x - x_e, xdot]`` at ``t_now``.
+
+        Parameters
+        ----------
+        t_now, t_target : float
+            Sample time and the time the command takes effect, s (unused).
+        true_state : ndarray
+            Absolute ``[x, xdot]`` of the plant now.
+        frames : list of Measurement
+            Unused.
+
+        Returns
+        -------
+        ndarray, shape (2 n,)
+        """
+        out = np.array(true_state, float)
+        out[: self.n] -= self.x_e
+        return out
+
+    @property
+    def offset_pose(self) -> np.ndarray:
+        """Estimated rest-pose offset from the nominal one: none."""
+        return np.zeros(self.n)
+
+    def set_thrust(self, T_max: np.ndarray) -> None:
+        """Ignored.
+
+        Parameters
+        ----------
+        T_max : ndarray
+        """
+
+
+class KalmanFilter:
+    """Kalman filter on the nominal linear model, with the commanded valve intervals.
+
+    Parameters
+    ----------
+    settings : EstimatorSettings
+    sensor : SensorSettings
+        The sensor the frames come from (noise, rate, IMU).
+    robot : Robot
+        The nominal robot (the model the controllers know).
+    model : LinearModel
+        Its continuous linear model (the filter adds the cable damping if asked).
+    valves : ValveSettings
+        The valves as the controllers are told (see :meth:`ValveSettings.told`).
+    Ts : float
+        Controller period, s.
+    """
+
+    name = "kalman"
+
+    def __init__(self, settings: EstimatorSettings, sensor: SensorSettings, robot: Robot,
+                 model: LinearModel, valves: ValveSettings, Ts: float):
+        settings.check_robot(robot)
+        sensor.check_robot(robot)
+        self.settings, self.sensor, self.robot = settings, sensor, robot
+        n, n_a = robot.n, robot.n_a
+        self.n, self.nx, self.n_a = n, 2 * n, n_a
+        M = model.M
+        Minv = np.linalg.inv(M)
+        D = model.D_x if settings.cable_damping and np.any(model.D_x) else None
+        if settings.cable_damping and D is None:
+            from .statics import damping_matrix
+
+            D = damping_matrix(robot)
+        D = np.zeros((n, n)) if D is None else D
+        A = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ model.K_x, -Minv @ D]])
+        B = np.vstack([np.zeros((n, n_a)), Minv @ model.W_ax])
+        blocks = [("x", 2 * n)]
+        if settings.offset:
+            blocks.append(("offset", n))
+        n_g, n_acc = imu_size(robot)
+        imu = sensor.imu
+        if imu and settings.imu_bias:
+            blocks += [("gyro_bias", n_g), ("accel_bias", n_acc)]
+        self.slices: dict[str, slice] = {}
+        start = 0
+        for name, size in blocks:
+            self.slices[name] = slice(start, start + size)
+            start += size
+        nz = self.nz = start
+        Az = np.zeros((nz, nz))
+        Az[: 2 * n, : 2 * n] = A
+        Bz = np.zeros((nz, n_a))
+        Bz[: 2 * n] = B
+        Gz = np.zeros((nz, nz))
+        qc = np.zeros(nz)
+        xs = slice(n, 2 * n)
+        Gz[xs, xs] = Minv
+        qc[xs] = chk.sized(settings.process_noise, n, "process_noise") ** 2
+        if settings.offset:
+            o = self.slices["offset"]
+            Az[xs, o] = Minv
+            Gz[o, o] = np.eye(n)
+            qc[o] = settings.offset_noise ** 2
+        for name in ("gyro_bias", "accel_bias"):
+            if name in self.slices:
+                b = self.slices[name]
+                Gz[b, b] = np.eye(b.stop - b.start)
+                qc[b] = settings.bias_noise ** 2
+        self.Az, self.Bz = Az, Bz
+        self.GQG = Gz @ np.diag(qc) @ Gz.T
+        self.A, self.Ex = A, np.vstack([np.zeros((n, n)), Minv])
+        # measurement model: pose, then gyroscope and accelerometer
+        pose_std = (sensor.pose_noise if settings.measurement_noise is None
+                    else settings.measurement_noise)
+        rows = [np.hstack([np.eye(n), np.zeros((n, nz - n))])]
+        Drows = [np.zeros((n, n_a))]
+        std = [np.maximum(chk.sized(pose_std, n, "measurement_noise"), NOISE_FLOOR)]
+        const = [np.zeros(n)]
+        if imu:
+            Hg, Ha, Da, ca = self._imu_rows(robot, Az, Bz)
+            rows += [Hg, Ha]
+            Drows += [np.zeros((n_g, n_a)), Da]
+            std += [np.full(n_g, max(sensor.gyro_noise, NOISE_FLOOR)),
+                    np.full(n_acc, max(sensor.accel_noise, NOISE_FLOOR))]
+            const += [np.zeros(n_g), ca]
+        self.H = np.vstack(rows)
+        self.Dm = np.vstack(Drows)
+        self.R = np.diag(np.concatenate(std) ** 2)
+        self.const = np.concatenate(const)
+        self.n_pose = n
+        self.prop = ModalPropagator(Az, Bz)
+        self.period = sensor.period(Ts)
+        self.threshold = (chi2.isf(float(erfc(settings.gate / math.sqrt(2.0))),
+                                   self.H.shape[0]) if settings.gate > 0 else math.inf)
+        self.driver = ValveDriver(n_a, valves)
+        self.T_nominal = np.asarray(robot.T_max, float)
+        self.scale = np.ones(n_a)
+        # steady-state gain: the DARE at the sensor period
+        Phi, Qd = _van_loan(Az, self.GQG, self.period)
+        self.P_steady = scipy.linalg.solve_discrete_are(Phi.T, self.H.T, Qd, self.R)
+        S = self.H @ self.P_steady @ self.H.T + self.R
+        self.K_steady = np.linalg.solve(S, self.H @ self.P_steady).T
+        self.S_steady = S
+        # rest pose of a constant force d: A x + E d = 0
+        self._rest = -np.linalg.solve(A, self.Ex)[:n]
+        self.reset()
+
+    def _imu_rows(self, robot: Robot, Az: np.ndarray, Bz: np.ndarray):
+        """Linearised gyroscope and accelerometer rows at the nominal rest pose."""
+        n, d, nz = robot.n, robot.d, self.nz
+        x_e = robot.x_e
+        R = rotation_matrix(robot, x_e)
+        n_g, n_acc = imu_size(robot)
+        Hg = np.zeros((n_g, nz))
+        if robot.kind == "planar":
+            Hg[0, n + 2] = 1.0
+        else:
+            Hg[:, n + d:2 * n] = R.T @ euler_rate_matrix(robot, x_e)
+        g = robot.gravity_vector
+        # specific force R^T (pddot - g): pddot rows of the model, and the tilt of gravity
+        Ha = R.T @ Az[n:n + d]
+        Da = R.T @ Bz[n:n + d]
+        eps = 1e-6
+        for j in range(d, n):
+            xp, xm = x_e.copy(), x_e.copy()
+            xp[j] += eps
+            xm[j] -= eps
+            Ha[:, j] += (rotation_matrix(robot, xp).T @ (-g) - rotation_matrix(robot, xm).T
+                         @ (-g)) / (2 * eps)
+        if "gyro_bias" in self.slices:
+            Hg[:, self.slices["gyro_bias"]] = np.eye(n_g)
+            Ha[:, self.slices["accel_bias"]] = np.eye(n_acc)
+        return Hg, Ha, Da, R.T @ (-g)
+
+    def reset(self) -> None:
+        """Zero estimate at time 0 with the initial uncertainty; valves closed."""
+        s = self.settings
+        n = self.n
+        self.z = np.zeros(self.nz)
+        self.t = 0.0
+        p0 = np.zeros(self.nz)
+        p0[:n] = s.initial_pose_std ** 2
+        p0[n:2 * n] = s.initial_rate_std ** 2
+        if "offset" in self.slices:
+            p0[self.slices["offset"]] = np.diag(self.P_steady)[self.slices["offset"]]
+        for name in ("gyro_bias", "accel_bias"):
+            if name in self.slices:
+                p0[self.slices[name]] = np.diag(self.P_steady)[self.slices[name]]
+        self.P = np.diag(p0)
+        self.driver.reset()
+        self.rejected = 0
+        self.processed = 0
+        self._started = False
+
+    # -- inputs -------------------------------------------------------------------------------
+    def command(self, t_now: float, t_start: float, Ts: float, cmd: ValveCommand) -> None:
+        """Record a period's command (through the told valve model).
+
+        Parameters
+        ----------
+        t_now, t_start, Ts : float
+            Time of the command, start of its period, period (s).
+        cmd : ValveCommand
+        """
+        self.driver.command(t_now, t_start, Ts, cmd)
+
+    def set_thrust(self, T_max: np.ndarray) -> None:
+        """Use the current thrust of each valve (N), e.g. from a tank model.
+
+        Parameters
+        ----------
+        T_max : ndarray, shape (n_a,)
+        """
+        self.scale = np.asarray(T_max, float) / self.T_nominal
+
+    def _pulses(self, t_a: float, t_b: float) -> list[tuple[int, float, float, float]]:
+        out = []
+        for i in range(self.n_a):
+            for s, e in self.driver.effective_intervals(i, t_a, t_b):
+                out.append((i, s - t_a, e - t_a, self.scale[i]))
+        return out
+
+    def _predict(self, t_b: float) -> np.ndarray:
+        return self.prop.propagate(self.z, t_b - self.t, self._pulses(self.t, t_b))
+
+    # -- frames -----------------------------------------------------------------------------
+    def _update(self, frame: Measurement) -> None:
+        h = frame.t - self.t
+        if h < -1e-12:
+            return  # older than the state: ignored (frames arrive in order)
+        z = self._predict(frame.t) if h > 0 else self.z
+        if self.settings.gain == "time-varying" and h > 0:
+            Phi, Qd = _cached_van_loan(self, round(h, 12))
+            self.P = Phi @ self.P @ Phi.T + Qd
+        self.z, self.t = z, frame.t
+        y = frame.vector()
+        self.processed += 1
+        if not np.all(np.isfinite(y)):
+            self.rejected += 1
+            return
+        u = np.array([self.scale[i] * any(s <= frame.t < e for s, e in
+                                          self.driver.effective_intervals(i, frame.t - 1e-9,
+                                                                          frame.t + 1e-9))
+                      for i in range(self.n_a)])
+        nu = y - self.const - self.Dm @ u - self.H @ self.z
+        if self.settings.gain == "steady":
+            S, K = self.S_steady, self.K_steady
+        else:
+            S = self.H @ self.P @ self.H.T + self.R
+            K = np.linalg.solve(S, self.H @ self.P).T
+        if float(nu @ np.linalg.solve(S, nu)) > self.threshold:
+            self.rejected += 1
+            return
+        self.z = self.z + K @ nu
+        if self.settings.gain == "time-varying":
+            IKH = np.eye(self.nz) - K @ self.H
+            self.P = IKH @ self.P @ IKH.T + K @ self.R @ K.T
+
+    def estimate(self, t_now: float, t_target: float, true_state: np.ndarray,
+                 frames: list[Measurement]) -> np.ndarray:
+        """Process the new frames, then the state the controllers act on at ``t_target``.
+
+        Parameters
+        ----------
+        t_now : float
+            Sample time, s.
+        t_target : float
+            Time the coming command takes effect (``t_now`` + computation delay), s.
+        true_state : ndarray
+            Unused (the filter never sees the truth).
+        frames : list of Measurement
+            Frames delivered since the last call, oldest first.
+
+        Returns
+        -------
+        ndarray, shape (2 n,)
+            ``[dx - dx_s, xdot]``: deviation from the estimated rest pose and rates.
+        """
+        for frame in frames:
+            if not self._started:  # start from the first pose seen, at rest
+                if np.all(np.isfinite(frame.pose)):
+                    self.z[: self.n] = frame.pose - self.robot.x_e
+                    self.t = frame.t
+                    self._started = True
+                else:
+                    continue
+            self._update(frame)
+        target = t_target if self.settings.predict else self.t
+        z = self._predict(max(target, self.t))
+        out = z[: self.nx].copy()
+        out[: self.n] -= self._rest_pose(z)
+        return out
+
+    def _rest_pose(self, z: np.ndarray) -> np.ndarray:
+        if "offset" not in self.slices:
+            return np.zeros(self.n)
+        return self._rest @ z[self.slices["offset"]]
+
+    @property
+    def offset_pose(self) -> np.ndarray:
+        """Estimated rest pose minus the nominal one, m and rad."""
+        return self._rest_pose(self.z)
+
+    @property
+    def filtered(self) -> np.ndarray:
+        """The estimate ``[dx, xdot]`` (from the nominal rest pose) at the last frame."""
+        return self.z[: self.nx].copy()
+
+
+def _cached_van_loan(kf: KalmanFilter, h: float) -> tuple[np.ndarray, np.ndarray]:
+    cache = kf.__dict__.setdefault("_vl_cache", {})
+    if h not in cache:
+        cache[h] = _van_loan(kf.Az, kf.GQG, h)
+    return cache[h]
+
+
+def make_estimator(settings: EstimatorSettings, sensor: SensorSettings, robot: Robot,
+                   model: LinearModel, valves: ValveSettings, Ts: float
+                   ) -> ExactEstimator | KalmanFilter:
+    """The estimator ``settings`` describe.
+
+    Parameters
+    ----------
+    settings : EstimatorSettings
+    sensor : SensorSettings
+    robot : Robot
+        Nominal robot.
+    model : LinearModel
+        Its linear model.
+    valves : ValveSettings
+        The valves as the controllers are told.
+    Ts : float
+        Controller period, s.
+
+    Returns
+    -------
+    ExactEstimator or KalmanFilter
+    """
+    if settings.type == "exact":
+        return ExactEstimator(robot.x_e)
+    return KalmanFilter(settings, sensor, robot, model, valves, Ts)
