@@ -118,3 +118,15 @@ def test_schmitt_thresholds_validated():
         SchmittTrigger(on=0.1, off=0.3)
     with pytest.raises(ValueError):
         SchmittTrigger(on=0.3, off=-0.1)
+
+
+def test_pwm_told_about_real_valves():
+    pwm = PWM()
+    pwm.reset(4, 2.0, 0.01)
+    pwm.set_valves(min_on=0.002, min_off=0.003, width_offset=0.001)
+    t = np.array([0.1, 0.3, 1.9, 1.6])  # duties 0.05 (0.5 ms), 0.15, 0.95, 0.8 (2 ms gap)
+    d = pwm.duty(t)
+    np.testing.assert_allclose(d, [0.0, 0.2, 1.0, 0.7])  # to 0, min_on, full, min_off gap
+    cmd = pwm(t)
+    # the commanded width is shortened by the closing minus opening delay
+    np.testing.assert_allclose(cmd.close_at, [0.0, 0.001, 0.01, 0.006])

@@ -170,3 +170,72 @@ def test_free_response_terminal_cost(planar):
     np.testing.assert_allclose(ctrl.problem.P, P_sum, rtol=1e-8)
     with pytest.raises(ValueError, match="terminal"):
         MPCController(terminal="lqr")
+
+
+def test_delayed_condensation_equals_a_fine_simulation(planar):
+    """With an input delay, the condensed cost equals the cost of the trajectory of the
+    continuous linear model driven by the plan delayed by that much (the moves already
+    applied act first), computed with fine exact steps. J has no constant term, so plans are
+    compared with the zero plan of the same state and past moves."""
+    from cdpr_damping.controllers.mpc import delayed_input_matrices
+
+    lm = linearize(planar)
+    Ts, N, n_a = 0.01, 6, 4
+    rng = np.random.default_rng(2)
+    for delay in (0.0, 0.004, 0.013):
+        Ad, Bs = delayed_input_matrices(lm.A, lm.B, Ts, delay)
+        prob = condense(Ad, Bs, Q, 0.1, N)
+        p = prob.n_past
+        assert p == int(np.ceil(delay / Ts))
+        for _ in range(3):
+            U = rng.integers(0, 2, N * n_a).astype(float)
+            past = rng.integers(0, 2, p * n_a).astype(float)
+            x0 = np.concatenate([rng.normal(0, 0.01, 3), rng.normal(0, 0.05, 3)])
+            J = 0.5 * U @ prob.H @ U + prob.linear_term(x0, None, past) @ U
+            ref = (_fine_cost(lm, x0, past, U, Ts, N, n_a, delay, p)
+                   - _fine_cost(lm, x0, past, np.zeros_like(U), Ts, N, n_a, delay, p))
+            assert J == pytest.approx(ref, rel=1e-6, abs=1e-6)
+
+
+def _fine_cost(lm, x0, past, U, Ts, N, n_a, delay, p):
+    import scipy.linalg
+
+    w = np.concatenate([past, U]).reshape(-1, n_a)
+    dt = 1e-4
+    E = scipy.linalg.expm(np.block([[lm.A, lm.B], [np.zeros((4, 10))]]) * dt)
+    x, cost = x0.copy(), 0.0
+    steps = int(round(Ts / dt))
+    for k in range(N):
+        cost += x[:3] @ Q @ x[:3] + 0.1 * U[k * n_a:(k + 1) * n_a].sum()
+        for j in range(steps):
+            t = k * Ts + (j + 0.5) * dt - delay
+            idx = int(np.floor(t / Ts)) + p
+            u = w[idx] if idx >= 0 else np.zeros(n_a)
+            x = E[:6, :6] @ x + E[:6, 6:] @ u
+    return cost + x[:3] @ Q @ x[:3]
+
+
+def test_reconfigured_mpc_equals_a_fresh_mpc_without_the_valve(planar):
+    """Valve 2 marked failed: the MPC plans over the other three exactly as an MPC built for
+    a robot without that thruster (and never commands the failed valve)."""
+    from dataclasses import replace
+
+    from cdpr_damping.controllers.base import ActuatorInfo
+
+    mpc = MPCController(N=8, time_limit=None)
+    mpc.reset(planar, linearize(planar), 0.01)
+    mpc.set_actuators(ActuatorInfo(T_max=planar.T_max, healthy=[True, False, True, True]))
+    keep = [0, 2, 3]
+    arr = dict(planar.arrays)
+    arr.update(thruster_positions=planar.thruster_positions[keep],
+               thruster_directions=planar.thruster_directions[keep], T_max=planar.T_max[keep])
+    three = replace(planar, thrusters=tuple(planar.thrusters[i] for i in keep), arrays=arr)
+    fresh = MPCController(N=8, time_limit=None)
+    fresh.reset(three, linearize(three), 0.01)
+    np.testing.assert_allclose(mpc.problem.H, fresh.problem.H, rtol=1e-12)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x0 = np.concatenate([rng.normal(0, 0.01, 3), rng.normal(0, 0.05, 3)])
+        a, b = mpc.step(0.0, x0), fresh.step(0.0, x0)
+        assert a.close_at[1] == 0.0  # the failed valve is never commanded
+        np.testing.assert_array_equal(a.close_at[keep], b.close_at)

@@ -102,19 +102,75 @@ class PWM(_Base):
     Valve i is open for the first ``d_i Ts`` seconds of the period, with the duty cycle
     ``d_i = clip(t_i / T_max_i, 0, 1)``; the edge is exact (not rounded to any grid), so the
     impulse of thruster i over the period is ``T_max_i d_i Ts = t_i Ts``.
+
+    Told about real valves (:meth:`set_valves`), it rounds a pulse shorter than the minimum
+    on-time to zero or to the minimum, whichever is nearer (and a gap shorter than the
+    minimum off-time likewise), and it shortens the commanded pulse by the difference of the
+    closing and opening delays, so that the *physical* pulse has the wanted width.
     """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.min_on = self.min_off = self.width_offset = 0.0
 
     def reset(self, n_a: int | None = None, T_max: np.ndarray | float | None = None,
               Ts: float | None = None) -> None:
-        """Set the sizes (arguments left ``None`` keep their previous value)."""
+        """Set the sizes (arguments left ``None`` keep their previous value).
+
+        Parameters
+        ----------
+        n_a : int, optional
+            Number of valves.
+        T_max : float or ndarray, optional
+            Thrust of each open valve, N.
+        Ts : float, optional
+            Period, s.
+        """
         self._configure(n_a, T_max, Ts)
 
+    def set_valves(self, min_on: float = 0.0, min_off: float = 0.0,
+                   width_offset: float = 0.0) -> None:
+        """What the PWM is told about the valves.
+
+        Parameters
+        ----------
+        min_on, min_off : float
+            Shortest physical pulse and gap, s.
+        width_offset : float
+            Physical minus commanded pulse width (closing delay minus opening delay), s.
+        """
+        self.min_on, self.min_off, self.width_offset = min_on, min_off, width_offset
+
     def duty(self, t_thrust: np.ndarray) -> np.ndarray:
-        """Duty cycles ``clip(t / T_max, 0, 1)``, shape (n_a,)."""
-        return np.clip(self._check(t_thrust) / self.T_max, 0.0, 1.0)
+        """Duty cycles of the physical pulses, shape (n_a,): ``clip(t / T_max, 0, 1)``,
+        rounded to the valves' minimum pulse and gap.
+
+        Parameters
+        ----------
+        t_thrust : ndarray, shape (n_a,)
+            Thrusts, N.
+
+        Returns
+        -------
+        ndarray
+        """
+        d = np.clip(self._check(t_thrust) / self.T_max, 0.0, 1.0)
+        if self.min_on > 0:
+            lo = self.min_on / self.Ts
+            short = (d > 0) & (d < lo)
+            d[short] = np.where(d[short] >= 0.5 * lo, lo, 0.0)
+        if self.min_off > 0:
+            hi = 1.0 - self.min_off / self.Ts
+            gap = (d < 1.0) & (d > hi)
+            d[gap] = np.where(d[gap] >= 0.5 * (1.0 + hi), 1.0, hi)
+        return d
 
     def __call__(self, t_thrust: np.ndarray) -> ValveCommand:
-        return ValveCommand.from_duty(self.duty(t_thrust), self.Ts)
+        d = self.duty(t_thrust)
+        width = d * self.Ts
+        cmd = np.where((d > 0) & (d < 1), np.clip(width - self.width_offset, 0.0, self.Ts),
+                       width)
+        return ValveCommand(np.zeros(len(d)), cmd, {})
 
 
 class SchmittTrigger(_Base):

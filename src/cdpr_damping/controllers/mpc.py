@@ -159,30 +159,107 @@ class MPCSettings(Settings):
         return np.array(self.Q)
 
 
-def prediction_matrices(Ad: np.ndarray, Bd: np.ndarray, N: int
-                        ) -> tuple[np.ndarray, np.ndarray]:
-    """Stacked predictions ``X = Phi x_0 + Gamma U`` with ``X = [x_0; x_1; ...; x_N]``.
+def delayed_input_matrices(A: np.ndarray, B: np.ndarray, Ts: float, delay: float = 0.0
+                           ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Zero-order-hold model of a plant whose input acts ``delay`` seconds late.
 
-    Returns ``Phi`` of shape ((N+1) nx, nx) and ``Gamma`` of shape ((N+1) nx, N nu).
+    With ``delay = m Ts + d`` (``0 <= d < Ts``) the move ``u_k`` commanded for the period
+    ``[k Ts, (k+1) Ts)`` acts on ``[k Ts + delay, (k+1) Ts + delay)``, so
+
+    ``x[k+1] = Ad x[k] + B_m u[k-m] + B_{m+1} u[k-m-1]``,
+    ``B_m = int_0^{Ts-d} e^{A s} ds B``, ``B_{m+1} = e^{A (Ts-d)} int_0^d e^{A s} ds B``.
+
+    Parameters
+    ----------
+    A, B : ndarray
+        Continuous model, shapes (nx, nx) and (nx, n_a).
+    Ts : float
+        Period, s.
+    delay : float
+        Input delay, s (>= 0).
+
+    Returns
+    -------
+    Ad : ndarray, shape (nx, nx)
+    Bs : list of ndarray
+        ``Bs[j]`` multiplies ``u[k-j]`` (length 1 for no delay: ``[Bd]``).
     """
-    nx, nu = Bd.shape
+    nx, nu = B.shape
+
+    def pair(h: float) -> tuple[np.ndarray, np.ndarray]:
+        aug = np.zeros((nx + nu, nx + nu))
+        aug[:nx, :nx] = A
+        aug[:nx, nx:] = B
+        E = scipy.linalg.expm(aug * h)
+        return E[:nx, :nx], E[:nx, nx:]
+
+    m = int(np.floor(delay / Ts + 1e-9))
+    d = max(0.0, delay - m * Ts)
+    if d < 1e-12:
+        d = 0.0
+    Ad, Bd = pair(Ts)
+    Bs = [np.zeros((nx, nu)) for _ in range(m)]
+    if d == 0.0:
+        return Ad, Bs + [Bd]
+    E_late, B_late = pair(Ts - d)
+    _, B_early = pair(d)
+    return Ad, Bs + [B_late, E_late @ B_early]
+
+
+def prediction_matrices(Ad: np.ndarray, Bd: np.ndarray | list[np.ndarray], N: int
+                        ) -> tuple[np.ndarray, ...]:
+    """Stacked predictions ``X = Phi x_0 + Gamma U (+ Gamma_past U_past)``.
+
+    Parameters
+    ----------
+    Ad : ndarray, shape (nx, nx)
+    Bd : ndarray or list of ndarray
+        ``Bd`` (``x[k+1] = Ad x[k] + Bd u[k]``), or the list ``Bs`` of
+        :func:`delayed_input_matrices` (``x[k+1] = Ad x[k] + sum_j Bs[j] u[k-j]``).
+    N : int
+        Horizon.
+
+    Returns
+    -------
+    Phi : ndarray, shape ((N+1) nx, nx)
+    Gamma : ndarray, shape ((N+1) nx, N nu)
+    Gamma_past : ndarray, shape ((N+1) nx, p nu)
+        Only when ``Bd`` is a list: the effect of the moves already applied,
+        ``U_past = [u_{-p}; ...; u_{-1}]`` with ``p = len(Bs) - 1``.
+    """
+    listed = isinstance(Bd, list | tuple)
+    Bs = list(Bd) if listed else [Bd]
+    nx, nu = Bs[0].shape
+    p = len(Bs) - 1
     Phi = np.empty(((N + 1) * nx, nx))
     Phi[:nx] = np.eye(nx)
+    powers = [np.eye(nx)]
     for k in range(1, N + 1):
         Phi[k * nx:(k + 1) * nx] = Ad @ Phi[(k - 1) * nx:k * nx]
-    # block (k, j) = Ad^(k-1-j) Bd for j < k: a lower block-Toeplitz matrix
-    AkB = [Bd]
-    for _ in range(N - 1):
-        AkB.append(Ad @ AkB[-1])
-    Gamma = np.zeros(((N + 1) * nx, N * nu))
+        powers.append(Ad @ powers[-1])
+    # x_k = Ad^k x0 + sum_{l<k} Ad^(k-1-l) sum_j Bs[j] w_{l-j}, w = [u_{-p} .. u_{N-1}]
+    blocks = {}  # (lag = k-1-l, j) products, shared along the Toeplitz structure
+    full = np.zeros(((N + 1) * nx, (N + p) * nu))
     for k in range(1, N + 1):
-        for j in range(k):
-            Gamma[k * nx:(k + 1) * nx, j * nu:(j + 1) * nu] = AkB[k - 1 - j]
-    return Phi, Gamma
+        for l in range(k):
+            for j, Bj in enumerate(Bs):
+                if not np.any(Bj):
+                    continue
+                q = l - j + p
+                key = (k - 1 - l, j)
+                if key not in blocks:
+                    blocks[key] = powers[k - 1 - l] @ Bj
+                full[k * nx:(k + 1) * nx, q * nu:(q + 1) * nu] += blocks[key]
+    Gamma = full[:, p * nu:]
+    if not listed:
+        return Phi, Gamma
+    return Phi, Gamma, full[:, :p * nu]
 
 
 class CondensedMPC:
-    """The condensed binary QP of one MPC problem (eq. 32 -> ``1/2 U'HU + (F x0 + e)'U + c``).
+    """The condensed binary QP of one MPC problem (eq. 32 -> ``1/2 U'HU + f'U + c``).
+
+    ``f = F x0 + F_past U_past + S_prev u_prev + f_const``.
 
     Attributes
     ----------
@@ -194,36 +271,79 @@ class CondensedMPC:
         Constant part ``x0' G x0`` of the cost (not seen by the solver).
     S_prev : ndarray, shape (N n_a, n_a)
         Linear term per unit of the previously applied move (switching penalty, else zero).
+    F_past : ndarray, shape (N n_a, p n_a)
+        Linear term per unit of the moves still acting through the input delay.
+    f_const : ndarray, shape (N n_a,)
+        Linear term of a known constant input (e.g. a valve stuck open).
     """
 
-    def __init__(self, H, F, G, S_prev, Qx, P, R, N, n_a, w_s):
+    def __init__(self, H, F, G, S_prev, Qx, P, R, N, n_a, w_s, F_past=None, f_const=None):
         self.H, self.F, self.G, self.S_prev = H, F, G, S_prev
         self.Qx, self.P, self.R, self.N, self.n_a, self.w_s = Qx, P, R, N, n_a, w_s
+        self.F_past = np.zeros((N * n_a, 0)) if F_past is None else F_past
+        self.f_const = np.zeros(N * n_a) if f_const is None else f_const
 
-    def linear_term(self, x0: np.ndarray, u_prev: np.ndarray | None = None) -> np.ndarray:
-        """``f = F x0 (+ S_prev u_prev)`` for the measured state x0 (SI)."""
-        f = self.F @ x0
+    @property
+    def n_past(self) -> int:
+        """Number of past moves ``p`` the prediction needs (the input delay in periods)."""
+        return self.F_past.shape[1] // max(self.n_a, 1)
+
+    def linear_term(self, x0: np.ndarray, u_prev: np.ndarray | None = None,
+                    u_past: np.ndarray | None = None) -> np.ndarray:
+        """``f`` for the measured state ``x0`` (SI), the last move and the past moves.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (nx,)
+        u_prev : ndarray, shape (n_a,), optional
+            Move applied last (switching penalty).
+        u_past : ndarray, shape (p n_a,), optional
+            ``[u_{-p}; ...; u_{-1}]`` (input delay), default zeros.
+
+        Returns
+        -------
+        ndarray
+        """
+        f = self.F @ x0 + self.f_const
         if self.w_s and u_prev is not None:
             f = f + self.S_prev @ u_prev
+        if u_past is not None and self.F_past.size:
+            f = f + self.F_past @ u_past
         return f
 
     def cost(self, U: np.ndarray, x0: np.ndarray, u_prev: np.ndarray | None = None) -> float:
-        """Full cost ``J(U)`` of eq. 32 (plus the switching penalty), constants included."""
+        """Full cost ``J(U)`` of eq. 32 (plus the switching penalty), constants included
+        (no input delay, no constant input).
+
+        Parameters
+        ----------
+        U : ndarray, shape (N n_a,)
+        x0 : ndarray, shape (nx,)
+        u_prev : ndarray, optional
+
+        Returns
+        -------
+        float
+        """
         c = float(x0 @ self.G @ x0)
         if self.w_s and u_prev is not None:
             c += self.w_s * float(u_prev @ u_prev)
         return float(0.5 * U @ self.H @ U + self.linear_term(x0, u_prev) @ U) + c
 
 
-def condense(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray | float,
-             N: int, P: np.ndarray | None = None, C: np.ndarray | None = None,
-             w_s: float = 0.0) -> CondensedMPC:
+def condense(Ad: np.ndarray, Bd: np.ndarray | list[np.ndarray], Q: np.ndarray,
+             R: np.ndarray | float, N: int, P: np.ndarray | None = None,
+             C: np.ndarray | None = None, w_s: float = 0.0,
+             B_const: np.ndarray | None = None) -> CondensedMPC:
     """Condense the MPC cost of eq. 32 into a binary QP.
 
     Parameters
     ----------
-    Ad, Bd : ndarray
-        Discrete model (eq. 25), shapes (nx, nx) and (nx, n_a).
+    Ad : ndarray
+        Discrete state matrix (eq. 25), shape (nx, nx).
+    Bd : ndarray or list of ndarray
+        Input matrix, shape (nx, n_a), or the delayed-input list of
+        :func:`delayed_input_matrices`.
     Q : ndarray, shape (ny, ny) or (ny,)
         Output weight on ``y = C x`` (SI: per m^2, per rad^2).
     R : float or ndarray
@@ -236,8 +356,15 @@ def condense(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
         Output matrix; default ``[I, 0]`` (the pose deviation).
     w_s : float
         Switching penalty weight (0: none).
+    B_const : ndarray, shape (nx,), optional
+        Per-step effect of a known constant input (e.g. the thrust of a valve stuck open).
+
+    Returns
+    -------
+    CondensedMPC
     """
-    nx, n_a = Bd.shape
+    Bs = list(Bd) if isinstance(Bd, list | tuple) else [Bd]
+    nx, n_a = Bs[0].shape
     if N < 1:
         raise ValueError(f"horizon N must be >= 1, got {N}")
     Qm = np.diag(Q) if np.ndim(Q) == 1 else np.asarray(Q, dtype=float)
@@ -246,7 +373,7 @@ def condense(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
     Qx = C.T @ Qm @ C
     P = Qx if P is None else np.asarray(P, dtype=float)
     Rm = R * np.eye(n_a) if np.ndim(R) == 0 else np.asarray(R, dtype=float)
-    Phi, Gamma = prediction_matrices(Ad, Bd, N)
+    Phi, Gamma, Gamma_past = prediction_matrices(Ad, Bs, N)
     # weights on X = [x_0 .. x_N]: Qx for k < N, P for x_N
     wX = [Qx] * N + [P]
     QG = np.vstack([wX[k] @ Gamma[k * nx:(k + 1) * nx] for k in range(N + 1)])
@@ -254,6 +381,16 @@ def condense(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
     H = 2.0 * (Gamma.T @ QG + np.kron(np.eye(N), Rm))
     F = 2.0 * Gamma.T @ QP
     G = Phi.T @ QP
+    F_past = 2.0 * QG.T @ Gamma_past
+    f_const = None
+    if B_const is not None:
+        # x_k gains sum_{l<k} Ad^(k-1-l) B_const: the response to a constant unit input
+        X_c = np.zeros((N + 1) * nx)
+        acc = np.zeros(nx)
+        for k in range(1, N + 1):
+            acc = Ad @ acc + B_const
+            X_c[k * nx:(k + 1) * nx] = acc
+        f_const = 2.0 * QG.T @ X_c
     S_prev = np.zeros((N * n_a, n_a))
     if w_s:
         # sum_k ||u_k - u_{k-1}||^2 = U'D'DU - 2 u_prev'u_0 + |u_prev|^2
@@ -261,7 +398,7 @@ def condense(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray | floa
         H = H + 2.0 * w_s * D.T @ D
         S_prev[:n_a] = -2.0 * w_s * np.eye(n_a)
     H = 0.5 * (H + H.T)
-    return CondensedMPC(H, F, G, S_prev, Qx, P, Rm, N, n_a, w_s)
+    return CondensedMPC(H, F, G, S_prev, Qx, P, Rm, N, n_a, w_s, F_past, f_const)
 
 
 class MPCController:
@@ -314,38 +451,78 @@ class MPCController:
 
     # -- set-up -----------------------------------------------------------------------------
     def reset(self, robot: Robot, model: LinearModel | None, Ts: float) -> None:
-        """Discretise the model at Ts, condense the QP and build the solver (once per run).
+        """Condense the QP for ``robot`` at period Ts and build the solver (once per run).
 
         Parameters
         ----------
         robot : Robot
             The robot the controller is told about (nominal).
         model : LinearModel or None
-            Its linear model (default: :func:`~cdpr_damping.linear.linearize` of ``robot``).
+            Its continuous linear model (default: :func:`~cdpr_damping.linear.linearize` of
+            ``robot``).
         Ts : float
             Sampling period, s.
         """
+        from .base import ActuatorInfo
+
         self.settings.check_robot(robot)
-        if model is None or (self.cable_damping and not np.any(model.D_x)):
+        if model is None or not model.isctime() or (self.cable_damping
+                                                    and not np.any(model.D_x)):
             model = linearize(robot, cable_damping=self.cable_damping)
-        disc = model if model.dt == Ts else model.c2d(Ts)
+        self.robot, self.model, self.Ts = robot, model, Ts
+        self.n_a = robot.n_a
+        self.actuators = ActuatorInfo(T_max=np.asarray(robot.T_max, float))
+        self._build()
+        self.problems = []
+        self.n_errors = 0
+
+    def set_actuators(self, info: Any) -> None:
+        """Plan with what the controller is told of its valves: the mean delay of the thrust
+        after a command, the current thrust of each valve, the valves it may use and those
+        stuck open (a constant thrust in the prediction). Re-condenses when that changes.
+
+        Parameters
+        ----------
+        info : ActuatorInfo
+        """
+        old = self.actuators
+        self.actuators = info
+        if (abs(info.delay - old.delay) > 1e-12
+                or np.max(np.abs(info.T_max - old.T_max)) > 1e-9
+                or np.any(info.healthy != old.healthy)
+                or np.any(info.stuck_open != old.stuck_open)):
+            self._build()
+
+    def _build(self) -> None:
+        """Condense the QP for the current actuator information and build the solver."""
+        robot, Ts, info = self.robot, self.Ts, self.actuators
         n = robot.n
         Q = self.Q
-        self.Ts = Ts
-        self.n_a = robot.n_a
+        scale = info.T_max / np.asarray(robot.T_max, float)
+        B = self.model.B * scale
+        free = info.healthy & ~info.stuck_open
+        self._free = np.flatnonzero(free)
+        self.n_plan = len(self._free)
+        Ad, Bs = delayed_input_matrices(self.model.A, B, Ts, info.delay)
+        Bs_free = [Bj[:, free] for Bj in Bs]
+        stuck = info.stuck_open
+        B_const = sum(Bj[:, stuck].sum(axis=1) for Bj in Bs) if stuck.any() else None
         P = None
         if self.terminal == "free-response":
             Ac = linearize(robot, cable_damping=True).c2d(Ts).A
             C = np.hstack([np.eye(n), np.zeros((n, n))])
             P = scipy.linalg.solve_discrete_lyapunov(Ac.T, C.T @ Q @ C)
-        self.problem = condense(disc.A, disc.B, Q, self.r, self.N, P=P,
-                                w_s=self.switch_penalty)
-        opts = {"block_size": robot.n_a, **self.solver_options}
-        self.solver = make_solver(self.solver_name, self.problem.H, **opts)
-        self._plan = np.zeros(self.N * self.n_a)
-        self._u_prev = np.zeros(self.n_a)
-        self.problems = []
-        self.n_errors = 0
+        if self.n_plan == 0:
+            self.problem = None
+            self.solver = None
+        else:
+            self.problem = condense(Ad, Bs_free, Q, self.r, self.N, P=P,
+                                    w_s=self.switch_penalty, B_const=B_const)
+            opts = {"block_size": self.n_plan, **self.solver_options}
+            self.solver = make_solver(self.solver_name, self.problem.H, **opts)
+        self._plan = np.zeros(self.N * self.n_plan)
+        self._u_prev = np.zeros(self.n_plan)
+        self._past = np.zeros((len(Bs) - 1) * self.n_plan)
 
     # -- one sample -------------------------------------------------------------------------
     def solve(self, state: np.ndarray) -> Solution:
@@ -361,9 +538,12 @@ class MPCController:
         Solution
         """
         if self.problem is None:
-            raise RuntimeError("call reset(robot, model, Ts) before solving")
-        f = self.problem.linear_term(np.asarray(state, dtype=float), self._u_prev)
-        warm = np.concatenate([self._plan[self.n_a:], np.zeros(self.n_a)])
+            raise RuntimeError("call reset(robot, model, Ts) before solving (and keep at "
+                               "least one usable valve)")
+        f = self.problem.linear_term(np.asarray(state, dtype=float), self._u_prev,
+                                     self._past)
+        b = self.n_plan
+        warm = np.concatenate([self._plan[b:], np.zeros(b)])
         if self.record_problems:
             self.problems.append({"state": np.array(state, dtype=float), "f": f,
                                   "warm_start": warm})
@@ -398,10 +578,17 @@ class MPCController:
         ValveCommand
         """
         t0 = time.perf_counter()
+        u0 = np.zeros(self.n_a)  # failed and stuck valves are commanded closed
+        if self.problem is None:  # no valve left to plan with
+            return ValveCommand.from_states(u0, self.Ts, {"status": float(
+                STATUS_CODES["error"])})
         sol = self.solve(state)
         self._plan = np.asarray(sol.x, dtype=float)
-        u0 = self._plan[: self.n_a]
-        self._u_prev = u0
+        move = self._plan[: self.n_plan]
+        u0[self._free] = move
+        self._u_prev = move
+        if self._past.size:
+            self._past = np.concatenate([self._past[self.n_plan:], move])
         self.last_solution = sol
         info = {
             "objective": sol.objective,

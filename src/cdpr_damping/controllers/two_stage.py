@@ -313,7 +313,28 @@ class TwoStageController:
         self.W_t = self._unit_thrust_matrix(robot.x_e)
         self.last_f = np.zeros(n)
         self.last_t = np.zeros(robot.n_a)
+        self.T_max = np.asarray(robot.T_max, dtype=float)
+        self.usable = np.ones(robot.n_a, dtype=bool)
+        self.stuck_open = np.zeros(robot.n_a, dtype=bool)
         self.modulator.reset(robot.n_a, robot.T_max, Ts)
+
+    def set_actuators(self, info: Any) -> None:
+        """Allocate with what the controller is told of its valves: the current thrust of
+        each valve, the valves it may use (the others get no thrust) and those stuck open
+        (their wrench is subtracted from the wanted one); a PWM is told the minimum pulses
+        and the delays.
+
+        Parameters
+        ----------
+        info : ActuatorInfo
+        """
+        self.T_max = np.asarray(info.T_max, dtype=float)
+        self.usable = np.asarray(info.healthy & ~info.stuck_open, dtype=bool)
+        self.stuck_open = np.asarray(info.stuck_open, dtype=bool)
+        self.modulator.reset(T_max=np.where(self.T_max > 0, self.T_max, 1.0))
+        if hasattr(self.modulator, "set_valves"):
+            self.modulator.set_valves(info.min_on, info.min_off,
+                                      info.delay_close - info.delay_open)
 
     def thrusts(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, bool]:
         """Stages 1-3 for the state ``[dx, xdot]``: returns ``(f, t, beta, in_dead_zone)``."""
@@ -326,7 +347,16 @@ class TwoStageController:
         if np.all(np.abs(f) <= self.dead_zone):
             return f, np.zeros(robot.n_a), 1.0, True
         W = self._unit_thrust_matrix(robot.x_e + state[:n]) if self.at_current_pose else self.W_t
-        t, beta = allocate(W, f, robot.T_max, self.allocation)
+        t = np.zeros(robot.n_a)
+        if self.usable.all():
+            t, beta = allocate(W, f, self.T_max, self.allocation)
+        else:  # reconfigured: bounded least squares over the usable valves
+            target = f - W[:, self.stuck_open] @ self.T_max[self.stuck_open]
+            use = self.usable
+            if use.any():
+                t[use], beta = allocate(W[:, use], target, self.T_max[use], "lsq")
+            else:
+                beta = 0.0
         return f, t, beta, False
 
     def step(self, t: float, state: np.ndarray) -> ValveCommand:
