@@ -17,8 +17,6 @@ from cdpr_damping.valves import (
     command_edges,
 )
 
-from .conftest import DX0_PLANAR
-
 TS = 0.01
 
 
