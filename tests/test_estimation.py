@@ -55,7 +55,7 @@ def test_steady_state_covariance_matches_the_dare(planar):
     """Monte Carlo on the filter's own linear model with its noises: the sample covariance
     of the posterior error matches (I - K H) P of the DARE, component by component."""
     sensor = SensorSettings(pose_noise=[2e-4, 2e-4, 1e-3], rate=100.0)
-    kf = _filter(planar, sensor, process_noise=0.05, offset_noise=0.02)
+    kf = _filter(planar, sensor, process_noise=0.05, offset_noise=2e-4)
     Phi, Qd = _van_loan(kf.Az, kf.GQG, kf.period)
     P_post = (np.eye(kf.nz) - kf.K_steady @ kf.H) @ kf.P_steady
     rng = np.random.default_rng(1)
@@ -146,7 +146,7 @@ def test_offset_of_the_real_rest_pose_is_estimated(planar):
     plant = PlantSettings(mass=1.05, k_s=0.95, anchor_error=0.002, seed=5)
     log = simulate(planar, None, DX0_PLANAR, t_end=10.0, plant=plant,
                    sensor=SensorSettings(pose_noise=1e-4, rate=200.0, seed=6),
-                   estimator=EstimatorSettings(type="kalman", offset_noise=0.2))
+                   estimator=EstimatorSettings(type="kalman"))
     true_offset = log.x_e - planar.x_e
     assert np.abs(true_offset).max() > 3e-3  # the plant rests mm away from the model
     np.testing.assert_allclose(log.est_offset[-1], true_offset, atol=3e-4)

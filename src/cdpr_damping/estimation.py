@@ -21,7 +21,10 @@ intervals), rejects a frame that is lost (NaN) or whose innovation is an outlier
 chi-square gate) and keeps going on the prediction, and predicts from the last frame over the
 latency and the controller's computation delay to the instant the command takes effect.
 Its gain is the steady-state one from :func:`scipy.linalg.solve_discrete_are` at the
-sensor's period (default), or time-varying (``gain = "time-varying"``).
+sensor's period (default: after a time-varying start from the initial uncertainty, until
+the covariance has converged to the DARE's), or time-varying throughout
+(``gain = "time-varying"``). A gate never locks the filter out: after ``max_rejections``
+frames rejected in a row the next one is taken with a fresh uncertainty.
 """
 
 from __future__ import annotations
@@ -50,8 +53,10 @@ __all__ = ["ESTIMATORS", "EstimatorSettings", "ExactEstimator", "KalmanFilter",
 
 ESTIMATORS: tuple[str, ...] = ("exact", "kalman")
 GAINS: tuple[str, ...] = ("steady", "time-varying")
-#: Smallest measurement noise standard deviation the filter assumes (a perfect sensor).
-NOISE_FLOOR = 1e-9
+#: Smallest measurement noise standard deviation the filter assumes (a perfect sensor is
+#: designed for 10 micrometres / microradians: the rest-pose offset, then the fastest state,
+#: stays far slower than the oscillation it must not absorb).
+NOISE_FLOOR = 1e-5
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,8 +74,11 @@ class EstimatorSettings(Settings):
         (N m/sqrt(Hz) on angles): how much the filter trusts its model.
     offset : bool
         Estimate a constant generalised force (the rest-pose offset of the real robot).
-    offset_noise : float
-        Random-walk density of that force, N/sqrt(s) (how fast it may drift).
+    offset_noise : float or sequence of float
+        How fast the rest pose may drift: random-walk density of the rest-pose offset per
+        axis, m/sqrt(s) and rad/sqrt(s) (the filter's force state moves by ``K_x`` times it).
+        It sets how fast the offset is learnt: about ``(offset_noise / pose_noise)^(-1/2)``
+        seconds.
     imu_bias : bool
         Estimate the IMU biases (when the sensor has an IMU).
     bias_noise : float
@@ -78,6 +86,10 @@ class EstimatorSettings(Settings):
     gate : float
         Outlier gate in standard deviations (a frame whose innovation is less likely than a
         ``gate``-sigma event of a normal variable is rejected); 0 disables it.
+    max_rejections : int
+        After this many consecutive frames rejected by the gate, the next one is taken: the
+        filter, not the sensor, is then wrong (e.g. before it has learnt the rest-pose offset),
+        and a gate must not lock it out.
     predict : bool
         Predict over the latency and the computation delay (default). False: hand the
         controllers the estimate at the last frame's time, as if it were now.
@@ -85,24 +97,28 @@ class EstimatorSettings(Settings):
         Model the cables' damping (known, nominal) in the filter.
     measurement_noise : float, sequence of float or None
         Pose noise std the filter assumes, m and rad (default: the sensor's).
-    initial_pose_std, initial_rate_std : float
-        Uncertainty of the initial estimate (zero deviation, zero rates), m (rad) and m/s
-        (rad/s); used by the time-varying filter.
+    initial_pose_std, initial_rate_std, initial_offset_std : float
+        Uncertainty of the initial estimate (the first frame's pose, zero rates, zero
+        offset), m (rad), m/s (rad/s) and N (N m). The filter starts time-varying from it
+        and, with ``gain = "steady"``, switches to the steady gain once its covariance has
+        converged to the DARE's.
     """
 
     type: str = "exact"
     gain: str = "steady"
-    process_noise: Any = 0.2
+    process_noise: Any = 0.01
     offset: bool = True
-    offset_noise: float = 0.05
+    offset_noise: Any = 3e-4
     imu_bias: bool = True
     bias_noise: float = 1e-3
     gate: float = 5.0
+    max_rejections: int = 3
     predict: bool = True
     cable_damping: bool = True
     measurement_noise: Any = None
     initial_pose_std: float = 0.05
     initial_rate_std: float = 0.3
+    initial_offset_std: float = 5.0
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -112,13 +128,16 @@ class EstimatorSettings(Settings):
                                                scalar=True, low=0.0))
         for name in ("offset", "imu_bias", "predict", "cable_damping"):
             set_(self, name, chk.boolean(getattr(self, name), name))
-        for name in ("offset_noise", "bias_noise", "gate"):
+        set_(self, "offset_noise", chk.vector(self.offset_noise, "offset_noise", scalar=True,
+                                              low=0.0))
+        for name in ("bias_noise", "gate"):
             set_(self, name, chk.number(getattr(self, name), name, low=0.0))
         if self.measurement_noise is not None:
             set_(self, "measurement_noise", chk.vector(self.measurement_noise,
                                                        "measurement_noise", scalar=True,
                                                        low=0.0))
-        for name in ("initial_pose_std", "initial_rate_std"):
+        set_(self, "max_rejections", chk.integer(self.max_rejections, "max_rejections", low=0))
+        for name in ("initial_pose_std", "initial_rate_std", "initial_offset_std"):
             set_(self, name, chk.number(getattr(self, name), name, low=0.0, low_open=True))
 
     def check_robot(self, robot: Robot) -> None:
@@ -133,6 +152,7 @@ class EstimatorSettings(Settings):
         SettingsError
         """
         chk.sized(self.process_noise, robot.n, "process_noise")
+        chk.sized(self.offset_noise, robot.n, "offset_noise")
         if self.measurement_noise is not None:
             chk.sized(self.measurement_noise, robot.n, "measurement_noise")
 
@@ -361,8 +381,8 @@ class KalmanFilter:
         if settings.offset:
             o = self.slices["offset"]
             Az[xs, o] = Minv
-            Gz[o, o] = np.eye(n)
-            qc[o] = settings.offset_noise ** 2
+            Gz[o, o] = model.K_x  # a drift of the rest pose is a drift K_x dx of the force
+            qc[o] = chk.sized(settings.offset_noise, n, "offset_noise") ** 2
         for name in ("gyro_bias", "accel_bias"):
             if name in self.slices:
                 b = self.slices[name]
@@ -403,6 +423,7 @@ class KalmanFilter:
         S = self.H @ self.P_steady @ self.H.T + self.R
         self.K_steady = np.linalg.solve(S, self.H @ self.P_steady).T
         self.S_steady = S
+        self.P_post = (np.eye(nz) - self.K_steady @ self.H) @ self.P_steady
         # rest pose of a constant force d: A x + E d = 0
         self._rest = -np.linalg.solve(A, self.Ex)[:n]
         self.reset()
@@ -444,14 +465,18 @@ class KalmanFilter:
         p0[:n] = s.initial_pose_std ** 2
         p0[n:2 * n] = s.initial_rate_std ** 2
         if "offset" in self.slices:
-            p0[self.slices["offset"]] = np.diag(self.P_steady)[self.slices["offset"]]
+            p0[self.slices["offset"]] = s.initial_offset_std ** 2
         for name in ("gyro_bias", "accel_bias"):
             if name in self.slices:
                 p0[self.slices[name]] = np.diag(self.P_steady)[self.slices[name]]
-        self.P = np.diag(p0)
+        self.P0 = np.diag(p0)
+        self.P = self.P0.copy()
+        self._tv = True  # the covariance is propagated until it reaches the steady one
+        self.resyncs = 0
         self.driver.reset()
         self.rejected = 0
         self.processed = 0
+        self._in_a_row = 0
         self._started = False
 
     # -- inputs -------------------------------------------------------------------------------
@@ -491,7 +516,7 @@ class KalmanFilter:
         if h < -1e-12:
             return  # older than the state: ignored (frames arrive in order)
         z = self._predict(frame.t) if h > 0 else self.z
-        if self.settings.gain == "time-varying" and h > 0:
+        if self._tv and h > 0:
             Phi, Qd = _cached_van_loan(self, round(h, 12))
             self.P = Phi @ self.P @ Phi.T + Qd
         self.z, self.t = z, frame.t
@@ -505,18 +530,30 @@ class KalmanFilter:
                                                                           frame.t + 1e-9))
                       for i in range(self.n_a)])
         nu = y - self.const - self.Dm @ u - self.H @ self.z
-        if self.settings.gain == "steady":
-            S, K = self.S_steady, self.K_steady
-        else:
+        if self._tv:
             S = self.H @ self.P @ self.H.T + self.R
             K = np.linalg.solve(S, self.H @ self.P).T
+        else:
+            S, K = self.S_steady, self.K_steady
         if float(nu @ np.linalg.solve(S, nu)) > self.threshold:
-            self.rejected += 1
-            return
+            if self._in_a_row < self.settings.max_rejections:
+                self.rejected += 1
+                self._in_a_row += 1
+                return
+            # the filter lost track, not the sensor: take the frame with a fresh uncertainty
+            self.P = self.P0.copy()
+            self._tv = True
+            S = self.H @ self.P @ self.H.T + self.R
+            K = np.linalg.solve(S, self.H @ self.P).T
+            self.resyncs += 1
+        self._in_a_row = 0
         self.z = self.z + K @ nu
-        if self.settings.gain == "time-varying":
+        if self._tv:
             IKH = np.eye(self.nz) - K @ self.H
             self.P = IKH @ self.P @ IKH.T + K @ self.R @ K.T
+            if self.settings.gain == "steady" and np.abs(self.P - self.P_post).max() <= \
+                    1e-3 * np.abs(self.P_post).max():
+                self._tv = False  # converged: the steady gain from here on
 
     def estimate(self, t_now: float, t_target: float, true_state: np.ndarray,
                  frames: list[Measurement]) -> np.ndarray:
@@ -545,6 +582,8 @@ class KalmanFilter:
                     self.t = frame.t
                     self._started = True
                 else:
+                    self.processed += 1
+                    self.rejected += 1
                     continue
             self._update(frame)
         target = t_target if self.settings.predict else self.t

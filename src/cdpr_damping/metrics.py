@@ -32,7 +32,8 @@ __all__ = [
     "SETTLING_BAND", "DEFAULT_TOL_PLANAR", "DEFAULT_TOL_SPATIAL", "default_tol", "Metrics",
     "evaluate",
     "switch_counts", "switch_count", "gas", "impulse", "damping_time", "damping_times",
-    "rms", "rms_improvement", "solver_statistics",
+    "rms", "rms_improvement", "solver_statistics", "estimation_statistics", "tank_statistics",
+    "true_state_at",
 ]  # fmt: skip
 
 
@@ -230,6 +231,86 @@ def closed_loop_cost(log: RunLog, Q: Sequence[float] | np.ndarray, r: float) -> 
     return state_cost + r * float(np.sum(open_per_period)) / Ts
 
 
+def true_state_at(log: RunLog, times: np.ndarray) -> np.ndarray:
+    """The true state ``[dx, xdot]`` (from the plant's rest pose) at arbitrary times.
+
+    Cubic Hermite interpolation of the logged grid: the pose with its rates, the rates with
+    the logged accelerations (error O(dt^4), far below any sensor noise).
+
+    Parameters
+    ----------
+    log : RunLog
+    times : ndarray
+        Times within the run, s.
+
+    Returns
+    -------
+    ndarray, shape (len(times), 2 n)
+    """
+    t = log.t
+    dt = t[1] - t[0]
+    times = np.asarray(times, float)
+    k = np.clip(np.floor(times / dt + 1e-9).astype(int), 0, len(t) - 2)
+    s = ((times - t[k]) / dt)[:, None]
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+
+    def herm(y, yd):
+        return h00 * y[k] + h10 * dt * yd[k] + h01 * y[k + 1] + h11 * dt * yd[k + 1]
+
+    acc = log.acc if log.acc.shape == log.x.shape else np.gradient(log.xdot, dt, axis=0)
+    return np.hstack([herm(log.dx, log.xdot), herm(log.xdot, acc)])
+
+
+def estimation_statistics(log: RunLog, skip: float = 0.1) -> dict[str, Any] | None:
+    """How well the controller knew the state: RMS error of what it acted on.
+
+    The error is the state the controller was given (from its estimate of the rest pose)
+    minus the true state from the plant's real rest pose at the same instant, over the run
+    after ``skip`` seconds (the filter's start-up).
+
+    Parameters
+    ----------
+    log : RunLog
+    skip : float
+        Start-up excluded, s.
+
+    Returns
+    -------
+    dict or None
+        ``rms`` (2 n values: pose in m / rad, rates in m/s / rad/s), ``frames`` (sensor
+        frames), ``rejected`` (lost or outlier frames); ``None`` without estimates.
+    """
+    if log.est.size == 0:
+        return None
+    keep = log.est_t >= skip
+    err = log.est[keep] - true_state_at(log, log.est_t[keep])
+    return {"rms": np.sqrt(np.mean(err**2, axis=0)).tolist(),
+            "frames": int(log.meta.get("frames", 0)),
+            "rejected": int(log.meta.get("rejected", 0))}
+
+
+def tank_statistics(log: RunLog) -> dict[str, float] | None:
+    """Gas taken from the tank and the disturbance rejections a full tank allows.
+
+    Parameters
+    ----------
+    log : RunLog
+
+    Returns
+    -------
+    dict or None
+        ``used_kg``, ``remaining_kg``, ``rejections_per_tank`` (usable gas of a full tank
+        over the gas of this run); ``None`` without a tank.
+    """
+    tank = log.meta.get("tank")
+    if not tank:
+        return None
+    used = float(tank["used_kg"])
+    return {"used_kg": used, "remaining_kg": float(tank["remaining_kg"]),
+            "rejections_per_tank": float(tank["usable_kg"]) / used if used > 0 else math.inf}
+
+
 def _frozen(a: Any, dtype: type = float) -> np.ndarray:
     a = np.array(a, dtype=dtype)
     a.flags.writeable = False
@@ -266,6 +347,10 @@ class Metrics:
         :func:`closed_loop_cost` under the MPC weights, when :func:`evaluate` is given them.
     labels : tuple of str
         Names of the pose axes (from the log).
+    estimation : dict or None
+        :func:`estimation_statistics` (RMS error of the controller's state, frames, rejected).
+    tank : dict or None
+        :func:`tank_statistics` (gas used, rejections per tank).
     """
 
     controller: str
@@ -283,6 +368,8 @@ class Metrics:
     solver: dict[str, float] | None = None
     cost: float | None = None
     labels: tuple[str, ...] = ()
+    estimation: dict[str, Any] | None = None
+    tank: dict[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Strict-JSON-friendly dict; see the module docstring for the conventions."""
@@ -303,6 +390,9 @@ class Metrics:
             "solver": None if self.solver is None else dict(self.solver),
             "cost": self.cost,
             "labels": list(self.labels),
+            "estimation": self.estimation,
+            "tank": None if self.tank is None else {
+                k: (v if math.isfinite(v) else None) for k, v in self.tank.items()},
         }
 
 
@@ -354,4 +444,6 @@ def evaluate(
         solver=solver_statistics(log.diagnostics),
         cost=None if weights is None else closed_loop_cost(log, *weights),
         labels=tuple(log.labels),
+        estimation=estimation_statistics(log),
+        tank=tank_statistics(log),
     )

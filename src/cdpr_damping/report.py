@@ -139,6 +139,28 @@ def format_table(metrics: Sequence[Metrics], T: float) -> str:
         text += ("\n\nClosed-loop cost J_cl under the MPC weights (eq. 32 summed over the run; "
                  "lower is better)\n"
                  + _layout([("", 2)], ["controller", "J_cl"], c_rows))
+    estimated = [m for m in metrics if m.estimation and m.controller != OPEN_LOOP]
+    if estimated and any(m.estimation["frames"] for m in estimated):
+        n = len(axes)
+        e_header = (["controller"] + [f"{a}" for a in axes] + [f"d{a}/dt" for a in axes]
+                    + ["frames", "rejected"])
+        e_rows = []
+        for m in estimated:
+            e = m.estimation
+            e_rows.append([m.controller] + [f"{1e3 * v:.3f}" for v in e["rms"]]
+                          + [str(e["frames"]), str(e["rejected"])])
+        text += ("\n\nState the controller acted on: RMS error against the truth (from the real "
+                 "rest pose), mm or mrad, and mm/s or mrad/s\n"
+                 + _layout([("", 1), ("pose", n), ("rates", n), ("sensor frames", 2)],
+                           e_header, e_rows))
+    tanked = [m for m in metrics if m.tank]
+    if tanked:
+        t_rows = [[m.controller, f"{1e3 * m.tank['used_kg']:.2f}",
+                   f"{1e3 * m.tank['remaining_kg']:.1f}",
+                   f"{m.tank['rejections_per_tank']:.1f}"] for m in tanked]
+        text += "\n\nCold-gas tank\n" + _layout(
+            [("", 4)], ["controller", "gas used [g]", "left [g]", "rejections per tank"],
+            t_rows)
     solved = [m for m in metrics if m.solver]
     if solved:
         s_header = ["controller", "solves", "median [ms]", "max [ms]", "certified optimal [%]",
