@@ -417,6 +417,11 @@ class KalmanFilter:
         self.driver = ValveDriver(n_a, valves)
         self.T_nominal = np.asarray(robot.T_max, float)
         self.scale = np.ones(n_a)
+        self.health_factor = np.ones(n_a)
+        self.stuck_open = np.zeros(n_a, dtype=bool)
+        #: called with every frame's residual: ``observer(t_prev, t, nu, S_inv, H, K,
+        #: accepted)`` (a fault detector)
+        self.observer = None
         # steady-state gain: the DARE at the sensor period
         Phi, Qd = _van_loan(Az, self.GQG, self.period)
         self.P_steady = scipy.linalg.solve_discrete_are(Phi.T, self.H.T, Qd, self.R)
@@ -500,11 +505,29 @@ class KalmanFilter:
         """
         self.scale = np.asarray(T_max, float) / self.T_nominal
 
+    def set_health(self, factor: np.ndarray, stuck_open: np.ndarray) -> None:
+        """Model what a fault detector found: each valve's remaining thrust factor and the
+        valves stuck open (a thrust all the time, whatever the command).
+
+        Parameters
+        ----------
+        factor : ndarray, shape (n_a,)
+        stuck_open : ndarray of bool, shape (n_a,)
+        """
+        self.health_factor = np.asarray(factor, float).copy()
+        self.stuck_open = np.asarray(stuck_open, bool).copy()
+
     def _pulses(self, t_a: float, t_b: float) -> list[tuple[int, float, float, float]]:
         out = []
         for i in range(self.n_a):
+            if self.stuck_open[i]:
+                out.append((i, 0.0, t_b - t_a, self.scale[i]))
+                continue
+            level = self.scale[i] * self.health_factor[i]
+            if level == 0.0:
+                continue
             for s, e in self.driver.effective_intervals(i, t_a, t_b):
-                out.append((i, s - t_a, e - t_a, self.scale[i]))
+                out.append((i, s - t_a, e - t_a, level))
         return out
 
     def _predict(self, t_b: float) -> np.ndarray:
@@ -515,6 +538,7 @@ class KalmanFilter:
         h = frame.t - self.t
         if h < -1e-12:
             return  # older than the state: ignored (frames arrive in order)
+        t_prev = self.t
         z = self._predict(frame.t) if h > 0 else self.z
         if self._tv and h > 0:
             Phi, Qd = _cached_van_loan(self, round(h, 12))
@@ -525,20 +549,22 @@ class KalmanFilter:
         if not np.all(np.isfinite(y)):
             self.rejected += 1
             return
-        u = np.array([self.scale[i] * any(s <= frame.t < e for s, e in
-                                          self.driver.effective_intervals(i, frame.t - 1e-9,
-                                                                          frame.t + 1e-9))
-                      for i in range(self.n_a)])
+        u = np.array([self.scale[i] * (self.stuck_open[i] or self.health_factor[i] * any(
+            s <= frame.t < e for s, e in self.driver.effective_intervals(
+                i, frame.t - 1e-9, frame.t + 1e-9))) for i in range(self.n_a)])
         nu = y - self.const - self.Dm @ u - self.H @ self.z
         if self._tv:
             S = self.H @ self.P @ self.H.T + self.R
             K = np.linalg.solve(S, self.H @ self.P).T
         else:
             S, K = self.S_steady, self.K_steady
-        if float(nu @ np.linalg.solve(S, nu)) > self.threshold:
+        S_inv = np.linalg.inv(S)
+        if float(nu @ S_inv @ nu) > self.threshold:
             if self._in_a_row < self.settings.max_rejections:
                 self.rejected += 1
                 self._in_a_row += 1
+                if self.observer is not None:
+                    self.observer(t_prev, frame.t, nu, S_inv, self.H, K, False)
                 return
             # the filter lost track, not the sensor: take the frame with a fresh uncertainty
             self.P = self.P0.copy()
@@ -547,6 +573,8 @@ class KalmanFilter:
             K = np.linalg.solve(S, self.H @ self.P).T
             self.resyncs += 1
         self._in_a_row = 0
+        if self.observer is not None:
+            self.observer(t_prev, frame.t, nu, S_inv, self.H, K, True)
         self.z = self.z + K @ nu
         if self._tv:
             IKH = np.eye(self.nz) - K @ self.H

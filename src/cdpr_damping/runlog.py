@@ -18,7 +18,8 @@ __all__ = ["LOG_FORMATS", "RunLog"]
 #: The array fields of a run log (saved and loaded under these names).
 ARRAY_FIELDS: tuple[str, ...] = ("t", "x", "xdot", "tension", "x_e", "valve_times",
                                  "valve_states", "step_t", "acc", "cmd_start", "cmd_open",
-                                 "cmd_close", "est_t", "est", "est_offset", "meas_t", "meas")
+                                 "cmd_close", "est_t", "est", "est_offset", "meas_t", "meas",
+                                 "health")
 
 #: File formats a run log can be written to (by file suffix); only ``.npz`` loads back.
 LOG_FORMATS: tuple[str, ...] = ("npz", "csv", "mat")
@@ -79,6 +80,9 @@ class RunLog:
         Acquisition times of the sensor frames, s.
     meas : ndarray, shape (F, m)
         The frames (absolute pose, then gyroscope and accelerometer), NaN where lost.
+    health : ndarray, shape (S, n_a)
+        What the fault detector believed of each valve at each sample: its remaining thrust
+        factor (1 healthy, 0 failed), -1 for a valve found stuck open.
     """
 
     t: np.ndarray
@@ -105,6 +109,7 @@ class RunLog:
     est_offset: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     meas_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     meas: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    health: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     def __post_init__(self) -> None:
         n = self.x.shape[1]

@@ -21,6 +21,7 @@ A scenario is a TOML file (shipped ones in ``data/scenarios``, loaded by name or
     [tank]                        # TankSettings: volume, pressure, regulator, ...
     [[faults]]                    # FaultSettings: valve (1-based), kind, t, factor
     [[kicks]]                     # Kick: t, duration, wrench (force N, moment N m)
+    [fdi]                         # FaultDetectionSettings: detect, reconfigure, thresholds
 
     [[controllers]]               # any number; keys: name, type, and that type's settings
     name = "PWM"
@@ -57,6 +58,7 @@ from .controllers.registry import CONTROLLER_TYPES, ControllerSpec
 from .disturbances import Kick
 from .errors import NO_VALUE, FileError, NotFoundError, SettingsError
 from .estimation import EstimatorSettings
+from .fdi import FaultDetectionSettings
 from .plant import PlantSettings
 from .robot import Robot
 from .robotfile import load_robot
@@ -72,11 +74,11 @@ __all__ = ["ControllerSpec", "Scenario", "ScenarioFileError", "build_controller"
 #: Top-level keys of a scenario file (the sections map onto settings dataclasses).
 SCENARIO_KEYS: tuple[str, ...] = ("name", "description", "robot", "dx0", "xdot0", "t_end",
                                   "Ts", "simulation", "controllers", "plant", "sensor",
-                                  "estimator", "valves", "tank", "faults", "kicks")
+                                  "estimator", "valves", "tank", "faults", "kicks", "fdi")
 #: The scenario's settings sections: key -> settings class (one table each).
 SECTIONS: dict[str, type] = {"simulation": SimulationSettings, "plant": PlantSettings,
                              "sensor": SensorSettings, "estimator": EstimatorSettings,
-                             "valves": ValveSettings}
+                             "valves": ValveSettings, "fdi": FaultDetectionSettings}
 #: The scenario's arrays of tables: key -> settings class of each entry.
 LISTS: dict[str, type] = {"faults": FaultSettings, "kicks": Kick}
 
@@ -129,6 +131,8 @@ class Scenario:
         Valve faults.
     kicks : tuple of Kick
         Impulsive disturbances.
+    fdi : FaultDetectionSettings
+        Valve fault detection and reconfiguration (default: on).
     description : str
         Free text.
     source : str
@@ -150,6 +154,7 @@ class Scenario:
     tank: TankSettings | None = None
     faults: tuple[FaultSettings, ...] = ()
     kicks: tuple[Kick, ...] = ()
+    fdi: FaultDetectionSettings = field(default_factory=FaultDetectionSettings)
     description: str = ""
     source: str = "<dict>"
 
@@ -283,7 +288,7 @@ class Scenario:
             dx0=self.dx0, t_end=self.t_end, Ts=self.Ts, xdot0=self.xdot0,
             simulation=self.simulation, plant=self.plant, sensor=self.sensor,
             estimator=self.estimator, valves=self.valves, tank=self.tank, faults=self.faults,
-            kicks=self.kicks)
+            kicks=self.kicks, fdi=self.fdi)
         kwargs.update(overrides)
         return simulate(self.robot, controller, **kwargs)
 

@@ -341,6 +341,7 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
              plant: Any = None, sensor: Any = None, estimator: Any = None,
              valves: ValveSettings | None = None, tank: TankSettings | None = None,
              faults: Sequence[FaultSettings] = (), kicks: Sequence[Kick] = (),
+             fdi: Any = None,
              progress: Callable[[float], None] | None = None,
              meta: dict | None = None) -> RunLog:
     """Run ``controller`` on the plant of ``robot`` from deviation ``dx0`` of its rest pose.
@@ -374,6 +375,8 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
         Valve faults.
     kicks : sequence of Kick
         Impulsive disturbances.
+    fdi : FaultDetectionSettings, optional
+        Valve fault detection and reconfiguration (default: on, see :mod:`cdpr_damping.fdi`).
     progress : callable, optional
         Called with the fraction of the run done, about every 5 %.
     meta : dict, optional
@@ -383,8 +386,10 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
     -------
     RunLog
     """
+    from . import settings as chk_
     from .controllers.base import OpenLoop
     from .estimation import EstimatorSettings, make_estimator
+    from .fdi import FaultDetectionSettings, FaultMonitor
     from .plant import build_plant
     from .sensing import Sensor, SensorSettings
 
@@ -410,6 +415,12 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
     notify = getattr(ctrl, "set_actuators", None)
     if notify is not None:
         notify(info)
+    fdi = FaultDetectionSettings() if fdi is None else fdi
+    monitor = (FaultMonitor(fdi, robot, model, told, est,
+                            chk_.sized(estimator.process_noise, robot.n, "process_noise"), Ts,
+                            settings.h)
+               if fdi.detect and controller is not None and robot.n_a else None)
+    health_log, detections = [], []
     inform_tank = tank is not None and tank.inform
     c = settings.compute_delay
     n_steps = math.ceil(t_end / Ts - 1e-9)
@@ -430,12 +441,25 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
                 if notify is not None:
                     notify(info)
         xhat = est.estimate(t, t + c, sim.absolute_state, frames)
+        if monitor is not None:
+            monitor.observe(t, sim.absolute_state)
+            found = monitor.take()
+            detections.extend(found)
+            if found and fdi.reconfigure:
+                health = monitor.health
+                if est.name == "kalman":
+                    est.set_health(health.factor, health.stuck_open)
+                if notify is not None:
+                    notify(health.actuator_info(info, T_told))
+            health_log.append(monitor.health.vector())
         est_t.append(t + c if est.name == "kalman" else t)
         est_x.append(xhat)
         est_off.append(est.offset_pose)
         command = ctrl.step(t, xhat)
         sim.command(command, Ts, t_start=t + c)
         est.command(t, t + c, Ts, command)
+        if monitor is not None:
+            monitor.command(t, t + c, Ts, command)
         if sim.bank.tank is not None:
             tank_mass.append(sim.bank.tank.mass)
         sim.advance(t + Ts)
@@ -443,7 +467,9 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
             progress((k + 1) / n_steps)
     extra = {"estimator": estimator.to_dict(), "sensor": sensor.to_dict(),
              "x_e_nominal": robot.x_e.tolist(),
-             "frames": int(est.processed), "rejected": int(est.rejected)}
+             "frames": int(est.processed), "rejected": int(est.rejected),
+             "fdi": {**fdi.to_dict(), "detections": [d.to_dict() for d in detections]},
+             "faults": [f.to_dict() for f in faults]}
     if plant is not None and not isinstance(plant, Robot):
         extra["plant"] = plant.to_dict()
     log = sim.log(ctrl.name, Ts, {**extra, **(meta or {})})
@@ -455,4 +481,6 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
         log.meas = np.array([f.vector() for f in frames_log])
     if tank_mass:
         log.diagnostics["tank_mass"] = np.array(tank_mass)
+    if health_log:
+        log.health = np.array(health_log)
     return log

@@ -1,0 +1,573 @@
+"""Fault detection and isolation of the valves, from what the controller sees.
+
+A valve fault changes the thrust the platform gets against what the valve was commanded:
+*loss* (stuck closed, degraded, intermittent: ``-alpha`` times the thrust while commanded
+open) or *extra* thrust (stuck open: ``+beta`` times it while commanded closed). Each of these
+``2 n_a`` hypotheses has a known **signature** in the residual the controller side computes:
+
+* with the exact state, the one-step residual ``x(t_k) - f(x(t_{k-1}), commands)`` of the
+  nominal nonlinear model (the robot the controller knows), driven by the commanded valve
+  intervals: a fault shows as the linear response to the missing or extra thrust;
+* with a Kalman filter, its innovations, whose response to the missing or extra thrust is
+  propagated through the filter's own error dynamics (signature filters).
+
+A generalised likelihood ratio test (windowed, two staggered windows) estimates the fault
+size of every hypothesis by least squares and compares ``(s' S^-1 r)^2 / (s' S^-1 s)`` with
+the chi-square(1) quantile of a false-alarm probability per test (the threshold comes from
+the noise model: the sensor noise and the filter's process noise; the residuals are rescaled
+by a slow running estimate of their normalised variance, which absorbs model errors). A
+hypothesis that passes ``persistence`` times in a row with a plausible size is declared: the
+valve is isolated, classified (stuck closed / degraded with its remaining thrust / stuck
+open), and -- with ``reconfigure`` -- every controller and the filter are told.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from . import _kernels
+from . import settings as chk
+from .controllers.base import ActuatorInfo
+from .robot import Robot
+from .settings import Settings
+from .valves import ValveDriver
+
+__all__ = ["Detection", "FaultDetectionSettings", "FaultDetector", "FaultMonitor", "Health"]
+
+#: Largest fault size a hypothesis may explain (fraction of T_max): beyond it the hypothesis
+#: is not plausible (its signature is too weak for what it would have to explain).
+MAX_SIZE = 1.5
+
+
+@dataclass(frozen=True, eq=False)
+class FaultDetectionSettings(Settings):
+    """Valve fault detection, isolation and reconfiguration (scenario section ``[fdi]``).
+
+    Parameters
+    ----------
+    detect : bool
+        Run the detector (default true).
+    reconfigure : bool
+        Tell the controllers and the estimator what was found (default true).
+    window : float
+        Length of the test windows, s.
+    false_alarm : float
+        Probability that one test on fault-free data passes, per window and hypothesis.
+    persistence : int
+        Consecutive passing tests before a fault is declared.
+    min_loss : float
+        Smallest thrust loss (fraction of T_max) declared a fault.
+    failed_above : float
+        A larger loss is a failed valve (stuck closed); a smaller one a degraded valve.
+    min_extra : float
+        Smallest extra thrust (fraction of T_max while commanded closed) declared stuck open.
+    margin : float
+        Isolation margin: the best hypothesis must beat the best one on another valve by
+        this much in the test statistic (chi-square units) before it is declared.
+    windows : int
+        Number of staggered test windows (their starts are ``window / windows`` apart, so
+        that one of them starts soon after any fault onset).
+    holdoff : float
+        No test during the first ``holdoff`` seconds of a run, nor before a Kalman filter's
+        covariance has first converged (its innovations are not white before), nor for
+        ``holdoff`` seconds after a declaration (the estimator settles on its new model), s.
+    """
+
+    detect: bool = True
+    reconfigure: bool = True
+    window: float = 0.1
+    false_alarm: float = 1e-9
+    persistence: int = 3
+    min_loss: float = 0.3
+    failed_above: float = 0.7
+    min_extra: float = 0.5
+    margin: float = 10.0
+    windows: int = 4
+    holdoff: float = 0.3
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        for name in ("detect", "reconfigure"):
+            set_(self, name, chk.boolean(getattr(self, name), name))
+        set_(self, "window", chk.number(self.window, "window", low=0.0, low_open=True,
+                                        high=10.0))
+        set_(self, "false_alarm", chk.number(self.false_alarm, "false_alarm", low=0.0,
+                                             low_open=True, high=0.1))
+        set_(self, "persistence", chk.integer(self.persistence, "persistence", low=1))
+        set_(self, "holdoff", chk.number(self.holdoff, "holdoff", low=0.0))
+        set_(self, "margin", chk.number(self.margin, "margin", low=0.0))
+        set_(self, "windows", chk.integer(self.windows, "windows", low=1, high=16))
+        for name in ("min_loss", "failed_above", "min_extra"):
+            set_(self, name, chk.number(getattr(self, name), name, low=0.0, low_open=True,
+                                        high=1.0))
+
+    @property
+    def threshold(self) -> float:
+        """Test threshold: the chi-square(1) quantile of ``false_alarm``."""
+        return float(chi2.isf(self.false_alarm, 1))
+
+
+@dataclass
+class Health:
+    """What the controller side believes of each valve.
+
+    Attributes
+    ----------
+    factor : ndarray, shape (n_a,)
+        Remaining thrust of each valve relative to its T_max (0: failed).
+    stuck_open : ndarray of bool, shape (n_a,)
+        Valves stuck open.
+    """
+
+    factor: np.ndarray
+    stuck_open: np.ndarray
+
+    @classmethod
+    def nominal(cls, n_a: int) -> Health:
+        """Every valve healthy.
+
+        Parameters
+        ----------
+        n_a : int
+
+        Returns
+        -------
+        Health
+        """
+        return cls(np.ones(n_a), np.zeros(n_a, dtype=bool))
+
+    def vector(self) -> np.ndarray:
+        """Log row: the thrust factor of each valve, -1 where stuck open."""
+        return np.where(self.stuck_open, -1.0, self.factor)
+
+    def actuator_info(self, base: ActuatorInfo, T_nominal: np.ndarray) -> ActuatorInfo:
+        """``base`` with this health: failed valves unusable, degraded thrust, stuck open.
+
+        Parameters
+        ----------
+        base : ActuatorInfo
+            Delays, minimum pulses and the thrust told so far.
+        T_nominal : ndarray
+            Thrust of the healthy valves, N.
+
+        Returns
+        -------
+        ActuatorInfo
+        """
+        return ActuatorInfo(T_max=base.T_max * np.where(self.factor > 0, self.factor, 1.0),
+                            delay_open=base.delay_open, delay_close=base.delay_close,
+                            min_on=base.min_on, min_off=base.min_off,
+                            healthy=self.factor > 0, stuck_open=self.stuck_open.copy())
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A declared fault.
+
+    Attributes
+    ----------
+    t : float
+        Time of the declaration, s.
+    valve : int
+        Valve number, 1-based.
+    kind : str
+        ``"stuck_closed"``, ``"degraded"`` or ``"stuck_open"``.
+    size : float
+        Estimated thrust loss (loss kinds) or extra thrust (stuck open), fraction of T_max.
+    statistic : float
+        The test statistic at the declaration.
+    """
+
+    t: float
+    valve: int
+    kind: str
+    size: float
+    statistic: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly record.
+
+        Returns
+        -------
+        dict
+        """
+        return {"t": self.t, "valve": self.valve, "kind": self.kind, "size": self.size,
+                "statistic": self.statistic}
+
+
+def _complement(intervals: list[tuple[float, float]], t_a: float, t_b: float
+                ) -> list[tuple[float, float]]:
+    out, cur = [], t_a
+    for s, e in sorted(intervals):
+        if s > cur:
+            out.append((cur, s))
+        cur = max(cur, e)
+    if cur < t_b:
+        out.append((cur, t_b))
+    return out
+
+
+class _Window:
+    """Accumulators of one GLR window for every hypothesis."""
+
+    def __init__(self, n_h: int, nz: int):
+        self.e = np.zeros((n_h, nz))   # signature filter states (prior errors)
+        self.A = np.zeros(n_h)         # sum s' S^-1 r
+        self.B = np.zeros(n_h)         # sum s' S^-1 s
+        self.count = 0
+
+
+class FaultDetector:
+    """Windowed GLR tests of the ``2 n_a`` valve-fault hypotheses on a residual stream.
+
+    Parameters
+    ----------
+    settings : FaultDetectionSettings
+    robot : Robot
+        The nominal robot (what the controller side knows).
+    driver : ValveDriver
+        The told valve model (commanded edges to effective physical intervals).
+    propagate : callable
+        ``propagate(z, h, pulses)`` of the linear model the residuals live in (the
+        estimator's :class:`~cdpr_damping.estimation.ModalPropagator`).
+    nz : int
+        Size of that model's state.
+    frame_period : float
+        Typical time between residuals, s (sets the window length in samples).
+
+    Notes
+    -----
+    Hypothesis ``h < n_a``: loss on valve ``h``; ``h >= n_a``: extra thrust on valve
+    ``h - n_a``.
+    """
+
+    def __init__(self, settings: FaultDetectionSettings, robot: Robot, driver: ValveDriver,
+                 propagate: Any, nz: int, frame_period: float):
+        self.settings = settings
+        self.robot = robot
+        self.n_a = robot.n_a
+        self.driver = driver
+        self.propagate = propagate
+        self.nz = nz
+        self.n_h = 2 * self.n_a
+        self.length = max(2, int(round(settings.window / frame_period)))
+        self.threshold = settings.threshold
+        self.health = Health.nominal(self.n_a)
+        self.detections: list[Detection] = []
+        self._windows = [_Window(self.n_h, nz) for _ in range(settings.windows)]
+        self._stagger()
+        self._passes = np.zeros(self.n_h, dtype=int)
+        self._scale = 1.0  # running normalised residual variance (>= 1)
+        self._done = np.zeros(self.n_h, dtype=bool)
+        self._quiet_until = -np.inf
+
+    def _stagger(self) -> None:
+        m = len(self._windows)
+        for j, w in enumerate(self._windows):
+            w.e[:] = 0.0
+            w.A[:] = 0.0
+            w.B[:] = 0.0
+            w.count = -(j * self.length) // m  # starts spread over one window length
+
+    # -- signatures -------------------------------------------------------------------------
+    def _fault_inputs(self, t_a: float, t_b: float) -> list[list[tuple[int, float, float,
+                                                                       float]]]:
+        """Per hypothesis, the pulses of the fault input over ``[t_a, t_b)`` (unit size)."""
+        out = []
+        for i in range(self.n_a):
+            on = [] if self.health.stuck_open[i] else self.driver.effective_intervals(
+                i, t_a, t_b)
+            level = self.health.factor[i]
+            out.append([(i, s - t_a, e - t_a, -level) for s, e in on])
+        for i in range(self.n_a):
+            on = self.driver.effective_intervals(i, t_a, t_b)
+            off = [] if self.health.stuck_open[i] else _complement(on, t_a, t_b)
+            out.append([(i, s - t_a, e - t_a, 1.0) for s, e in off if e - s > 1e-12])
+        return out
+
+    def step(self, t_a: float, t_b: float, r: np.ndarray, S_inv: np.ndarray,
+             H: np.ndarray, gain: np.ndarray | None, accepted: bool) -> Detection | None:
+        """One residual ``r`` at ``t_b`` (covering ``[t_a, t_b)``); returns a declaration.
+
+        Parameters
+        ----------
+        t_a, t_b : float
+            Previous and current residual times, s.
+        r : ndarray, shape (m,)
+            Residual (innovation), NaN-free.
+        S_inv : ndarray, shape (m, m)
+            Inverse of its covariance under no fault.
+        H : ndarray, shape (m, nz)
+            Map from the model state to the residual.
+        gain : ndarray or None
+            The filter's gain (the signature filters are corrected with it); ``None`` when
+            the state is reset to the truth at each residual (exact state).
+        accepted : bool
+            Whether the filter took this residual (else its signature filters only predict).
+
+        Returns
+        -------
+        Detection or None
+        """
+        if not self.settings.detect:
+            return None
+        if t_b < self._quiet_until:
+            return None
+        m = len(r)
+        nis = float(r @ S_inv @ r) / m
+        if accepted and np.isfinite(nis):  # slow running scale of the normalised variance
+            self._scale = max(1.0, 0.995 * self._scale + 0.005 * min(nis, 25.0))
+        inputs = self._fault_inputs(t_a, t_b)
+        h = t_b - t_a
+        for w in self._windows:
+            w.count += 1
+            if w.count <= 0:
+                continue
+            if w.count > 2 * self.length:  # restart the window (it is 2 lengths long at most)
+                w.e[:] = 0.0
+                w.A[:] = 0.0
+                w.B[:] = 0.0
+                w.count = 1
+            for k in range(self.n_h):
+                w.e[k] = self.propagate(w.e[k], h, inputs[k])
+            s = w.e @ H.T                          # (n_h, m) signatures
+            Ss = s @ S_inv
+            # a frame the filter rejected still tells about a fault (often it is the fault)
+            w.A += Ss @ r
+            w.B += np.einsum("hm,hm->h", Ss, s)
+            if gain is None:
+                w.e[:] = 0.0                       # the state is the truth again
+            elif accepted:
+                w.e = w.e - s @ gain.T
+        best, g_best, size_best = -1, 0.0, 0.0
+        g_all = np.zeros(self.n_h)  # best statistic of each hypothesis over the windows
+        for w in self._windows:
+            if w.count < self.length:
+                continue
+            with np.errstate(divide="ignore", invalid="ignore"):
+                size = np.where(w.B > 0, w.A / w.B, 0.0)
+                g = np.where(w.B > 0, w.A**2 / w.B, 0.0) / self._scale
+            g[self._done] = 0.0
+            lo = np.concatenate([np.full(self.n_a, self.settings.min_loss),
+                                 np.full(self.n_a, self.settings.min_extra)])
+            plausible = (size >= lo) & (size <= MAX_SIZE)
+            g = np.where(plausible, g, 0.0)
+            g_all = np.maximum(g_all, g)
+            k = int(np.argmax(g))
+            if g[k] > g_best:
+                best, g_best, size_best = k, float(g[k]), float(size[k])
+        if best < 0 or g_best <= self.threshold:
+            self._passes[:] = 0
+            return None
+        valve = np.arange(self.n_h) % self.n_a
+        rival = float(np.max(g_all[valve != valve[best]], initial=0.0))
+        if g_best - rival < self.settings.margin:  # not isolated yet
+            self._passes[:] = 0
+            return None
+        self._passes[[k for k in range(self.n_h) if k != best]] = 0
+        self._passes[best] += 1
+        if self._passes[best] < self.settings.persistence:
+            return None
+        return self._declare(t_b, best, size_best, g_best)
+
+    def _declare(self, t: float, k: int, size: float, g: float) -> Detection:
+        i = k % self.n_a
+        s = self.settings
+        if k < self.n_a:
+            kind = "stuck_closed" if size >= s.failed_above else "degraded"
+            remaining = 0.0 if kind == "stuck_closed" else max(0.0, 1.0 - size)
+            self.health.factor[i] *= remaining
+            if kind == "stuck_closed":  # a degraded valve stays under test (it may be worse)
+                self._done[[k, i + self.n_a]] = True
+        else:
+            kind = "stuck_open"
+            self.health.stuck_open[i] = True
+            self._done[[i, k]] = True
+        det = Detection(float(t), i + 1, kind, size, g)
+        self.detections.append(det)
+        self._stagger()  # the model now includes the fault: start again, after a pause in
+        self._passes[:] = 0  # which the estimator settles with its new valve model
+        self._quiet_until = t + s.holdoff
+        return det
+
+
+class NominalPredictor:
+    """One-step prediction of the nominal nonlinear plant under the told valve intervals
+    (the exact-state residual of :class:`FaultDetector`).
+
+    Parameters
+    ----------
+    robot : Robot
+        The nominal robot.
+    h : float
+        Largest RK4 step, s.
+    """
+
+    def __init__(self, robot: Robot, h: float = 1e-3):
+        self.robot = robot
+        self.h = h
+        self.P = _kernels.pack_params(
+            robot.kind, robot.mass, robot.inertia_body, robot.gravity, robot.anchors,
+            robot.attachments, robot.k_s, robot.l2, robot.f_c, robot.thruster_positions,
+            robot.thruster_directions)
+        self._out = np.zeros((0, 2 * robot.n))
+        self._acc = np.zeros((0, robot.n))
+
+    def predict(self, state: np.ndarray, t_a: float, t_b: float, driver: ValveDriver,
+                health: Health, T_told: np.ndarray) -> np.ndarray:
+        """Absolute state at ``t_b`` from ``state`` at ``t_a``.
+
+        Parameters
+        ----------
+        state : ndarray, shape (2 n,)
+            Absolute state at ``t_a``.
+        t_a, t_b : float
+            Interval, s.
+        driver : ValveDriver
+            The told valve model.
+        health : Health
+            What is believed of the valves.
+        T_told : ndarray
+            Thrust of each healthy valve, N.
+
+        Returns
+        -------
+        ndarray
+        """
+        n_a = self.robot.n_a
+        on = [driver.effective_intervals(i, t_a, t_b) for i in range(n_a)]
+        cuts = sorted({t_a, t_b, *[x for iv in on for se in iv for x in se]})
+        s = np.array(state, dtype=float)
+        T = np.ascontiguousarray(T_told * health.factor)
+        zeros = np.zeros(n_a)
+        ext = np.zeros(self.robot.n)
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+            if b - a <= 1e-13:
+                continue
+            mid = 0.5 * (a + b)
+            u = np.array([1.0 if health.stuck_open[i] or any(x <= mid < y for x, y in on[i])
+                          else 0.0 for i in range(n_a)])
+            T_span = np.where(health.stuck_open, T_told, T)
+            _kernels.rk4_span(self.P, s, a, b, self.h, u, zeros, u, zeros,
+                              np.ascontiguousarray(T_span), ext, 1.0e9, 0, self._out,
+                              self._acc)
+        return s
+
+
+class FaultMonitor:
+    """The fault detector of a run, wired to the estimator the controller uses.
+
+    With a Kalman filter it tests the filter's innovations (the filter calls it at every
+    frame); with the exact state it tests the one-step residual of the nominal nonlinear
+    model at every controller sample.
+
+    Parameters
+    ----------
+    settings : FaultDetectionSettings
+    robot : Robot
+        The nominal robot.
+    model : LinearModel
+        Its linear model.
+    told : ValveSettings
+        The valves as the controllers are told.
+    estimator : ExactEstimator or KalmanFilter
+    process_noise : ndarray, shape (n,)
+        The estimator's process noise (N/sqrt(Hz)): the exact-state residual's covariance.
+    Ts : float
+        Controller period, s.
+    h : float
+        RK4 step of the one-step prediction, s.
+    """
+
+    def __init__(self, settings: FaultDetectionSettings, robot: Robot, model: Any, told: Any,
+                 estimator: Any, process_noise: np.ndarray, Ts: float, h: float = 1e-3):
+        from .estimation import ModalPropagator, _van_loan
+        from .statics import damping_matrix
+
+        self.settings = settings
+        self.robot = robot
+        self.T_told = np.asarray(robot.T_max, float)
+        self.pending: list[Detection] = []
+        self.kalman = estimator.name == "kalman"
+        if self.kalman:
+            self.detector = FaultDetector(settings, robot, estimator.driver,
+                                          estimator.prop.propagate, estimator.nz,
+                                          estimator.period)
+            estimator.observer = self._on_frame
+            self.estimator = estimator
+            return
+        n = robot.n
+        Minv = np.linalg.inv(model.M)
+        A = np.block([[np.zeros((n, n)), np.eye(n)],
+                      [-Minv @ model.K_x, -Minv @ damping_matrix(robot)]])
+        B = np.vstack([np.zeros((n, robot.n_a)), Minv @ model.W_ax])
+        self.driver = ValveDriver(robot.n_a, told)
+        self.predictor = NominalPredictor(robot, h)
+        prop = ModalPropagator(A, B)
+        G = np.vstack([np.zeros((n, n)), Minv])
+        q = np.asarray(process_noise, float) ** 2
+        _, Qd = _van_loan(A, G @ np.diag(q) @ G.T, Ts)
+        floor = np.concatenate([np.full(n, 1e-9), np.full(n, 1e-7)]) ** 2
+        self.S_inv = np.linalg.inv(Qd + np.diag(floor))
+        self.H = np.eye(2 * n)
+        self.detector = FaultDetector(settings, robot, self.driver, prop.propagate, 2 * n, Ts)
+        self._last: tuple[float, np.ndarray] | None = None
+
+    @property
+    def health(self) -> Health:
+        """What is believed of the valves now."""
+        return self.detector.health
+
+    def _on_frame(self, t_prev, t, nu, S_inv, H, K, accepted) -> None:
+        if t <= t_prev or t < self.settings.holdoff or (self.estimator._tv
+                                                          and not self.estimator.resyncs):
+            return  # not before the filter has first converged
+        if not accepted and self.estimator._in_a_row <= 1:
+            nu = np.zeros_like(nu)  # an isolated rejected frame is an outlier: no evidence
+        det = self.detector.step(t_prev, t, nu, S_inv, H, K, accepted)
+        if det is not None:
+            self.pending.append(det)
+
+    def command(self, t_now: float, t_start: float, Ts: float, cmd: Any) -> None:
+        """Record a period's command (exact-state path; the filter records its own).
+
+        Parameters
+        ----------
+        t_now, t_start, Ts : float
+        cmd : ValveCommand
+        """
+        if not self.kalman:
+            self.driver.command(t_now, t_start, Ts, cmd)
+
+    def observe(self, t: float, state: np.ndarray) -> None:
+        """The true absolute state at a controller sample (exact-state path).
+
+        Parameters
+        ----------
+        t : float
+        state : ndarray
+        """
+        if self.kalman or not self.settings.detect:
+            return
+        if self._last is not None and t >= self.settings.holdoff:
+            t0, s0 = self._last
+            pred = self.predictor.predict(s0, t0, t, self.driver, self.health, self.T_told)
+            r = state - pred
+            det = self.detector.step(t0, t, r, self.S_inv, self.H, None, True)
+            if det is not None:
+                self.pending.append(det)
+        self._last = (t, np.array(state, float))
+
+    def take(self) -> list[Detection]:
+        """The faults declared since the last call.
+
+        Returns
+        -------
+        list of Detection
+        """
+        out, self.pending = self.pending, []
+        return out
