@@ -86,12 +86,17 @@ def robot_summary(name: str) -> dict:
     lm = linearize(robot)
     freqs, modes = modal_analysis(lm.M, lm.K_x)
     W = W_ax(robot, robot.x_e)
+    from .controllability import wrench_cone
+
     if robot.n_a:
         _, sv, vt = np.linalg.svd(W)
         rank = int(np.sum(sv > 1e-9 * sv[0])) if sv.size else 0
         null = vt[rank:].T
     else:
         rank, null = 0, np.zeros((0, 0))
+    cone = wrench_cone(W)
+    survives = [i + 1 for i in range(robot.n_a)
+                if wrench_cone(np.delete(W, i, axis=1)).spans]
     return {
         "name": robot.name, "kind": robot.kind, "source": robot.source,
         "description": robot.description, "n": robot.n, "n_c": robot.n_c, "n_a": robot.n_a,
@@ -102,6 +107,9 @@ def robot_summary(name: str) -> dict:
         "K_x": lm.K_x.tolist(), "natural_frequencies_Hz": freqs.tolist(),
         "mode_shapes": modes.tolist(), "W_ax": W.tolist(), "W_ax_rank": rank,
         "W_ax_null_space": null.tolist(),
+        "thrusters_span": cone.spans,
+        "thrusters_cone": cone.describe(robot.pose_labels),
+        "spans_without_valve": survives,
     }
 
 
@@ -145,6 +153,13 @@ def cmd_robot(args) -> int:
     if null.size:
         print("  null space of W_ax (columns):")
         print(_fmt_matrix(null))
+    print(f"  thrusters: {s['thrusters_cone']}")
+    if s["thrusters_span"]:
+        ok = s["spans_without_valve"]
+        print("  after any single valve failure: " + (
+            "every direction still reachable" if len(ok) == s["n_a"] else
+            "a direction is lost unless the failed valve is one of "
+            + (", ".join(f"T{i}" for i in ok) if ok else "none")))
     return 0
 
 

@@ -1,0 +1,104 @@
+"""Fault detection, isolation and reconfiguration of the valves."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdpr_damping import load_scenario, run_controller
+from cdpr_damping.controllability import wrench_cone
+from cdpr_damping.fdi import FaultDetectionSettings
+from cdpr_damping.kinematics import W_ax
+from cdpr_damping.valves import FaultSettings
+
+T_FAULT = 1.0
+LOSS = {"stuck_closed", "degraded"}
+
+
+@pytest.fixture(scope="module")
+def ideal():
+    return load_scenario("paper-table3").replace(t_end=2.0)
+
+
+@pytest.fixture(scope="module")
+def real():
+    return load_scenario("real-robot").replace(t_end=2.0)
+
+
+def _first(log):
+    d = log.meta["fdi"]["detections"]
+    return d[0] if d else None
+
+
+@pytest.mark.parametrize(("kind", "within"), [("stuck_closed", 0.1), ("stuck_open", 0.1),
+                                              ("degraded", 0.15), ("intermittent", 0.3)])
+def test_detection_with_the_exact_state(ideal, kind, within):
+    fault = FaultSettings(valve=1, kind=kind, t=T_FAULT, factor=0.5, seed=1)
+    log = run_controller(ideal.replace(faults=(fault,)), "PWM")
+    d = _first(log)
+    assert d is not None and d["valve"] == 1
+    assert 0 < d["t"] - T_FAULT <= within
+    assert (d["kind"] == "stuck_open") == (kind == "stuck_open")
+
+
+@pytest.mark.parametrize("kind", ["stuck_closed", "stuck_open", "degraded"])
+def test_detection_with_real_sensing(real, kind):
+    fault = FaultSettings(valve=2, kind=kind, t=T_FAULT, factor=0.5)
+    log = run_controller(real.replace(faults=(fault,)), "PWM")
+    d = _first(log)
+    assert d is not None and d["valve"] == 2
+    assert 0 < d["t"] - T_FAULT <= 0.3
+    assert (d["kind"] == "stuck_open") == (kind == "stuck_open")
+
+
+def test_no_false_alarm_in_fault_free_runs(ideal, real):
+    rng = np.random.default_rng(0)
+    for k in range(6):
+        dx0 = rng.uniform(-1, 1, 3) * [0.03, 0.03, 0.05]
+        for sc, ctrl in ((ideal, "PWM"), (ideal, "ST"), (real, "PWM")):
+            case = sc.replace(dx0=dx0)
+            if sc is real:
+                case = case.replace(sensor=sc.sensor.replace(seed=50 + k),
+                                    plant=sc.plant.replace(seed=60 + k))
+            log = run_controller(case, ctrl)
+            assert log.meta["fdi"]["detections"] == [], (k, ctrl)
+            assert np.all(log.health == 1.0)
+
+
+def test_reconfiguration_never_commands_a_failed_valve(ideal):
+    fault = FaultSettings(valve=3, kind="stuck_closed", t=0.5)
+    marked = 0
+    for ctrl in ("PWM", "ST", "MPC"):
+        log = run_controller(ideal.replace(faults=(fault,)), ctrl)
+        failed = np.flatnonzero(log.health[:, 2] == 0.0)
+        if failed.size:  # (a controller may see a stuck valve as degraded first)
+            marked += 1
+            after = log.cmd_close[failed[0] + 1:, 2] - log.cmd_open[failed[0] + 1:, 2]
+            assert np.all(after <= 0.0), ctrl
+    assert marked >= 2
+
+
+def test_detection_off_and_reconfiguration_off(ideal):
+    fault = FaultSettings(valve=1, kind="stuck_closed", t=T_FAULT)
+    off = run_controller(ideal.replace(faults=(fault,), fdi=FaultDetectionSettings(
+        detect=False)), "PWM")
+    assert off.meta["fdi"]["detections"] == [] and off.health.size == 0
+    seen = run_controller(ideal.replace(faults=(fault,), fdi=FaultDetectionSettings(
+        reconfigure=False)), "PWM")
+    assert seen.meta["fdi"]["detections"]  # found, but the controller keeps using T1
+    assert np.any(seen.cmd_close[150:, 0] > 0)
+
+
+def test_wrench_cone(planar, spatial):
+    W = W_ax(planar, planar.x_e)
+    assert wrench_cone(W).spans
+    cone = wrench_cone(W[:, [1, 2, 3]])
+    assert not cone.spans and cone.rank == 3
+    assert np.all(W[:, [1, 2, 3]].T @ cone.missing <= 1e-9)  # a true blind direction
+    assert "cannot push" in cone.describe(planar.pose_labels)
+    # the blind direction is the one the lost valve pushed in (up to the others' cone)
+    assert cone.missing @ W[:, 0] > 0
+    Ws = W_ax(spatial, spatial.x_e)
+    assert wrench_cone(Ws).spans
+    # a finding, not a wish: the 8 valves of spatial-8c8t do not survive any single loss
+    assert not any(wrench_cone(np.delete(Ws, i, axis=1)).spans for i in range(8))
