@@ -156,10 +156,14 @@ def cmd_robot(args) -> int:
     print(f"  thrusters: {s['thrusters_cone']}")
     if s["thrusters_span"]:
         ok = s["spans_without_valve"]
-        print("  after any single valve failure: " + (
-            "every direction still reachable" if len(ok) == s["n_a"] else
-            "a direction is lost unless the failed valve is one of "
-            + (", ".join(f"T{i}" for i in ok) if ok else "none")))
+        if len(ok) == s["n_a"]:
+            print("  single valve failure: every direction stays reachable after any one")
+        elif not ok:
+            print("  single valve failure: losing any one valve leaves a direction the others "
+                  "cannot push in")
+        else:
+            print("  single valve failure: every direction stays reachable only after losing "
+                  + ", ".join(f"T{i}" for i in ok))
     return 0
 
 
