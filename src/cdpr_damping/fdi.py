@@ -72,9 +72,10 @@ class FaultDetectionSettings(Settings):
         Number of staggered test windows (their starts are ``window / windows`` apart, so
         that one of them starts soon after any fault onset).
     holdoff : float
-        No test during the first ``holdoff`` seconds of a run, nor before a Kalman filter's
-        covariance has first converged (its innovations are not white before), nor for
-        ``holdoff`` seconds after a declaration (the estimator settles on its new model), s.
+        With a Kalman filter, no test during the first ``holdoff`` seconds of a run nor before
+        its covariance has first converged (its innovations are not white before); with any
+        estimator, none for ``holdoff`` seconds after a declaration (the estimator settles on
+        its new valve model), s.
     """
 
     detect: bool = True
@@ -255,6 +256,9 @@ class FaultDetector:
         self.nz = nz
         self.n_h = 2 * self.n_a
         self.length = max(2, int(round(settings.window / frame_period)))
+        # a window is tested from a few samples on: one of the staggered windows starts soon
+        # after any onset, and its fault-size estimate is not diluted by fault-free samples
+        self.min_count = max(3, self.length // max(settings.windows, 1))
         self.threshold = settings.threshold
         self.health = Health.nominal(self.n_a)
         self.detections: list[Detection] = []
@@ -346,7 +350,7 @@ class FaultDetector:
         best, g_best, size_best = -1, 0.0, 0.0
         g_all = np.zeros(self.n_h)  # best statistic of each hypothesis over the windows
         for w in self._windows:
-            if w.count < self.length:
+            if w.count < self.min_count:
                 continue
             with np.errstate(divide="ignore", invalid="ignore"):
                 size = np.where(w.B > 0, w.A / w.B, 0.0)
@@ -553,7 +557,7 @@ class FaultMonitor:
         """
         if self.kalman or not self.settings.detect:
             return
-        if self._last is not None and t >= self.settings.holdoff:
+        if self._last is not None:
             t0, s0 = self._last
             pred = self.predictor.predict(s0, t0, t, self.driver, self.health, self.T_told)
             r = state - pred

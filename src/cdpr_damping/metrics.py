@@ -33,6 +33,7 @@ __all__ = [
     "evaluate",
     "switch_counts", "switch_count", "gas", "impulse", "damping_time", "damping_times",
     "rms", "rms_improvement", "solver_statistics", "estimation_statistics", "tank_statistics",
+    "fault_statistics",
     "true_state_at",
 ]  # fmt: skip
 
@@ -311,6 +312,37 @@ def tank_statistics(log: RunLog) -> dict[str, float] | None:
             "rejections_per_tank": float(tank["usable_kg"]) / used if used > 0 else math.inf}
 
 
+def fault_statistics(log: RunLog) -> dict[str, Any] | None:
+    """How the fault detector did: delay from each injected fault to its first declaration
+    on the same valve, and the declarations that match no fault (false or misisolated).
+
+    Parameters
+    ----------
+    log : RunLog
+
+    Returns
+    -------
+    dict or None
+        ``faults`` (list of ``{valve, kind, t, detected_after, declared_kind}``; ``None``
+        where not found), ``false`` (declarations on valves without a fault), ``detections``
+        (all of them); ``None`` when the run had no detector.
+    """
+    fdi = log.meta.get("fdi")
+    if not fdi or not fdi.get("detect", False):
+        return None
+    dets = fdi.get("detections", [])
+    faults = log.meta.get("faults", [])
+    rows = []
+    for f in faults:
+        hits = [d for d in dets if d["valve"] == f["valve"] and d["t"] >= f["t"] - 1e-9]
+        rows.append({"valve": f["valve"], "kind": f["kind"], "t": f["t"],
+                     "detected_after": hits[0]["t"] - f["t"] if hits else None,
+                     "declared_kind": hits[0]["kind"] if hits else None})
+    faulty = {f["valve"] for f in faults}
+    false = [d for d in dets if d["valve"] not in faulty]
+    return {"faults": rows, "false": false, "detections": dets}
+
+
 def _frozen(a: Any, dtype: type = float) -> np.ndarray:
     a = np.array(a, dtype=dtype)
     a.flags.writeable = False
@@ -351,6 +383,8 @@ class Metrics:
         :func:`estimation_statistics` (RMS error of the controller's state, frames, rejected).
     tank : dict or None
         :func:`tank_statistics` (gas used, rejections per tank).
+    faults : dict or None
+        :func:`fault_statistics` (detection delays, false declarations).
     """
 
     controller: str
@@ -370,6 +404,7 @@ class Metrics:
     labels: tuple[str, ...] = ()
     estimation: dict[str, Any] | None = None
     tank: dict[str, float] | None = None
+    faults: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Strict-JSON-friendly dict; see the module docstring for the conventions."""
@@ -393,6 +428,7 @@ class Metrics:
             "estimation": self.estimation,
             "tank": None if self.tank is None else {
                 k: (v if math.isfinite(v) else None) for k, v in self.tank.items()},
+            "faults": self.faults,
         }
 
 
@@ -446,4 +482,5 @@ def evaluate(
         labels=tuple(log.labels),
         estimation=estimation_statistics(log),
         tank=tank_statistics(log),
+        faults=fault_statistics(log),
     )

@@ -161,6 +161,20 @@ def format_table(metrics: Sequence[Metrics], T: float) -> str:
         text += "\n\nCold-gas tank\n" + _layout(
             [("", 4)], ["controller", "gas used [g]", "left [g]", "rejections per tank"],
             t_rows)
+    faulted = [m for m in metrics if m.faults and (m.faults["faults"] or m.faults["false"])]
+    if faulted:
+        f_rows = []
+        for m in faulted:
+            for f in m.faults["faults"]:
+                after = f["detected_after"]
+                f_rows.append([m.controller, f"T{f['valve']} {f['kind']} at {f['t']:g} s",
+                               "not found" if after is None else f"{1e3 * after:.0f} ms",
+                               f["declared_kind"] or "-"])
+            for d in m.faults["false"]:
+                f_rows.append([m.controller, "none", f"T{d['valve']} at {d['t']:.3f} s",
+                               d["kind"] + " (false)"])
+        text += "\n\nValve faults: injected, time to detection and isolation\n" + _layout(
+            None, ["controller", "fault", "detected after", "declared"], f_rows)
     solved = [m for m in metrics if m.solver]
     if solved:
         s_header = ["controller", "solves", "median [ms]", "max [ms]", "certified optimal [%]",
