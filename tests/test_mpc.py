@@ -231,7 +231,8 @@ def test_reconfigured_mpc_equals_a_fresh_mpc_without_the_valve(planar):
                thruster_directions=planar.thruster_directions[keep], T_max=planar.T_max[keep])
     three = replace(planar, thrusters=tuple(planar.thrusters[i] for i in keep), arrays=arr)
     fresh = MPCController(N=8, time_limit=None)
-    fresh.reset(three, linearize(three), 0.01)
+    with pytest.warns(UserWarning, match="cannot push"):  # three valves leave a blind way
+        fresh.reset(three, linearize(three), 0.01)
     np.testing.assert_allclose(mpc.problem.H, fresh.problem.H, rtol=1e-12)
     rng = np.random.default_rng(5)
     for _ in range(5):

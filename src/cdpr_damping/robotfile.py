@@ -53,6 +53,10 @@ from .tomlio import located, read_toml, shipped_names
 
 __all__ = ["RobotFileError", "load_robot", "robot_from_dict", "shipped_robots"]
 
+#: Bounds that no cable robot of this package's kind reaches (a typo, not a design).
+MAX_MASS = 1e5  # kg
+MAX_SPECIFIC_STIFFNESS = 1e10  # N (a steel rope of 10 cm diameter is ~1e9 N)
+
 _TOP_KEYS = {"name", "kind", "gravity", "description", "platform", "cable_defaults", "cables",
              "thruster_defaults", "thrusters", "equilibrium"}
 _PLATFORM_KEYS = {"mass", "inertia"}
@@ -116,7 +120,7 @@ def _parse(data: dict[str, Any], source: str) -> tuple[Robot, np.ndarray | None,
 
     platform_tbl = _keys(data.get("platform", None), _PLATFORM_KEYS, "platform")
     mass = chk.number(_required(platform_tbl, "mass", "platform"), "platform.mass", low=0.0,
-                      low_open=True)
+                      low_open=True, high=MAX_MASS)
     platform = Platform(mass=mass, inertia=_inertia(platform_tbl, kind))
 
     cdef = _keys(data.get("cable_defaults", {}), {"k_s", "f_c"}, "cable_defaults")
@@ -134,7 +138,7 @@ def _parse(data: dict[str, Any], source: str) -> tuple[Robot, np.ndarray | None,
             attachment=chk.vector(_required(merged, "attachment", where),
                                   f"{where}.attachment", d),
             k_s=chk.number(_required(merged, "k_s", where), f"{where}.k_s", low=0.0,
-                           low_open=True),
+                           low_open=True, high=MAX_SPECIFIC_STIFFNESS),
             f_c=chk.number(merged.get("f_c", 0.0), f"{where}.f_c", low=0.0),
             free_length=None if free is None else chk.number(free, f"{where}.free_length",
                                                              low=0.0, low_open=True),
@@ -239,11 +243,55 @@ def robot_from_dict(data: dict[str, Any], source: str = "<dict>") -> Robot:
         raise RobotFileError(source, err.field, err.problem, err.value) from err
     try:
         if free[0] is None:
-            return statics.equilibrium_from_pose(robot, pose)
-        return statics.equilibrium_from_free_lengths(robot, np.array(free), x_guess=pose)
+            built = statics.equilibrium_from_pose(robot, pose)
+        else:
+            built = statics.equilibrium_from_free_lengths(robot, np.array(free), x_guess=pose)
     except statics.EquilibriumError as exc:
         raise RobotFileError(source, "equilibrium", str(exc),
                              NO_VALUE if pose is None else pose.tolist()) from exc
+    _check_physical(built, source)
+    return built
+
+
+#: A robot is refused when its static equilibrium leaves more than this share of its weight
+#: unbalanced (the equations cannot be solved accurately: absurd stiffness or mass).
+MAX_RESIDUAL_SHARE = 1e-6
+#: Smallest cable tension at equilibrium, as a share of the weight per cable (a cable this
+#: slack goes loose at the first disturbance).
+MIN_TENSION_SHARE = 1e-3
+#: Shortest free length, as a share of the cable length at rest (an elongation of more
+#: than 1000 times the free length is no elastic cable).
+MIN_FREE_SHARE = 1e-3
+
+
+def _check_physical(robot: Robot, source: str) -> None:
+    """Refuse a robot that is not physically plausible (named field and value)."""
+    from .dynamics import gravity_term
+    from .kinematics import cable_lengths
+
+    weight = max(float(np.linalg.norm(gravity_term(robot))), 1e-300)
+    resid = float(np.abs(statics.equilibrium_residual(robot)).max())
+    if not np.isfinite(resid) or resid > MAX_RESIDUAL_SHARE * weight + 1e-9:
+        raise RobotFileError(source, "cable_defaults.k_s" if resid > 0 else "platform.mass",
+                             f"the static equilibrium cannot be solved accurately: {resid:.3g} "
+                             f"N of the robot's {weight:.3g} N weight stay unbalanced "
+                             "(stiffness or mass out of any physical range?)",
+                             [float(k) for k in robot.k_s])
+    l1 = cable_lengths(robot, robot.x_e)
+    short = np.flatnonzero(~(robot.l2 > MIN_FREE_SHARE * l1))
+    if short.size:
+        i = int(short[0])
+        raise RobotFileError(source, f"cables[{i}]", f"the free length at rest would be "
+                             f"{robot.l2[i]:.3g} m for a cable {l1[i]:.3g} m long: the cable "
+                             "stretches more than 1000 times its length (mass or stiffness "
+                             "out of range?)", float(robot.l2[i]))
+    floor = MIN_TENSION_SHARE * weight / robot.n_c
+    slack = np.flatnonzero(robot.tau_e < floor)
+    if slack.size:
+        i = int(slack[0])
+        raise RobotFileError(source, f"cables[{i}]", f"the cable is nearly slack at rest "
+                             f"(tension {robot.tau_e[i]:.3g} N, below {floor:.3g} N): the "
+                             "first disturbance would slacken it", float(robot.tau_e[i]))
 
 
 def shipped_robots() -> list[str]:

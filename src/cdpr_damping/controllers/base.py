@@ -16,7 +16,34 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..linear import LinearModel
     from ..robot import Robot
 
-__all__ = ["ActuatorInfo", "Controller", "OpenLoop", "ValveCommand"]
+__all__ = ["ActuatorInfo", "Controller", "OpenLoop", "ValveCommand", "require_thrusters"]
+
+
+def require_thrusters(robot: Robot) -> None:
+    """Refuse a robot whose thrusters cannot push in every direction of its pose space.
+
+    Parameters
+    ----------
+    robot : Robot
+
+    Raises
+    ------
+    SettingsError
+        Naming the missing direction (a robot without thrusters can be simulated, not
+        controlled).
+    """
+    from ..controllability import wrench_cone
+    from ..errors import SettingsError
+    from ..kinematics import W_ax
+
+    if robot.n_a == 0:
+        raise SettingsError("", f"robot {robot.name!r} has no thrusters: it can be simulated "
+                            "(open loop) but not controlled")
+    cone = wrench_cone(W_ax(robot, robot.x_e))
+    if not cone.spans:
+        raise SettingsError("", f"robot {robot.name!r}: {cone.describe(robot.pose_labels)}; "
+                            "a damping controller needs thrusters that can push every way "
+                            "(rank n and a strictly positive null-space vector of W_ax)")
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,11 @@ R_REF = 0.1
 TERMINALS: tuple[str, ...] = ("paper", "free-response")
 #: Largest condensed problem the MPC builds (bytes of its dense matrices, about 2 GiB).
 MAX_PROBLEM_BYTES = 2 * 1024**3
+#: Most binaries for which the 5 ms deadline has been measured to give good plans (the
+#: spatial robot's 8 valves x 40 steps); beyond it a warning says the deadline cannot hold.
+MAX_REALTIME_BINARIES = 320
+#: Largest weight accepted in Q and r (beyond it the cost loses every digit of precision).
+MAX_WEIGHT = 1e15
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,6 +99,9 @@ class MPCSettings(Settings):
         Q = chk.matrix(self.Q, "Q", definite="psd", symmetric=True)
         if not np.any(Q):
             raise SettingsError("Q", "must not be zero (the MPC would never act)", Q.tolist())
+        if np.abs(Q).max() > MAX_WEIGHT:
+            raise SettingsError("Q", f"entries must not exceed {MAX_WEIGHT:g} (the cost would "
+                                "lose every digit of precision)", np.abs(Q).max())
         tl = self.time_limit
         if tl is not None:
             tl = chk.number(tl, "time_limit", low=0.0) or None  # 0: no limit
@@ -101,7 +109,8 @@ class MPCSettings(Settings):
             raise SettingsError("solver", "unknown MIQP solver; known solvers: "
                                 + ", ".join(known_solvers), self.solver)
         opts = chk.table(self.solver_options, "solver_options")
-        for name, value in (("Q", Q), ("r", chk.number(self.r, "r", low=0.0, low_open=True)),
+        for name, value in (("Q", Q), ("r", chk.number(self.r, "r", low=0.0, low_open=True,
+                                                       high=MAX_WEIGHT)),
                             ("N", chk.integer(self.N, "N", low=1)), ("time_limit", tl),
                             ("switch_penalty", chk.number(self.switch_penalty,
                                                           "switch_penalty", low=0.0)),
@@ -138,8 +147,15 @@ class MPCSettings(Settings):
         if np.shape(self.Q) != (n, n):
             raise SettingsError("Q", f"must be {n} numbers or a {n}x{n} matrix for this robot",
                                 np.asarray(self.Q).tolist())
-        if robot.n_a == 0:
-            raise SettingsError("", f"robot {robot.name!r} has no thrusters: nothing to plan")
+        from .base import require_thrusters
+
+        try:
+            require_thrusters(robot)
+        except SettingsError as err:
+            if robot.n_a == 0:
+                raise
+            # the MPC plans with whatever the valves can do; say what they cannot
+            warnings.warn(f"MPC: {err.problem}", UserWarning, stacklevel=2)
         nb = self.N * robot.n_a
         nx = 2 * n
         size = 8 * (nb * nb + 2 * (self.N + 1) * nx * nb + 2 * nb * nx)
@@ -147,6 +163,12 @@ class MPCSettings(Settings):
             raise SettingsError("N", f"a horizon of {self.N} steps makes {nb} binaries and "
                                 f"{size / 1024**3:.1f} GiB of dense matrices (limit "
                                 f"{MAX_PROBLEM_BYTES / 1024**3:.0f} GiB)", self.N)
+        if nb > MAX_REALTIME_BINARIES and self.time_limit is not None:
+            warnings.warn(f"MPC horizon N = {self.N} makes {nb} binaries: the solver will not "
+                          f"come near the optimum within its {1e3 * self.time_limit:g} ms "
+                          f"deadline (measured up to {MAX_REALTIME_BINARIES} binaries, see "
+                          "benchmarks/miqp.py); expect a weak plan or a missed deadline",
+                          UserWarning, stacklevel=2)
 
     @property
     def weight_matrix(self) -> np.ndarray:

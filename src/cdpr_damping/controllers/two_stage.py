@@ -136,8 +136,11 @@ class TwoStageSettings(Settings):
         ------
         SettingsError
         """
+        from .base import require_thrusters
+
         self.gain(robot.n)
         chk.sized(self.dead_zone, robot.n, "dead_zone")
+        require_thrusters(robot)
 
 
 def positive_null_vector(W_t: np.ndarray, tol: float | None = None) -> np.ndarray | None:
