@@ -385,6 +385,8 @@ class Metrics:
         :func:`tank_statistics` (gas used, rejections per tank).
     faults : dict or None
         :func:`fault_statistics` (detection delays, false declarations).
+    warnings : tuple of str
+        Where the run left its models' validity (:mod:`cdpr_damping.validity`).
     """
 
     controller: str
@@ -405,6 +407,7 @@ class Metrics:
     estimation: dict[str, Any] | None = None
     tank: dict[str, float] | None = None
     faults: dict[str, Any] | None = None
+    warnings: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """Strict-JSON-friendly dict; see the module docstring for the conventions."""
@@ -429,6 +432,7 @@ class Metrics:
             "tank": None if self.tank is None else {
                 k: (v if math.isfinite(v) else None) for k, v in self.tank.items()},
             "faults": self.faults,
+            "warnings": list(self.warnings),
         }
 
 
@@ -483,4 +487,5 @@ def evaluate(
         estimation=estimation_statistics(log),
         tank=tank_statistics(log),
         faults=fault_statistics(log),
+        warnings=tuple(log.meta.get("warnings", ())),
     )

@@ -175,6 +175,12 @@ def format_table(metrics: Sequence[Metrics], T: float) -> str:
                                d["kind"] + " (false)"])
         text += "\n\nValve faults: injected, time to detection and isolation\n" + _layout(
             None, ["controller", "fault", "detected after", "declared"], f_rows)
+    warned = [m for m in metrics if m.warnings]
+    if warned:
+        text += "\n\nWarnings (where a run left its models' validity)"
+        for m in warned:
+            for w in m.warnings:
+                text += f"\n  {m.controller}: {w}"
     solved = [m for m in metrics if m.solver]
     if solved:
         s_header = ["controller", "solves", "median [ms]", "max [ms]", "certified optimal [%]",

@@ -484,4 +484,7 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
         log.diagnostics["tank_mass"] = np.array(tank_mass)
     if health_log:
         log.health = np.array(health_log)
+    from .validity import run_warnings
+
+    log.meta["warnings"] = run_warnings(log, robot, getattr(ctrl, "time_limit", None))
     return log
