@@ -256,10 +256,27 @@ def _mpc_changes(args) -> dict:
     return changes
 
 
+def _compile_notice(quiet: bool) -> None:
+    """Say so when the compiled kernels are not in numba's cache yet (first run only)."""
+    if quiet:
+        return
+    from importlib import resources
+
+    cache = resources.files("cdpr_damping") / "__pycache__"
+    try:
+        cached = any(p.name.startswith("_kernels.rk4_span") for p in cache.iterdir())
+    except (FileNotFoundError, NotADirectoryError, OSError):
+        cached = False
+    if not cached:
+        print("compiling the numba kernels (first run only: about 30 s, then cached)",
+              file=sys.stderr, flush=True)
+
+
 def cmd_compare(args) -> int:
     from .experiment import compare
     from .report import format_table, plot_deviations, plot_valves, to_json
 
+    _compile_notice(args.quiet)
     scenario = _scenario_with_overrides(args)
     if not args.quiet:
         print(f"scenario {scenario.name}: robot {scenario.robot.name}, dx0 = "
@@ -299,6 +316,11 @@ def cmd_realtime(args) -> int:
         from .errors import SettingsError
 
         raise SettingsError("--solver/--time-limit", f"controller {spec.name} is not an MPC")
+    unused = [k for k in ("sensor", "estimator", "valves", "plant", "tank", "faults", "kicks")
+              if _not_default(scenario, k)]
+    if unused:
+        print(f"warning: the paced run uses the exact state, ideal valves and the nominal "
+              f"robot; scenario sections {', '.join(unused)} are not used", file=sys.stderr)
     result = run_realtime(scenario.robot, spec.build(), scenario.dx0, t_end=scenario.t_end,
                           Ts=scenario.Ts, deadline=args.deadline, xdot0=scenario.xdot0,
                           simulation=scenario.simulation)
@@ -307,6 +329,17 @@ def cmd_realtime(args) -> int:
         for path in result.log.export(args.out):
             print(f"wrote {path}")
     return 1 if (args.strict and result.missed) else 0
+
+
+def _not_default(scenario, key: str) -> bool:
+    from .scenario import LISTS, SECTIONS
+
+    value = getattr(scenario, key)
+    if key in LISTS:
+        return bool(value)
+    if key == "tank":
+        return value is not None
+    return value.to_dict() != SECTIONS[key]().to_dict()
 
 
 # -- entry point ------------------------------------------------------------------------------

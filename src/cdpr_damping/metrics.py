@@ -285,6 +285,8 @@ def estimation_statistics(log: RunLog, skip: float = 0.1) -> dict[str, Any] | No
     if log.est.size == 0:
         return None
     keep = log.est_t >= skip
+    if not keep.any():  # a run shorter than the start-up: all of it
+        keep[:] = True
     err = log.est[keep] - true_state_at(log, log.est_t[keep])
     return {"rms": np.sqrt(np.mean(err**2, axis=0)).tolist(),
             "frames": int(log.meta.get("frames", 0)),

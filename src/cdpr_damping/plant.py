@@ -25,6 +25,11 @@ from .settings import Settings
 __all__ = ["PlantSettings", "build_plant"]
 
 
+#: Range of the factors of a robot as built against its model: beyond it the "model" is of
+#: another robot (and a factor of 1e-256 on the inertia is no robot at all).
+FACTOR_RANGE = (0.2, 5.0)
+
+
 @dataclass(frozen=True, eq=False)
 class PlantSettings(Settings):
     """Changes of the robot as built against the nominal model (defaults: none).
@@ -32,7 +37,8 @@ class PlantSettings(Settings):
     Parameters
     ----------
     mass, inertia : float
-        Factors on the platform mass and inertia (1.05: 5 % heavier).
+        Factors on the platform mass and inertia (1.05: 5 % heavier), within
+        :data:`FACTOR_RANGE` (as are ``k_s`` and ``T_max``; ``f_c`` within [0, 100]).
     k_s, f_c : float or sequence of float
         Factors on each cable's specific stiffness and damping (one number, or one per
         cable).
@@ -56,12 +62,13 @@ class PlantSettings(Settings):
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        lo, hi = FACTOR_RANGE
         for name in ("mass", "inertia"):
-            set_(self, name, chk.number(getattr(self, name), name, low=0.0, low_open=True))
+            set_(self, name, chk.number(getattr(self, name), name, low=lo, high=hi))
         for name in ("k_s", "T_max"):
-            set_(self, name, chk.vector(getattr(self, name), name, scalar=True, low=0.0,
-                                        low_open=True))
-        set_(self, "f_c", chk.vector(self.f_c, "f_c", scalar=True, low=0.0))
+            set_(self, name, chk.vector(getattr(self, name), name, scalar=True, low=lo,
+                                        high=hi))
+        set_(self, "f_c", chk.vector(self.f_c, "f_c", scalar=True, low=0.0, high=100.0))
         for name in ("anchor_error", "attachment_error"):
             set_(self, name, chk.number(getattr(self, name), name, low=0.0, high=1.0))
         set_(self, "seed", None if self.seed is None else chk.integer(self.seed, "seed",

@@ -20,6 +20,7 @@ from .controllers.base import Controller
 from .linear import linearize
 from .robot import Robot
 from .runlog import RunLog
+from . import settings as chk
 from .simulate import SimulationSettings, Simulator
 
 __all__ = ["RealtimeResult", "run_realtime"]
@@ -88,9 +89,12 @@ def run_realtime(robot: Robot, controller: Controller, dx0: np.ndarray, t_end: f
     RealtimeResult
     """
     deadline = Ts if deadline is None else float(deadline)
+    chk.number(deadline, "deadline", low=0.0, low_open=True)
+    model = linearize(robot)
+    warm_up(robot, controller, model, Ts, simulation)
     sim = Simulator(robot, simulation)
     sim.reset(dx0, xdot0, t_end=t_end)
-    controller.reset(robot, linearize(robot), Ts)
+    controller.reset(robot, model, Ts)
     n_steps = int(round(t_end / Ts))
     compute = np.zeros(n_steps)
     lateness = np.zeros(n_steps)
@@ -108,6 +112,29 @@ def run_realtime(robot: Robot, controller: Controller, dx0: np.ndarray, t_end: f
     log.diagnostics["compute_time"] = compute
     log.diagnostics["lateness"] = lateness
     return RealtimeResult(log, Ts, deadline, compute, lateness, missed)
+
+
+def warm_up(robot: Robot, controller: Controller, model, Ts: float,
+            simulation: SimulationSettings | None = None) -> None:
+    """Load every compiled kernel before a clock starts: one plant period and one
+    controller step on a throw-away run (the controller is reset afterwards by the caller).
+
+    Parameters
+    ----------
+    robot : Robot
+    controller : Controller
+    model : LinearModel
+        The controller's model.
+    Ts : float
+        Period, s.
+    simulation : SimulationSettings, optional
+    """
+    sim = Simulator(robot, simulation)
+    sim.reset(np.zeros(robot.n), t_end=2 * Ts)
+    controller.reset(robot, model, Ts)
+    for _ in range(2):
+        sim.make_step(controller.step(sim.t, sim.state), Ts)
+    sim.log(controller.name, Ts)
 
 
 def _loop(sim, controller, n_steps, Ts, deadline, compute, lateness, missed, clock, sleep):

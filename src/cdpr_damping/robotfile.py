@@ -110,7 +110,7 @@ def _parse(data: dict[str, Any], source: str) -> tuple[Robot, np.ndarray | None,
     """The robot described by ``data`` (equilibrium not solved yet), its pose and free lengths."""
     _keys(data, _TOP_KEYS, "")
     kind = data.get("kind", "planar")
-    if kind not in DIMENSIONS:
+    if not isinstance(kind, str) or kind not in DIMENSIONS:
         raise SettingsError("kind", "must be 'planar' or 'spatial'", kind)
     n, d = DIMENSIONS[kind]
     name = data.get("name", Path(source).stem if source != "<dict>" else "robot")

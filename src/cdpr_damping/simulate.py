@@ -39,7 +39,7 @@ from . import _kernels
 from . import settings as chk
 from .controllers.base import ActuatorInfo, Controller, ValveCommand
 from .disturbances import Kick, external_wrench, next_kick_event
-from .errors import SettingsError
+from .errors import ModelError, SettingsError
 from .linear import LinearModel, linearize
 from .robot import Robot
 from .runlog import RunLog
@@ -271,6 +271,9 @@ class Simulator:
                 np.ascontiguousarray(T), ext, self.dt_out, self._k_next, self._out, self._acc)
             bank.finish(self.t, t_next, form)
             self.t = t_next
+            if not np.all(np.isfinite(self._s)):
+                raise ModelError(f"the simulation of {self.robot.name} diverged at t = "
+                                 f"{self.t:.4f} s (state {self._s.tolist()})")
         self.t = t1
 
     def make_step(self, command: ValveCommand, Ts: float) -> None:

@@ -105,7 +105,7 @@ class MPCSettings(Settings):
         tl = self.time_limit
         if tl is not None:
             tl = chk.number(tl, "time_limit", low=0.0) or None  # 0: no limit
-        if self.solver not in known_solvers:
+        if not isinstance(self.solver, str) or self.solver not in known_solvers:
             raise SettingsError("solver", "unknown MIQP solver; known solvers: "
                                 + ", ".join(known_solvers), self.solver)
         opts = chk.table(self.solver_options, "solver_options")

@@ -89,7 +89,7 @@ class ControllerSpec:
         """
         data = chk.table(data, "")
         ctype = data.get("type")
-        if ctype not in CONTROLLER_TYPES:
+        if not isinstance(ctype, str) or ctype not in CONTROLLER_TYPES:
             raise SettingsError("type", "must be one of " + ", ".join(CONTROLLER_TYPES), ctype)
         name = data.get("name", ctype)
         if not isinstance(name, str) or not name:
