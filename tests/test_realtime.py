@@ -30,8 +30,8 @@ class SlowAt:
         self.clock, self.slow, self.cost = clock, set(slow_steps), cost
         self.k = 0
 
-    def reset(self, robot, model, Ts):
-        self.Ts, self.n_a = Ts, robot.n_a
+    def reset(self, robot, model, Ts):  # (the paced run warms the controller up first)
+        self.Ts, self.n_a, self.k = Ts, robot.n_a, 0
 
     def step(self, t, state):
         if self.k in self.slow:

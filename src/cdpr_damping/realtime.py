@@ -16,11 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import settings as chk
 from .controllers.base import Controller
 from .linear import linearize
 from .robot import Robot
 from .runlog import RunLog
-from . import settings as chk
 from .simulate import SimulationSettings, Simulator
 
 __all__ = ["RealtimeResult", "run_realtime"]

@@ -47,8 +47,9 @@ def run_warnings(log: RunLog, model_robot: Robot, time_limit: float | None = Non
     slack = log.tension <= 0.0
     for i in np.flatnonzero(slack.any(axis=0)):
         first = float(log.t[np.argmax(slack[:, i])])
-        out.append(f"cable {i + 1} went slack at t = {first:.3f} s, for {slack[:, i].sum() * dt:.3f}"
-                   " s in all: the linear model the controllers use does not hold then")
+        total = slack[:, i].sum() * dt
+        out.append(f"cable {i + 1} went slack at t = {first:.3f} s, for {total:.3f} s in all: "
+                   "the linear model the controllers use does not hold then")
     k = int(np.argmax(np.abs(log.dx).max(axis=1))) if len(log.t) else 0
     if len(log.t):
         K0 = stiffness_matrix(model_robot)
