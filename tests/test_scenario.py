@@ -68,7 +68,7 @@ def test_load_by_path_with_relative_robot(tmp_path):
          "unknown key"),
         (lambda d: d.update(sensor={"rate": 333.0}), "sensor.rate", "multiple"),
         (lambda d: d.update(estimator={"type": "particle"}), "estimator.type", "one of"),
-        (lambda d: d.update(plant={"mass": 0.0}), "plant.mass", "> 0"),
+        (lambda d: d.update(plant={"mass": 0.0}), "plant.mass", ">= 0.2"),
         (lambda d: d.update(plant={"k_s": [1.0, 1.0]}), "plant.k_s", "3 entries"),
         (lambda d: d.update(faults=[{"valve": 5, "kind": "stuck_open"}]), "faults[0].valve",
          "T1..T4"),
