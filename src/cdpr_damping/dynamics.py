@@ -34,10 +34,25 @@ __all__ = [
 
 def cable_tensions(robot: Robot, x: np.ndarray, xdot: np.ndarray | None = None,
                    l2: np.ndarray | None = None) -> np.ndarray:
-    """Cable tensions of eq. 13 in N, clipped at zero (a cable never pushes).
+    """Cable tensions of eq. 13, clipped at zero (a cable never pushes).
 
-    ``tau_i = max(k_s,i / l2_i (l1_i - l2_i) + f_c,i dl1_i/dt, 0)``; ``l2`` defaults to the
-    robot's free lengths and ``xdot`` to zero.
+    ``tau_i = max(k_s,i / l2_i (l1_i - l2_i) + f_c,i dl1_i/dt, 0)``.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad).
+    xdot : ndarray, shape (n,), optional
+        Pose rates (m/s, rad/s) for the damping term (default: zero, the static tensions).
+    l2 : ndarray, shape (n_c,), optional
+        Free lengths, m (default: the robot's).
+
+    Returns
+    -------
+    ndarray, shape (n_c,)
+        Tensions, N, all >= 0.
     """
     l2 = robot.l2 if l2 is None else np.asarray(l2, dtype=float)
     tau = robot.k_s / l2 * (cable_lengths(robot, x) - l2)
@@ -54,7 +69,20 @@ def _inertia_world(robot: Robot, x: np.ndarray) -> np.ndarray:
 
 
 def mass_matrix(robot: Robot, x: np.ndarray) -> np.ndarray:
-    """M(x) of eq. 10: ``diag(m I, S^T I_f S)``, shape (n, n), with I_f the world inertia."""
+    """Mass matrix M(x) of eq. 10: ``diag(m I, S^T I_f S)`` with I_f the world inertia.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad).
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        kg on the positions, kg m^2 on the angles.
+    """
     d = robot.d
     S = euler_rate_matrix(robot, x)
     M = np.zeros((robot.n, robot.n))
@@ -64,10 +92,25 @@ def mass_matrix(robot: Robot, x: np.ndarray) -> np.ndarray:
 
 
 def coriolis_vector(robot: Robot, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
-    """``C(x, xdot) xdot`` of eq. 11, shape (n,): ``[0; S^T (I_f Sdot thdot + w x I_f w)]``.
+    """Centrifugal and Coriolis forces ``C(x, xdot) xdot`` of eq. 11.
 
-    I_f is the world-frame inertia, whose rate is accounted for through ``w x I_f w`` (Euler's
-    equation in the world frame: ``d(I_f w)/dt = I_f wdot + w x I_f w``).
+    ``[0; S^T (I_f Sdot thdot + w x I_f w)]`` with I_f the world-frame inertia, whose rate is
+    accounted for through ``w x I_f w`` (Euler's equation in the world frame:
+    ``d(I_f w)/dt = I_f wdot + w x I_f w``). Zero for a planar robot.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad).
+    xdot : ndarray, shape (n,)
+        Pose rates (m/s, rad/s).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Generalised forces, N on positions and N m on angles.
     """
     out = np.zeros(robot.n)
     if robot.kind == "planar":
@@ -83,7 +126,19 @@ def coriolis_vector(robot: Robot, x: np.ndarray, xdot: np.ndarray) -> np.ndarray
 
 
 def gravity_term(robot: Robot) -> np.ndarray:
-    """G of eq. 9: ``[-m g; 0]`` with g the gravity vector (so ``G_z = +m * 9.81``)."""
+    """Gravity term G of eq. 9: ``[-m g; 0]`` with g the gravity vector.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        N on positions (``G_z = +m g``, e.g. 31.34 N for the 3.195 kg reference platform),
+        zero on angles.
+    """
     G = np.zeros(robot.n)
     G[: robot.d] = -robot.mass * robot.gravity_vector
     return G
@@ -100,6 +155,7 @@ def state_derivative(robot: Robot, state: np.ndarray, thrust: np.ndarray | None 
     Parameters
     ----------
     robot : Robot
+        The robot.
     state : ndarray, shape (2 n,)
         Absolute pose and rates (m, rad, m/s, rad/s).
     thrust : ndarray, shape (n_a,), optional
@@ -113,6 +169,7 @@ def state_derivative(robot: Robot, state: np.ndarray, thrust: np.ndarray | None 
     Returns
     -------
     ndarray, shape (2 n,)
+        ``[xdot, xddot]``: pose rates (m/s, rad/s) and accelerations (m/s^2, rad/s^2).
     """
     n = robot.n
     state = np.asarray(state, dtype=float)
@@ -130,7 +187,22 @@ def state_derivative(robot: Robot, state: np.ndarray, thrust: np.ndarray | None 
 
 
 def energy(robot: Robot, state: np.ndarray, l2: np.ndarray | None = None) -> float:
-    """Total mechanical energy in J: kinetic + gravity + elastic energy of the taut cables."""
+    """Total mechanical energy: kinetic + gravity + elastic energy of the taut cables.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    state : ndarray, shape (2 n,)
+        Absolute pose and rates (m, rad, m/s, rad/s).
+    l2 : ndarray, shape (n_c,), optional
+        Free lengths, m (default: the robot's).
+
+    Returns
+    -------
+    float
+        Energy in J (gravity measured from z = 0).
+    """
     n = robot.n
     x, xdot = np.asarray(state[:n], float), np.asarray(state[n:], float)
     l2 = robot.l2 if l2 is None else l2

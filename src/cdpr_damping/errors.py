@@ -53,7 +53,18 @@ class SettingsError(CdprError, ValueError):
         super().__init__(msg)
 
     def within(self, prefix: str) -> SettingsError:
-        """The same error with its field name prefixed (``prefix.field``)."""
+        """The same error with its field name prefixed (``prefix.field``).
+
+        Parameters
+        ----------
+        prefix : str
+            Dotted path of the table the field is in (``"controllers[2]"``); empty: none.
+
+        Returns
+        -------
+        SettingsError
+            A new error; this one is unchanged.
+        """
         field = f"{prefix}.{self.field}" if prefix and self.field else (prefix or self.field)
         return SettingsError(field, self.problem, self.value)
 

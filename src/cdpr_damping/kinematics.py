@@ -1,6 +1,6 @@
 """Kinematics and wrench matrices (paper eq. 1-8, 12).
 
-Conventions (see ``shared/SPEC.md``):
+Conventions (see the reference page of the documentation, ``docs/reference.md``):
 
 * planar pose ``x = [y, z, theta]`` in the vertical (y, z) plane, ``theta`` counter-clockwise;
   spatial pose ``x = [x, y, z, phi, theta, psi]`` with XYZ Euler angles,
@@ -38,7 +38,20 @@ __all__ = [
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product along the last axis; for 2-vectors the scalar ``a_y b_z - a_z b_y``."""
+    """Cross product along the last axis; for 2-vectors the scalar ``a_y b_z - a_z b_y``.
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (..., 2) or (..., 3)
+        Vectors along the last axis (broadcast against each other), e.g. a lever arm in m
+        and a force in N.
+
+    Returns
+    -------
+    ndarray
+        Shape ``(...)`` for 2-vectors (the planar moment ``a_y b_z - a_z b_y``), ``(..., 3)``
+        for 3-vectors; unit: the product of the units of ``a`` and ``b`` (N m).
+    """
     a = np.asarray(a)
     b = np.asarray(b)
     if a.shape[-1] == 2:
@@ -47,7 +60,21 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def rotation_matrix(robot_or_kind: Robot | str, x: np.ndarray) -> np.ndarray:
-    """Rotation R_gb(x) from the body frame to the world frame ((2, 2) planar, (3, 3) spatial)."""
+    """Rotation R_gb(x) from the body frame to the world frame (paper eq. 2).
+
+    Parameters
+    ----------
+    robot_or_kind : Robot or {"planar", "spatial"}
+        The robot, or its kind.
+    x : ndarray, shape (n,)
+        Pose (m, rad): ``[y, z, theta]`` planar, ``[x, y, z, phi, theta, psi]`` spatial (XYZ
+        Euler angles, ``R = Rx(phi) Ry(theta) Rz(psi)``).
+
+    Returns
+    -------
+    ndarray, shape (2, 2) planar or (3, 3) spatial
+        Orthogonal matrix mapping body-frame vectors to world-frame vectors.
+    """
     kind = robot_or_kind if isinstance(robot_or_kind, str) else robot_or_kind.kind
     if kind == "planar":
         c, s = np.cos(x[2]), np.sin(x[2])
@@ -62,7 +89,21 @@ def rotation_matrix(robot_or_kind: Robot | str, x: np.ndarray) -> np.ndarray:
 
 
 def euler_rate_matrix(robot_or_kind: Robot | str, x: np.ndarray) -> np.ndarray:
-    """S(theta) of eq. 8, ``omega = S theta_dot`` (world frame). Planar: ``[[1.0]]``."""
+    """S(theta) of eq. 8: the angular velocity is ``omega = S(theta) d(theta)/dt``.
+
+    Parameters
+    ----------
+    robot_or_kind : Robot or {"planar", "spatial"}
+        The robot, or its kind.
+    x : ndarray, shape (n,)
+        Pose (m, rad); only the angles ``phi`` and ``theta`` matter.
+
+    Returns
+    -------
+    ndarray, shape (1, 1) planar or (3, 3) spatial
+        ``[[1.0]]`` for a planar robot; for XYZ Euler angles, the world-frame angular
+        velocity (rad/s) per Euler-angle rate (rad/s).
+    """
     kind = robot_or_kind if isinstance(robot_or_kind, str) else robot_or_kind.kind
     if kind == "planar":
         return np.ones((1, 1))
@@ -72,7 +113,18 @@ def euler_rate_matrix(robot_or_kind: Robot | str, x: np.ndarray) -> np.ndarray:
 
 
 def euler_rate_matrix_derivatives(x: np.ndarray) -> np.ndarray:
-    """Partial derivatives dS/dphi, dS/dtheta, dS/dpsi of the spatial S, shape (3, 3, 3)."""
+    """Partial derivatives of the spatial S(theta) of eq. 8 with respect to the Euler angles.
+
+    Parameters
+    ----------
+    x : ndarray, shape (6,)
+        Spatial pose ``[x, y, z, phi, theta, psi]`` (m, rad).
+
+    Returns
+    -------
+    ndarray, shape (3, 3, 3)
+        ``dS/dphi``, ``dS/dtheta`` and ``dS/dpsi`` (per rad); the last is zero.
+    """
     phi, th = x[3], x[4]
     cf, sf, ct, st = np.cos(phi), np.sin(phi), np.cos(th), np.sin(th)
     d = np.zeros((3, 3, 3))
@@ -92,6 +144,13 @@ def _pose_split(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def cable_vectors(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cable vectors and lever arms at pose x.
 
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad).
+
     Returns
     -------
     L : ndarray, shape (n_c, d)
@@ -105,13 +164,40 @@ def cable_vectors(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def cable_lengths(robot: Robot, x: np.ndarray) -> np.ndarray:
-    """Cable lengths l1(x) in m, shape (n_c,) (straight cables between attachment points)."""
+    """Cable lengths l1(x): straight cables between the attachment points (paper Sec. 2.2).
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad).
+
+    Returns
+    -------
+    ndarray, shape (n_c,)
+        Distance from each platform attachment B_i to its frame anchor A_i, m.
+    """
     L, _ = cable_vectors(robot, x)
     return np.linalg.norm(L, axis=1)
 
 
 def cable_wrench_matrix(robot: Robot, x: np.ndarray) -> np.ndarray:
-    """W_c(x) of eq. 6: world wrench per unit cable tension, shape (n, n_c)."""
+    """W_c(x) of eq. 6: the world-frame wrench on the platform per newton of cable tension.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad).
+
+    Returns
+    -------
+    ndarray, shape (n, n_c)
+        Column i is ``[u_i; b_ci x u_i]``: the unit vector from B_i to A_i (force, N per N)
+        and its moment about G (N m per N), world frame.
+    """
     L, r = cable_vectors(robot, x)
     u = L / np.linalg.norm(L, axis=1)[:, None]
     m = cross(r, u)
@@ -119,7 +205,21 @@ def cable_wrench_matrix(robot: Robot, x: np.ndarray) -> np.ndarray:
 
 
 def thruster_wrench_matrix(robot: Robot, x: np.ndarray) -> np.ndarray:
-    """W_a(x) of eq. 1-2: world wrench per newton of thrust, shape (n, n_a)."""
+    """W_a(x) of eq. 1-2: the world-frame wrench on the platform per newton of thrust.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad).
+
+    Returns
+    -------
+    ndarray, shape (n, n_a)
+        Column i is the thruster's force direction (N per N) and its moment about G
+        (N m per N), world frame. Without ``T_max``: see :func:`W_ax`.
+    """
     _, R = _pose_split(robot, x)
     dirs = robot.thruster_directions @ R.T
     arms = robot.thruster_positions @ R.T
@@ -128,7 +228,22 @@ def thruster_wrench_matrix(robot: Robot, x: np.ndarray) -> np.ndarray:
 
 
 def generalized_wrench_matrix(robot: Robot, x: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """``diag(I, S^T) W``: a world wrench matrix mapped to generalised forces (eq. 12)."""
+    """``diag(I, S^T) W``: a world wrench matrix mapped to generalised forces (eq. 12).
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot (planar robots have ``S = 1``: ``W`` is returned as it is).
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad), where ``S`` is evaluated.
+    W : ndarray, shape (n, k)
+        World-frame wrenches (force, then moment about G) in columns.
+
+    Returns
+    -------
+    ndarray, shape (n, k)
+        Generalised forces on the pose coordinates (N on positions, N m on angles).
+    """
     if robot.kind == "planar":
         return np.array(W, dtype=float)
     S = euler_rate_matrix(robot, x)
@@ -138,16 +253,58 @@ def generalized_wrench_matrix(robot: Robot, x: np.ndarray, W: np.ndarray) -> np.
 
 
 def W_cx(robot: Robot, x: np.ndarray) -> np.ndarray:
-    """Generalised cable wrench matrix of eq. 12, shape (n, n_c)."""
+    """Generalised cable wrench matrix ``W_cx = diag(I, S^T) W_c`` of eq. 12.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad).
+
+    Returns
+    -------
+    ndarray, shape (n, n_c)
+        Generalised force per newton of each cable's tension.
+    """
     return generalized_wrench_matrix(robot, x, cable_wrench_matrix(robot, x))
 
 
 def W_ax(robot: Robot, x: np.ndarray) -> np.ndarray:
-    """Generalised thruster wrench matrix of eq. 12 (includes T_max): force per open valve,
-    shape (n, n_a)."""
+    """Generalised thruster wrench matrix ``W_ax = T_max diag(I, S^T) W_a`` of eq. 12.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad); the paper and the controllers use the equilibrium ``x_e``.
+
+    Returns
+    -------
+    ndarray, shape (n, n_a)
+        Generalised force of each open valve (N on positions, N m on angles): ``W_ax @ u``
+        is the force of the binary valve commands ``u``. Includes each thruster's ``T_max``.
+    """
     return generalized_wrench_matrix(robot, x, thruster_wrench_matrix(robot, x)) * robot.T_max
 
 
 def cable_length_rates(robot: Robot, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
-    """dl1/dt in m/s: ``-W_cx(x)^T xdot`` (the attachment moves towards the anchor)."""
+    """Rates of the cable lengths ``dl1/dt = -W_cx(x)^T xdot``.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad).
+    xdot : ndarray, shape (n,)
+        Pose rates (m/s, rad/s).
+
+    Returns
+    -------
+    ndarray, shape (n_c,)
+        Lengthening rate of each cable, m/s (negative when the attachment moves towards its
+        anchor).
+    """
     return -W_cx(robot, x).T @ np.asarray(xdot, dtype=float)

@@ -27,7 +27,24 @@ __all__ = ["LinearModel", "StateSpace", "c2d", "linearize", "modal_analysis"]
 
 @dataclass(frozen=True)
 class StateSpace:
-    """A state-space model ``(A, B, C, D)``; ``dt = 0`` continuous, ``dt > 0`` discrete (s)."""
+    """A state-space model ``(A, B, C, D)``, continuous (``dt = 0``) or discrete (``dt > 0``).
+
+    ``xdot = A x + B u`` (continuous) or ``x[k+1] = A x[k] + B u[k]`` (discrete, period
+    ``dt``), and ``y = C x + D u``; names as in python-control.
+
+    Parameters
+    ----------
+    A : ndarray, shape (nx, nx)
+        State matrix.
+    B : ndarray, shape (nx, nu)
+        Input matrix.
+    C : ndarray, shape (ny, nx)
+        Output matrix.
+    D : ndarray, shape (ny, nu)
+        Feedthrough matrix.
+    dt : float
+        0 for a continuous model, else the sampling period in s.
+    """
 
     A: np.ndarray
     B: np.ndarray
@@ -37,21 +54,42 @@ class StateSpace:
 
     @property
     def nstates(self) -> int:
+        """Number of states nx (2 n for a robot: ``[dx, dxdot]``)."""
         return self.A.shape[0]
 
     @property
     def ninputs(self) -> int:
+        """Number of inputs nu (one valve command per thruster)."""
         return self.B.shape[1]
 
     @property
     def noutputs(self) -> int:
+        """Number of outputs ny (the n pose deviations)."""
         return self.C.shape[0]
 
     def isctime(self) -> bool:
+        """Whether the model is continuous-time.
+
+        Returns
+        -------
+        bool
+            ``True`` when ``dt == 0``.
+        """
         return self.dt == 0.0
 
     def to_control(self):
-        """This model as a :class:`control.StateSpace` (needs the ``control`` extra)."""
+        """This model as a python-control ``StateSpace`` (needs the ``control`` extra).
+
+        Returns
+        -------
+        control.StateSpace
+            The same matrices and ``dt``.
+
+        Raises
+        ------
+        ImportError
+            When python-control is not installed (the message says how to install it).
+        """
         try:
             import control
         except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -62,10 +100,29 @@ class StateSpace:
 
 
 def c2d(sys: StateSpace, Ts: float, method: str = "zoh") -> StateSpace:
-    """Discretise a continuous model at period ``Ts`` (s) with a zero-order hold (eq. 25).
+    """Discretise a continuous model with a zero-order hold (eq. 25).
 
     Exact for piecewise-constant inputs: ``Ad = e^{A Ts}``, ``Bd = int_0^Ts e^{A s} ds B``,
     computed with one matrix exponential of the augmented matrix ``[[A, B], [0, 0]]``.
+
+    Parameters
+    ----------
+    sys : StateSpace
+        A continuous model (``dt = 0``).
+    Ts : float
+        Sampling period, s (> 0).
+    method : {"zoh"}
+        Discretisation method; only the zero-order hold is provided.
+
+    Returns
+    -------
+    StateSpace
+        The discrete model ``(Ad, Bd, C, D)`` with ``dt = Ts``.
+
+    Raises
+    ------
+    ValueError
+        Another method, a discrete model, or a non-positive ``Ts``.
     """
     if method != "zoh":
         raise ValueError(f"unknown discretisation method {method!r}; only 'zoh' is provided")
@@ -85,14 +142,32 @@ def c2d(sys: StateSpace, Ts: float, method: str = "zoh") -> StateSpace:
 class LinearModel(StateSpace):
     """The linearised CDPR of eq. 22-24, with its physical matrices.
 
-    Attributes
+    Made by :func:`linearize` (continuous) and :meth:`c2d` (discrete, same physical
+    matrices). State ``[dx, dxdot]`` (m, rad, m/s, rad/s), input the valve commands ``u``
+    (0 or 1), output ``dx``.
+
+    Parameters
     ----------
-    M, K_x, D_x : ndarray, shape (n, n)
-        Mass (kg, kg m^2), stiffness and linearised cable damping matrices at x_e.
+    A : ndarray, shape (2 n, 2 n)
+        ``[[0, I], [-M^-1 K_x, -M^-1 D_x]]`` (continuous) or ``Ad`` (discrete).
+    B : ndarray, shape (2 n, n_a)
+        ``[[0], [M^-1 W_ax]]`` (continuous) or ``Bd`` (discrete).
+    C : ndarray, shape (n, 2 n)
+        ``[I, 0]``: the output is the pose deviation.
+    D : ndarray, shape (n, n_a)
+        Zero.
+    dt : float
+        0 (continuous) or the sampling period, s.
+    M : ndarray, shape (n, n)
+        Mass matrix at x_e (kg, kg m^2).
+    K_x : ndarray, shape (n, n)
+        Stiffness matrix at x_e (N/m, N/rad, N m/m, N m/rad).
+    D_x : ndarray, shape (n, n)
+        Linearised cable damping (N s/m ...; zero unless ``cable_damping``).
     W_ax : ndarray, shape (n, n_a)
         Generalised force of each open valve (N, N m), eq. 12 / 30-31.
     x_e : ndarray, shape (n,)
-        Equilibrium pose the model is linearised about.
+        Equilibrium pose the model is linearised about (m, rad).
     """
 
     M: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
@@ -102,18 +177,33 @@ class LinearModel(StateSpace):
     x_e: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def c2d(self, Ts: float, method: str = "zoh") -> LinearModel:
-        """Zero-order-hold discretisation at ``Ts`` s (eq. 25), keeping the physical matrices."""
+        """Zero-order-hold discretisation (eq. 25), keeping the physical matrices.
+
+        Parameters
+        ----------
+        Ts : float
+            Sampling period, s.
+        method : {"zoh"}
+            Discretisation method (see :func:`c2d`).
+
+        Returns
+        -------
+        LinearModel
+            The discrete model: ``A``, ``B`` are ``Ad``, ``Bd`` and ``dt = Ts``.
+        """
         d = c2d(self, Ts, method)
         return replace(self, A=d.A, B=d.B, dt=d.dt)
 
     @property
     def Ad(self) -> np.ndarray:
+        """Discrete state matrix ``e^{A Ts}`` (a discretised model only), shape (2 n, 2 n)."""
         if self.isctime():
             raise ValueError("Ad is defined for a discretised model: call .c2d(Ts) first")
         return self.A
 
     @property
     def Bd(self) -> np.ndarray:
+        """Discrete input matrix (a discretised model only), shape (2 n, n_a)."""
         if self.isctime():
             raise ValueError("Bd is defined for a discretised model: call .c2d(Ts) first")
         return self.B
@@ -124,8 +214,15 @@ def linearize(robot: Robot, cable_damping: bool = False) -> LinearModel:
 
     Parameters
     ----------
+    robot : Robot
+        The robot, at its solved equilibrium.
     cable_damping : bool
         Include the linearised cable damping ``D_x`` (the paper neglects it; default off).
+
+    Returns
+    -------
+    LinearModel
+        Continuous (``dt = 0``); discretise it with :meth:`LinearModel.c2d`.
     """
     n = robot.n
     x_e = robot.x_e
@@ -142,8 +239,22 @@ def linearize(robot: Robot, cable_damping: bool = False) -> LinearModel:
 
 
 def modal_analysis(M: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Undamped natural frequencies (Hz, ascending) and mass-normalised mode shapes (columns)
-    of ``M q'' + K q = 0``."""
+    """Undamped natural frequencies and mode shapes of ``M q'' + K q = 0``.
+
+    Parameters
+    ----------
+    M : ndarray, shape (n, n)
+        Mass matrix (kg, kg m^2), symmetric positive definite.
+    K : ndarray, shape (n, n)
+        Stiffness matrix (its symmetric part is used).
+
+    Returns
+    -------
+    frequencies : ndarray, shape (n,)
+        Natural frequencies, Hz, ascending.
+    modes : ndarray, shape (n, n)
+        Mode shapes in columns, mass-normalised (``modes.T @ M @ modes = I``).
+    """
     Ks = 0.5 * (K + K.T)
     w2, modes = scipy.linalg.eigh(Ks, M)
     return np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi), modes

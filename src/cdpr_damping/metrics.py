@@ -1,4 +1,4 @@
-"""Performance metrics of one run, as in the paper's Table 3 (see ``SPEC.md``, *Metrics*).
+"""Performance metrics of one run, as in the paper's Table 3 (``docs/reference.md``, *Metrics*).
 
 - ``N_s``: number of valve state changes (0->1 and 1->0), summed over all thrusters, on [0, T].
 - ``T_d`` per axis: earliest time after which ``|dx_j|`` stays within ``tol_j`` until the end.
@@ -88,13 +88,25 @@ def _check_valves(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[np
 def switch_counts(
     valve_times: np.ndarray, valve_states: np.ndarray, initial: Sequence[int] | None = None
 ) -> np.ndarray:
-    """Valve state changes (0->1 and 1->0) of each thruster, shape (n_a,), on the breakpoints.
+    """Valve state changes (0->1 and 1->0) of each thruster, counted on the breakpoints.
 
-    ``valve_times`` (M+1,) are the breakpoints in s, non-decreasing; ``valve_states`` (M, n_a)
-    the command (0 closed, 1 open) on ``[valve_times[j], valve_times[j+1])``. ``initial``
-    (n_a,) is the state before the first breakpoint, default all closed: a valve open on the
-    first segment counts one change at t = 0. Equal consecutive rows are no change; segments of
-    zero duration are ignored (they do not exist in time).
+    Equal consecutive rows are no change; segments of zero duration are ignored (they do not
+    exist in time).
+
+    Parameters
+    ----------
+    valve_times : ndarray, shape (M + 1,)
+        Breakpoints, s, non-decreasing.
+    valve_states : ndarray, shape (M, n_a)
+        Valve state (0 closed, 1 open) on ``[valve_times[j], valve_times[j+1])``.
+    initial : sequence of int, shape (n_a,), optional
+        State before the first breakpoint; default all closed, so a valve open on the first
+        segment counts one change at t = 0.
+
+    Returns
+    -------
+    ndarray of int, shape (n_a,)
+        Changes of each valve.
     """
     times, states = _check_valves(valve_times, valve_states)
     states = states[np.diff(times) > 0]
@@ -109,15 +121,41 @@ def switch_counts(
 def switch_count(
     valve_times: np.ndarray, valve_states: np.ndarray, initial: Sequence[int] | None = None
 ) -> int:
-    """``N_s``: valve state changes summed over all thrusters (see :func:`switch_counts`)."""
+    """``N_s``: valve state changes summed over all thrusters (Table 3).
+
+    Parameters
+    ----------
+    valve_times : ndarray, shape (M + 1,)
+        Breakpoints, s, non-decreasing.
+    valve_states : ndarray, shape (M, n_a)
+        Valve state (0 closed, 1 open) on each segment.
+    initial : sequence of int, shape (n_a,), optional
+        State before the first breakpoint (default all closed); see :func:`switch_counts`.
+
+    Returns
+    -------
+    int
+        Total number of changes.
+    """
     return int(switch_counts(valve_times, valve_states, initial).sum())
 
 
 def gas(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[float, np.ndarray]:
-    """Open-valve time ``sum_i int u_i dt``, exact from the breakpoints.
+    """Open-valve time ``sum_i int u_i dt`` (Table 3's gas), exact from the breakpoints.
 
-    Returns ``(thruster_seconds, per_thruster)``: the total over all thrusters in s
-    (thruster-seconds) and the open time of each thruster, shape (n_a,), in s.
+    Parameters
+    ----------
+    valve_times : ndarray, shape (M + 1,)
+        Breakpoints, s, non-decreasing.
+    valve_states : ndarray, shape (M, n_a)
+        Valve state (0 closed, 1 open) on each segment.
+
+    Returns
+    -------
+    thruster_seconds : float
+        Open time summed over all thrusters, s (thruster-seconds).
+    per_thruster : ndarray, shape (n_a,)
+        Open time of each thruster, s.
     """
     times, states = _check_valves(valve_times, valve_states)
     per_thruster = np.diff(times) @ states.astype(float)
@@ -125,20 +163,47 @@ def gas(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[float, np.nd
 
 
 def impulse(valve_times: np.ndarray, valve_states: np.ndarray, T_max: float = 2.0) -> float:
-    """Total thrust impulse in N s: ``T_max`` (N, thrust of an open valve) times :func:`gas`."""
+    """Total thrust impulse: ``T_max`` times the open-valve time of :func:`gas`.
+
+    Parameters
+    ----------
+    valve_times : ndarray, shape (M + 1,)
+        Breakpoints, s, non-decreasing.
+    valve_states : ndarray, shape (M, n_a)
+        Valve state (0 closed, 1 open) on each segment.
+    T_max : float
+        Thrust of an open valve, N.
+
+    Returns
+    -------
+    float
+        Impulse, N s.
+    """
     return T_max * gas(valve_times, valve_states)[0]
 
 
 def damping_time(t: np.ndarray, dx: np.ndarray, tol: float) -> float:
     """``T_d``: earliest time after which ``|dx| <= tol`` holds until the end of the run.
 
-    ``t`` (K,) are the sample times in s, ``dx`` (K,) the deviation of one axis (m or rad),
-    ``tol`` the half-width of the band in the unit of ``dx`` (on the edge counts as inside; NaN
-    as outside). Returns a time in s. The signal is taken linear between samples: if sample
-    ``k`` is the last one outside the band, ``T_d`` is where the segment from ``dx[k]`` to
-    ``dx[k+1]`` crosses the band edge ``sign(dx[k]) tol`` (the signed signal is interpolated,
-    so a segment through zero is handled correctly). ``0.0`` if every sample is inside the
-    band; ``math.inf`` ("> T") if the last sample is outside.
+    The signal is taken linear between samples: if sample ``k`` is the last one outside the
+    band, ``T_d`` is where the segment from ``dx[k]`` to ``dx[k+1]`` crosses the band edge
+    ``sign(dx[k]) tol`` (the signed signal is interpolated, so a segment through zero is
+    handled correctly). On the edge counts as inside; NaN as outside.
+
+    Parameters
+    ----------
+    t : ndarray, shape (K,)
+        Sample times, s.
+    dx : ndarray, shape (K,)
+        Deviation of one axis, m or rad.
+    tol : float
+        Half-width of the band, in the unit of ``dx`` (the paper: 1 mm, 5 mrad).
+
+    Returns
+    -------
+    float
+        Time in s: ``0.0`` if every sample is inside the band, ``math.inf`` ("> T") if the
+        last sample is outside.
     """
     t = np.asarray(t, dtype=float)
     dx = np.asarray(dx, dtype=float)
@@ -156,7 +221,22 @@ def damping_time(t: np.ndarray, dx: np.ndarray, tol: float) -> float:
 
 
 def damping_times(t: np.ndarray, dx: np.ndarray, tol: Sequence[float] | np.ndarray) -> np.ndarray:
-    """:func:`damping_time` of each column of ``dx`` (K, n) with bands ``tol`` (n,); s."""
+    """:func:`damping_time` of each axis.
+
+    Parameters
+    ----------
+    t : ndarray, shape (K,)
+        Sample times, s.
+    dx : ndarray, shape (K, n)
+        Deviations, one column per axis (m, rad).
+    tol : sequence of float, shape (n,)
+        Band of each axis (m, rad).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Damping times, s (``inf`` where an axis never settles).
+    """
     dx = np.asarray(dx, dtype=float)
     tol = np.broadcast_to(np.asarray(tol, dtype=float), dx.shape[1:])
     return np.array([damping_time(t, dx[:, j], tol[j]) for j in range(dx.shape[1])])
@@ -165,7 +245,17 @@ def damping_times(t: np.ndarray, dx: np.ndarray, tol: Sequence[float] | np.ndarr
 def rms(t: np.ndarray, signal: np.ndarray) -> np.ndarray | float:
     """Root mean square ``sqrt(1/T int s^2 dt)`` over ``[t[0], t[-1]]``, trapezoid on the grid.
 
-    ``signal`` has shape (K,) (returns a float) or (K, n) (returns shape (n,)); unit of signal.
+    Parameters
+    ----------
+    t : ndarray, shape (K,)
+        Sample times, s (K >= 2).
+    signal : ndarray, shape (K,) or (K, n)
+        The signal, one column per axis.
+
+    Returns
+    -------
+    float or ndarray, shape (n,)
+        RMS in the unit of ``signal`` (a float for a 1-D signal).
     """
     t = np.asarray(t, dtype=float)
     s = np.asarray(signal, dtype=float)
@@ -178,16 +268,43 @@ def rms(t: np.ndarray, signal: np.ndarray) -> np.ndarray | float:
 def rms_improvement(
     t: np.ndarray, dx_closed: np.ndarray, dx_open: np.ndarray
 ) -> np.ndarray | float:
-    """Improvement ``100 (1 - RMS(dx_closed) / RMS(dx_open))`` in %, per axis, on grid ``t``."""
+    """RMS improvement ``100 (1 - RMS(dx_closed) / RMS(dx_open))`` of Table 3.
+
+    Parameters
+    ----------
+    t : ndarray, shape (K,)
+        Sample times shared by both runs, s.
+    dx_closed : ndarray, shape (K,) or (K, n)
+        Deviations of the controlled run (m, rad).
+    dx_open : ndarray, shape (K,) or (K, n)
+        Deviations of the open loop (m, rad).
+
+    Returns
+    -------
+    float or ndarray, shape (n,)
+        Improvement per axis, % (negative: worse than the open loop).
+    """
     value = 100.0 * (1.0 - np.asarray(rms(t, dx_closed)) / np.asarray(rms(t, dx_open)))
     return float(value) if np.ndim(value) == 0 else value
 
 
 def solver_statistics(diagnostics: dict[str, np.ndarray]) -> dict[str, float] | None:
-    """Median and max solve time (s) and share of steps certified optimal (status 0).
+    """Median and max solve time and the share of steps certified optimal (status 0).
 
-    Reads the keys ``"solve_time"`` (s) and ``"status"`` (see :data:`STATUS_CODES`); returns
-    ``None`` when neither is present. NaN entries (steps without a solve) are ignored.
+    NaN entries (steps without a solve) are ignored.
+
+    Parameters
+    ----------
+    diagnostics : dict of str to ndarray
+        Per-step diagnostics of a run log; reads ``"solve_time"`` (s) and ``"status"`` (the
+        solvers' ``STATUS_CODES``).
+
+    Returns
+    -------
+    dict or None
+        ``solve_time_median`` and ``solve_time_max`` (s), ``n_solves``, ``share_optimal``
+        (0..1) and ``n_errors``, as far as the keys allow; ``None`` when neither key is
+        present.
     """
     times, status = diagnostics.get("solve_time"), diagnostics.get("status")
     if times is None and status is None:
@@ -206,12 +323,26 @@ def solver_statistics(diagnostics: dict[str, np.ndarray]) -> dict[str, float] | 
 
 
 def closed_loop_cost(log: RunLog, Q: Sequence[float] | np.ndarray, r: float) -> float:
-    """The MPC criterion of eq. 32 accumulated along the run (cost units, dimensionless).
+    """The MPC criterion of eq. 32 accumulated along the run.
 
     ``J_cl = sum_k (dx_k' Q dx_k + r sum_i d_ik)`` over the controller samples ``t_k = k Ts``
     in [0, T), with ``dx_k`` the pose deviation at ``t_k`` and ``d_ik`` the fraction of period k
     that valve i was open (``u_ik`` for binary commands, the duty cycle for PWM). It scores
     every controller, MPC or not, by the criterion the MPC minimises.
+
+    Parameters
+    ----------
+    log : RunLog
+        The run (its ``Ts`` must be the controller period).
+    Q : sequence of float or ndarray, shape (n, n)
+        Weight on the pose deviation (diagonal or matrix), per m^2 and per rad^2.
+    r : float
+        Weight on each open valve per period.
+
+    Returns
+    -------
+    float
+        ``J_cl`` (dimensionless cost units).
     """
     Qm = np.diag(np.asarray(Q, float)) if np.ndim(Q) == 1 else np.asarray(Q, float)
     Ts = log.Ts
@@ -240,6 +371,7 @@ def true_state_at(log: RunLog, times: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     log : RunLog
+        The run.
     times : ndarray
         Times within the run, s.
 
@@ -272,6 +404,7 @@ def estimation_statistics(log: RunLog, skip: float = 0.1) -> dict[str, Any] | No
     Parameters
     ----------
     log : RunLog
+        The run (with the estimates the controller acted on).
     skip : float
         Start-up excluded, s.
 
@@ -296,6 +429,7 @@ def tank_statistics(log: RunLog) -> dict[str, float] | None:
     Parameters
     ----------
     log : RunLog
+        The run (its ``meta["tank"]`` is read).
 
     Returns
     -------
@@ -332,13 +466,21 @@ class Metrics:
     T : float
         End time of the run in s (``T_d`` is "> T" when infinite).
     N_s : int
-        Valve state changes summed over thrusters; ``N_s_per_thruster`` shape (n_a,).
+        Valve state changes summed over thrusters.
+    N_s_per_thruster : ndarray of int, shape (n_a,)
+        Valve state changes of each thruster.
     T_d : ndarray, shape (n,)
-        Damping time per axis in s, ``inf`` if never settled; ``tol`` the bands (m, rad).
+        Damping time per axis in s, ``inf`` if never settled.
+    tol : ndarray, shape (n,)
+        Settling bands of ``T_d`` (m, rad).
     gas_s : float
-        Open-valve time in thruster-seconds; ``gas_per_thruster`` (n_a,) in s.
+        Open-valve time summed over the thrusters, thruster-seconds.
+    gas_per_thruster : ndarray, shape (n_a,)
+        Open time of each thruster, s.
     gas_Ns : float
-        Impulse ``T_max gas_s`` in N s, with ``T_max`` in N.
+        Impulse ``T_max gas_s``, N s.
+    T_max : float
+        Thrust of an open valve used for ``gas_Ns``, N.
     improvement : ndarray, shape (n,), or None
         RMS improvement over the open loop per axis in %; ``None`` for the open loop itself.
     solver : dict or None
@@ -372,7 +514,14 @@ class Metrics:
     tank: dict[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """Strict-JSON-friendly dict; see the module docstring for the conventions."""
+        """The metrics as a strict-JSON-friendly dict.
+
+        Returns
+        -------
+        dict
+            Conventions in the module docstring: ``T_d`` ``null`` where never settled (with
+            ``T_d_settled``), ``improvement`` ``null`` for the open loop, lists for arrays.
+        """
         return {
             "controller": self.controller,
             "robot": self.robot,
@@ -403,13 +552,33 @@ def evaluate(
     T_max: float = 2.0,
     weights: tuple[Sequence[float] | np.ndarray, float] | None = None,
 ) -> Metrics:
-    """:class:`Metrics` of ``log`` against ``open_loop``, the uncontrolled run of the same T.
+    """The Table 3 :class:`Metrics` of ``log`` against ``open_loop``.
 
-    ``tol`` gives the settling bands per axis (m, rad), shape (n,) or a scalar; default
-    :func:`default_tol`. ``T_max`` is the thrust of an open valve in N (for ``gas_Ns``).
-    ``improvement`` is ``None`` when ``log`` is the reference (same object or same controller
-    name). ``weights = (Q, r)`` adds the :func:`closed_loop_cost` under those MPC weights.
-    Raises ``ValueError`` if the pose dimensions or the durations T differ.
+    Parameters
+    ----------
+    log : RunLog
+        The run to score.
+    open_loop : RunLog
+        The uncontrolled run of the same scenario (same duration T). When ``log`` is this
+        reference (same object or same controller name), ``improvement`` is ``None``.
+    tol : sequence of float or float, optional
+        Settling bands per axis (m, rad), shape (n,) or one number; default
+        :func:`default_tol` (1 mm on positions, 5 mrad on angles).
+    T_max : float
+        Thrust of an open valve, N (for ``gas_Ns``).
+    weights : tuple, optional
+        ``(Q, r)``: adds the :func:`closed_loop_cost` ``J_cl`` under these MPC weights.
+
+    Returns
+    -------
+    Metrics
+        One row of Table 3.
+
+    Raises
+    ------
+    ValueError
+        The pose dimensions or the durations T differ, or no default bands exist for this
+        pose and ``tol`` is not given.
     """
     dx = log.dx
     n = dx.shape[1]

@@ -28,7 +28,20 @@ JSON_FORMAT = "cdpr-damping-metrics-1"
 
 
 def axis_labels(n: int) -> list[str]:
-    """Names of the pose axes: (y, z, theta) for n = 3, (x, y, z, phi, theta, psi) for n = 6."""
+    """Names of the pose axes of a pose with n coordinates.
+
+    Parameters
+    ----------
+    n : int
+        Pose dimension.
+
+    Returns
+    -------
+    list of str
+        ``["y", "z", "theta"]`` for n = 3, ``["x", "y", "z", "phi", "theta", "psi"]`` for
+        n = 6, else ``["q1", ...]``. (Run logs carry their robot's labels; this is the
+        fallback.)
+    """
     if n == 3:
         return ["y", "z", "theta"]
     if n == 6:
@@ -43,6 +56,7 @@ def controller_colors(logs: Sequence[RunLog]) -> dict[str, str]:
     Parameters
     ----------
     logs : sequence of RunLog
+        The runs, in the order of the table.
 
     Returns
     -------
@@ -184,8 +198,21 @@ def to_json(
 ) -> Path:
     """Write the metrics to ``path`` as strict JSON (conventions: :meth:`Metrics.to_dict`).
 
-    The file holds ``{"format", "conventions", "metrics": [...], "extra"}``; ``extra`` must be
-    JSON-serialisable (scenario, command line, ...). Returns the path written.
+    The file holds ``{"format", "conventions", "metrics": [...], "extra"}``.
+
+    Parameters
+    ----------
+    metrics : sequence of Metrics
+        One per row.
+    path : str or Path
+        The ``.json`` file (parent directories are made).
+    extra : dict, optional
+        JSON-serialisable context (scenario, command line, ...).
+
+    Returns
+    -------
+    Path
+        The path written.
     """
     path = Path(path)
     doc = {
@@ -220,8 +247,23 @@ def plot_deviations(
     """Figure like the paper's Fig. 4: one subplot per axis of ``dx`` against time.
 
     Positions in mm, angles in mrad; one line per log (the open loop grey and dashed), the
-    settling bands ``tol`` (m, rad; default 1 mm and 5 mrad) shaded, and each controller's
-    ``T_d`` marked by a dotted vertical line. Returns the PNG path written.
+    settling bands shaded, and each controller's ``T_d`` marked by a dotted vertical line.
+
+    Parameters
+    ----------
+    logs : sequence of RunLog
+        The runs (same robot), one line each.
+    path : str or Path
+        The PNG file (parent directories are made).
+    tol : sequence of float, optional
+        Settling bands per axis, m and rad (default 1 mm and 5 mrad).
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        The path written.
     """
     path = Path(path)
     n = logs[0].dx.shape[1]
@@ -275,12 +317,24 @@ def _valve_trace(log: RunLog, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot_valves(logs: Sequence[RunLog], path: str | Path) -> Path:
-    """Figure like the paper's Fig. 5: valve commands of each controller, exact switch instants.
+    """Figure like the paper's Fig. 5: valve states of each controller, exact switch instants.
 
     One panel per controller (open-loop logs are skipped), thrusters T1..T_na offset vertically,
     drawn as ``steps-post`` traces of ``valve_times`` / ``valve_states`` with the open intervals
     filled; the panel title gives ``N_s`` and the gas (thruster-seconds), the right margin the
-    switches and open time of each thruster. Returns the PNG path written.
+    switches and open time of each thruster.
+
+    Parameters
+    ----------
+    logs : sequence of RunLog
+        The runs, one panel each.
+    path : str or Path
+        The PNG file (parent directories are made).
+
+    Returns
+    -------
+    Path
+        The path written.
     """
     path = Path(path)
     colors = controller_colors(logs)

@@ -26,7 +26,16 @@ POSE_LABELS: dict[str, tuple[str, ...]] = {
 
 @dataclass(frozen=True)
 class Platform:
-    """Rigid platform: mass m in kg and inertia about G in kg m^2 (body frame)."""
+    """Rigid platform (paper Table 1).
+
+    Parameters
+    ----------
+    mass : float
+        Mass m, kg.
+    inertia : ndarray, shape (3, 3) spatial or (1, 1) planar
+        Inertia about the centre of gravity G in the body frame, kg m^2 (planar: about the
+        normal to the plane).
+    """
 
     mass: float
     inertia: np.ndarray  # (3, 3) spatial; (1, 1) planar (about the normal to the plane)
@@ -34,9 +43,22 @@ class Platform:
 
 @dataclass(frozen=True)
 class Cable:
-    """Elastic cable from frame anchor A (world, m) to platform attachment B (body, m).
+    """Elastic cable from a frame anchor A to a platform attachment B.
 
     Tension (paper eq. 13, never negative): ``tau = k_s / l2 * (l1 - l2) + f_c * dl1/dt``.
+
+    Parameters
+    ----------
+    anchor : ndarray, shape (d,)
+        Frame anchor A_i, world frame, m.
+    attachment : ndarray, shape (d,)
+        Platform attachment B_i, body frame (from G), m.
+    k_s : float
+        Specific stiffness, N (the cable's stiffness is ``k_s / l2`` in N/m).
+    f_c : float
+        Damping coefficient, N s/m.
+    free_length : float or None
+        Free (unstretched) length l2, m; ``None`` when it is solved from the equilibrium pose.
     """
 
     anchor: np.ndarray
@@ -48,10 +70,17 @@ class Cable:
 
 @dataclass(frozen=True)
 class Thruster:
-    """On-off thruster at ``position`` (body, m) pushing the platform along ``direction``.
+    """On-off thruster at ``position`` pushing the platform along ``direction``.
 
-    ``direction`` is a unit vector in the body frame: the direction of the force the thruster
-    applies to the platform (the paper's ``-u_ai``). ``T_max`` in N is the thrust when open.
+    Parameters
+    ----------
+    position : ndarray, shape (d,)
+        Position in the body frame (from G), m.
+    direction : ndarray, shape (d,)
+        Unit vector in the body frame: the direction of the force the thruster applies to
+        the platform (the paper's ``-u_ai``).
+    T_max : float
+        Thrust when the valve is open, N.
     """
 
     position: np.ndarray
@@ -81,8 +110,16 @@ class Robot:
         Cable tensions at equilibrium (N), all positive.
     l2 : ndarray, shape (n_c,)
         Cable free lengths (m).
+    tension_min : float
+        Lower bound of the tension distribution of a redundant robot (n_c > n), N.
+    description : str
+        Free text from the robot file.
     source : str
         Where the description came from (file path or ``"<dict>"``).
+    arrays : dict of str to ndarray
+        The stacked, read-only geometry the kernels use (``anchors``, ``attachments``,
+        ``k_s``, ``f_c``, ``thruster_positions``, ``thruster_directions``, ``T_max``); read
+        them through the properties of the same names.
     """
 
     name: str

@@ -133,10 +133,22 @@ class RunLog:
 
     @property
     def n_thrusters(self) -> int:
+        """Number of valves n_a."""
         return int(self.valve_states.shape[1])
 
     def valve_at(self, t: np.ndarray | float) -> np.ndarray:
-        """Valve commands at time(s) ``t`` (right-continuous), shape (..., n_a)."""
+        """Physical valve states at time(s) ``t`` (right-continuous).
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time(s) within the run, s.
+
+        Returns
+        -------
+        ndarray of int8, shape (n_a,) or (..., n_a)
+            0 closed, 1 open.
+        """
         idx = np.searchsorted(self.valve_times, t, side="right") - 1
         idx = np.clip(idx, 0, len(self.valve_states) - 1)
         return self.valve_states[idx]

@@ -180,8 +180,12 @@ def vector(value: Any, field: str, size: int | None = None, *, scalar: bool = Fa
         Required length (``None``: any).
     scalar : bool
         Also accept one number (returned as a 0-d array; broadcast it with :func:`sized`).
-    low, high : float, optional
-        Bounds of every entry; ``low_open`` makes the lower bound strict.
+    low : float, optional
+        Lower bound of every entry.
+    low_open : bool
+        Whether the lower bound is strict.
+    high : float, optional
+        Upper bound of every entry.
     nonempty : bool
         Refuse an empty list (default).
 

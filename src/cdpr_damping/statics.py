@@ -47,6 +47,20 @@ def tension_distribution(W: np.ndarray, w: np.ndarray, tension_min: float = 0.0)
     """Tensions tau with ``W tau = w``: the unique solution when W is square, otherwise the
     minimum-norm solution with ``tau >= tension_min``.
 
+    Parameters
+    ----------
+    W : ndarray, shape (n, n_c)
+        Generalised cable wrench matrix (``W_cx`` at the pose), n_c >= n.
+    w : ndarray, shape (n,)
+        Generalised force the cables must carry, N and N m (gravity ``G`` at rest).
+    tension_min : float
+        Lower bound of every tension when n_c > n, N (unused when W is square).
+
+    Returns
+    -------
+    ndarray, shape (n_c,)
+        Tensions, N, all positive.
+
     Raises
     ------
     EquilibriumError
@@ -82,7 +96,28 @@ def tension_distribution(W: np.ndarray, w: np.ndarray, tension_min: float = 0.0)
 
 
 def equilibrium_from_pose(robot: Robot, pose: np.ndarray) -> Robot:
-    """The robot with equilibrium pose ``pose``: tensions tau_e and free lengths l2 solved."""
+    """The robot with equilibrium pose ``pose``: tensions tau_e and free lengths l2 solved.
+
+    Solves ``W_cx(x_e) tau_e = G`` (:func:`tension_distribution`), then
+    ``l2_i = l1_i(x_e) / (1 + tau_e,i / k_s,i)``.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot (its equilibrium fields are replaced).
+    pose : ndarray, shape (n,)
+        The equilibrium pose x_e (m, rad).
+
+    Returns
+    -------
+    Robot
+        A copy with ``x_e``, ``tau_e`` (N) and ``l2`` (m) set.
+
+    Raises
+    ------
+    EquilibriumError
+        A singular cable wrench matrix, or an equilibrium that needs a non-positive tension.
+    """
     pose = np.asarray(pose, dtype=float)
     tau = tension_distribution(W_cx(robot, pose), gravity_term(robot),
                                robot.tension_min if robot.n_c > robot.n else 0.0)
@@ -92,24 +127,66 @@ def equilibrium_from_pose(robot: Robot, pose: np.ndarray) -> Robot:
 
 
 def cable_wrench(robot: Robot, x: np.ndarray, l2: np.ndarray | None = None) -> np.ndarray:
-    """Static generalised cable wrench ``W_cx(x) tau(x)`` in N (N m), with slack cables at 0."""
+    """Static generalised cable wrench ``W_cx(x) tau(x)``, slack cables at zero tension.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,)
+        Absolute pose (m, rad).
+    l2 : ndarray, shape (n_c,), optional
+        Free lengths, m (default: the robot's).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        N on positions, N m on angles (no damping: the cables at rest).
+    """
     l2 = robot.l2 if l2 is None else np.asarray(l2, dtype=float)
     tau = np.maximum(robot.k_s / l2 * (cable_lengths(robot, x) - l2), 0.0)
     return W_cx(robot, x) @ tau
 
 
 def equilibrium_residual(robot: Robot) -> np.ndarray:
-    """Net static generalised force at the robot's equilibrium (N, N m); zero when exact."""
+    """Net static generalised force at the robot's equilibrium; zero when it is exact.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot, at its solved equilibrium.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        ``W_cx(x_e) tau(x_e) - G``, N on positions and N m on angles (below 1e-9 N for the
+        shipped robots).
+    """
     return cable_wrench(robot, robot.x_e) - gravity_term(robot)
 
 
 def stiffness_matrix(robot: Robot, x: np.ndarray | None = None,
                      l2: np.ndarray | None = None) -> np.ndarray:
-    """Exact stiffness ``K_x = -d(W_cx tau)/dx`` (N/m, N/rad, N m/m, N m/rad), shape (n, n).
+    """Exact stiffness ``K_x = -d(W_cx tau)/dx`` of the cables (Behzadipour and Khajepour 2006).
 
-    Analytic derivative of the static cable wrench (elastic term ``k_i w_i w_i^T`` plus the
-    geometric terms from the rotation of the cable directions and lever arms). Evaluated at
-    ``x`` (default: the equilibrium) with free lengths ``l2`` (default: the robot's).
+    Analytic derivative of the static cable wrench: the elastic term ``k_i w_i w_i^T`` plus
+    the geometric terms from the rotation of the cable directions and lever arms; not the
+    diagonal simplification of the paper's eq. 29.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,), optional
+        Absolute pose (m, rad); default the equilibrium ``x_e``.
+    l2 : ndarray, shape (n_c,), optional
+        Free lengths, m (default: the robot's).
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        N/m and N/rad on the force rows, N m/m and N m/rad on the moment rows; symmetric at
+        an exact equilibrium.
     """
     x = robot.x_e if x is None else np.asarray(x, dtype=float)
     l2 = robot.l2 if l2 is None else np.asarray(l2, dtype=float)
@@ -153,7 +230,20 @@ def stiffness_matrix(robot: Robot, x: np.ndarray | None = None,
 
 
 def damping_matrix(robot: Robot, x: np.ndarray | None = None) -> np.ndarray:
-    """Linearised cable damping ``D_x = W_cx diag(f_c) W_cx^T`` (N s/m ...), shape (n, n)."""
+    """Linearised cable damping ``D_x = W_cx diag(f_c) W_cx^T``.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    x : ndarray, shape (n,), optional
+        Absolute pose (m, rad); default the equilibrium ``x_e``.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        N s/m and N s/rad on the force rows, N m s/m and N m s/rad on the moment rows.
+    """
     x = robot.x_e if x is None else x
     W = W_cx(robot, x)
     return W @ np.diag(robot.f_c) @ W.T
@@ -162,10 +252,34 @@ def damping_matrix(robot: Robot, x: np.ndarray | None = None) -> np.ndarray:
 def equilibrium_from_free_lengths(robot: Robot, l2: np.ndarray,
                                   x_guess: np.ndarray | None = None,
                                   tol: float = 1e-11, max_iter: int = 100) -> Robot:
-    """Forward statics: the static pose of the robot with free lengths ``l2`` (m).
+    """Forward statics: the static pose of the robot with free lengths ``l2``.
 
     Damped Newton iterations on ``W_cx(x) tau(x) - G = 0`` with the exact stiffness as
-    Jacobian, from ``x_guess`` (default: zero pose, i.e. at the origin).
+    Jacobian.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot (its equilibrium fields are replaced).
+    l2 : ndarray, shape (n_c,)
+        Free lengths, m.
+    x_guess : ndarray, shape (n,), optional
+        Starting pose (m, rad); default the zero pose (G at the origin, level).
+    tol : float
+        Residual at which the iterations stop, N and N m.
+    max_iter : int
+        Largest number of Newton iterations.
+
+    Returns
+    -------
+    Robot
+        A copy with ``x_e`` (m, rad), ``tau_e`` (N) and ``l2`` (m) set.
+
+    Raises
+    ------
+    EquilibriumError
+        No convergence, a slack cable at the pose found, or an unstable pose (K_x not
+        positive definite).
     """
     l2 = np.asarray(l2, dtype=float)
     x = np.zeros(robot.n) if x_guess is None else np.asarray(x_guess, dtype=float).copy()
