@@ -7,7 +7,10 @@ docs_dir: docs
 site_dir: build/site
 exclude_docs: |
   _hooks/
+  _scripts/
 strict: true
+hooks:
+  - docs/_hooks/missing_pages.py
 
 theme:
   name: material
@@ -68,6 +71,16 @@ plugins:
 
 nav:
   - Home: index.md
+  - The reference robot: reference.md
+  - Tutorials:
+      - Reproduce Table 3: tutorials/table3.md
+      - Describe your own robot: tutorials/own-robot.md
+      - Tune and compare controllers: tutorials/tune-compare.md
+      - Run a campaign: tutorials/campaign.md
+      - Real-robot scenario sections: tutorials/real-robot-sections.md
+  - The real robot: real-robot.md
+  - The spatial robot spatial-8c8t: spatial-8c8t.md
+  - Command line: cli.md
   - API reference:
       - api/index.md
       - Model:

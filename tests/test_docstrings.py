@@ -32,8 +32,10 @@ import dataclasses
 import importlib
 import inspect
 import pkgutil
+import re
 import sys
 import warnings
+from pathlib import Path
 
 import pytest
 
@@ -215,6 +217,27 @@ def test_walk_finds_the_public_api() -> None:
                  "make_solver", "evaluate", "compare"):
         assert _canonical(getattr(cdpr_damping, name)) in OBJECTS
     assert "cdpr_damping.controllers.mpc.MPCController.step" in OBJECTS
+
+
+# -- the published API pages ------------------------------------------------------------------
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+@pytest.mark.skipif(not (DOCS / "api").is_dir(), reason="no docs/api in this checkout")
+def test_every_public_module_has_an_api_page() -> None:
+    """Each public module is rendered (``::: module``) on a page of ``docs/api`` in the nav,
+    and every name of ``cdpr_damping.__all__`` is in the table of ``docs/api/index.md``."""
+    pages = {p.name: p.read_text() for p in (DOCS / "api").glob("*.md")}
+    rendered = {m for text in pages.values() for m in re.findall(r"^::: ([\w.]+)", text, re.M)}
+    missing = [m for m in _package_modules() if m != cdpr_damping.__name__ and m not in rendered]
+    assert not missing, (f"public modules without an API page: {missing}; add a page "
+                         "docs/api/NAME.md with '::: MODULE' and list it in mkdocs.yml's nav")
+    nav = (DOCS.parent / "mkdocs.yml").read_text()
+    unlisted = [name for name in pages if f"api/{name}" not in nav]
+    assert not unlisted, f"API pages not in mkdocs.yml's nav: {unlisted}"
+    index = pages.get("index.md", "")
+    absent = [n for n in cdpr_damping.__all__ if n != "__version__" and f"[`{n}`]" not in index]
+    assert not absent, f"names of cdpr_damping.__all__ missing from docs/api/index.md: {absent}"
 
 
 if __name__ == "__main__":  # pragma: no cover - a report for humans
