@@ -82,7 +82,7 @@ nav:
   - The spatial robot spatial-8c8t: spatial-8c8t.md
   - Command line: cli.md
   - API reference:
-      - api/index.md
+      - Overview: api/index.md
       - Model:
           - api/robot.md
           - api/robotfile.md
