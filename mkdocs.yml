@@ -90,6 +90,7 @@ nav:
           - api/dynamics.md
           - api/statics.md
           - api/linear.md
+          - api/controllability.md
       - Control:
           - api/controllers.md
           - api/solvers.md
@@ -101,6 +102,7 @@ nav:
           - api/valves.md
           - api/sensing.md
           - api/estimation.md
+          - api/fdi.md
       - Experiments:
           - api/scenario.md
           - api/experiment.md

@@ -74,6 +74,8 @@ KNOWN: dict[str, set[str]] = {
     "cdpr_damping.controllers.mpc.CondensedMPC": {"PR01"},
     # controllers/two_stage.py
     "cdpr_damping.controllers.two_stage.TwoStageController.thrusts": {"PR01", "RT01"},  # state
+    # fdi.py: Health.vector returns an array but has no Returns section
+    "cdpr_damping.fdi.Health.vector": {"RT01"},
     # mujoco_bridge.py: one-line docstrings without Parameters / Returns
     "cdpr_damping.mujoco_bridge.MujocoRobot.reset": {"PR01"},  # dx0, xdot0
     "cdpr_damping.mujoco_bridge.MujocoRobot.run": {"PR01", "RT01"},  # dx0, t_end, Ts, ...
