@@ -109,6 +109,7 @@ nav:
           - api/sweep.md
           - api/realtime.md
           - api/metrics.md
+          - api/validity.md
           - api/report.md
       - Infrastructure:
           - api/settings.md
