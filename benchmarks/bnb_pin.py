@@ -2,9 +2,9 @@
 
 Usage::
 
-    python benchmarks/bnb_pin.py record  DIR   # record closed-loop MPC instances -> DIR/instances.npz
-    python benchmarks/bnb_pin.py pin     DIR   # solve them, save the results -> DIR/pinned.npz
-    python benchmarks/bnb_pin.py check   DIR   # solve again, compare with DIR/pinned.npz
+    python benchmarks/bnb_pin.py record DIR  # closed-loop MPC instances -> DIR/instances.npz
+    python benchmarks/bnb_pin.py pin DIR     # solve them, save the results -> DIR/pinned.npz
+    python benchmarks/bnb_pin.py check DIR   # solve again, compare with DIR/pinned.npz
 
 A restructuring of the branch and bound must not change what it returns. The instances are
 recorded once (the closed loop of ``paper-table3`` on the nonlinear plant and on the undamped
@@ -27,9 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from miqp import collect_instances  # noqa: E402
-
 from cdpr_damping.solvers import make_solver  # noqa: E402
+from miqp import collect_instances  # noqa: E402
 
 #: (label, instance set, every k-th instance, solver options, solve keywords)
 CONFIGS: list[tuple[str, str, int, dict, dict]] = [

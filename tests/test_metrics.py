@@ -238,7 +238,9 @@ def test_evaluate_spatial_and_errors():
 
 
 def test_solver_statistics_conventions():
-    assert STATUS_CODES == {"optimal": 0, "time_limit": 1, "node_limit": 2, "error": 3}
+    # codes 0-3 never move; new statuses are appended (4: work_limit)
+    assert STATUS_CODES == {"optimal": 0, "time_limit": 1, "node_limit": 2, "error": 3,
+                            "work_limit": 4}
     assert solver_statistics({}) is None
     # the simulator logs floats with NaN where a step reported nothing: ignored
     status = np.array([0.0, np.nan, 1.0, 0.0, 0.0, np.nan])

@@ -135,14 +135,38 @@ def test_unknown_solver_lists_known() -> None:
 
 
 @pytest.mark.parametrize(
-    "name,pip", [("gurobi", "cdpr-damping[gurobi]"), ("daqp", "cdpr-damping[daqp]")]
+    "name,module,pip", [("gurobi", "gurobipy", "cdpr-damping[gurobi]"),
+                        ("daqp", "daqp", "cdpr-damping[daqp]")]
 )
-def test_missing_solver_message(monkeypatch: pytest.MonkeyPatch, name: str, pip: str) -> None:
+def test_missing_solver_message(monkeypatch: pytest.MonkeyPatch, name: str, module: str,
+                                pip: str) -> None:
+    import sys
+
+    # the dependency cannot be imported (as when it is not installed), and the backend was
+    # never loaded in this process
+    monkeypatch.setitem(sys.modules, module, None)
+    monkeypatch.delitem(sys.modules, f"cdpr_damping.solvers.{name}", raising=False)
     monkeypatch.delitem(solvers._REGISTRY, name, raising=False)
+    monkeypatch.delitem(solvers._IMPORT_ERRORS, name, raising=False)
     with pytest.raises(SolverNotInstalledError) as err:
         make_solver(name, np.eye(2))
     assert isinstance(err.value, ImportError)
     assert f'pip install "{pip}"' in str(err.value)
+    assert name not in solvers.available_solvers
+    monkeypatch.delitem(solvers._IMPORT_ERRORS, name)  # later tests may load it
+
+
+def test_registry_is_lazy() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, cdpr_damping.solvers as s; "
+            "assert 'gurobipy' not in sys.modules and 'daqp' not in sys.modules; "
+            "s.make_solver('enumerate', [[1.0]]); assert 'gurobipy' not in sys.modules; "
+            "print(s.available_solvers)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert "'bnb'" in out and "'enumerate'" in out
 
 
 @pytest.mark.parametrize(
@@ -234,8 +258,15 @@ def test_bnb_heuristic_options_stay_exact(opts: dict) -> None:
         assert sol.objective == pytest.approx(e.solve(f).objective, rel=1e-6, abs=1e-6)
 
 
+def _no_limits():
+    """Limits and a statistics record for calling a bnb kernel directly, without limits."""
+    from cdpr_damping.solvers._bnb.options import Limits, new_stats
+
+    return Limits(np.inf, np.inf, 1.0, 1.0, 1.0, 1.0), new_stats()[0]
+
+
 def test_block_search_ends_at_pattern_local_optimum() -> None:
-    from cdpr_damping.solvers import _bnb_core as core
+    from cdpr_damping.solvers._bnb import heuristics as core
 
     H, F, Ad, Bd = mpc_instance(N=6)  # n = 24, b = 4
     b, n = 4, 24
@@ -243,7 +274,7 @@ def test_block_search_ends_at_pattern_local_optimum() -> None:
     for k, x0 in enumerate(mpc_states(Ad, Bd, 4)):
         f = F @ x0
         x = (np.random.default_rng(k).random(n) < 0.3).astype(float)
-        v = core.block_search(H, f, x, b, 1000, np.inf)
+        v = core.block_search(H, f, x, b, 1000, *_no_limits())
         assert v == pytest.approx(0.5 * x @ H @ x + f @ x)
         for t in range(n // b - 1):  # no move on one or two consecutive steps improves
             for p in pats:
@@ -255,21 +286,21 @@ def test_block_search_ends_at_pattern_local_optimum() -> None:
 
 
 def test_tail_search_improves_or_keeps_the_plan() -> None:
-    from cdpr_damping.solvers import _bnb_core as core
+    from cdpr_damping.solvers._bnb import heuristics as core
 
     H, F, Ad, Bd = mpc_instance(N=10)
     for k, x0 in enumerate(mpc_states(Ad, Bd, 4)):
         f = F @ x0
         x = (np.random.default_rng(k).random(40) < 0.5).astype(float)
         v0 = 0.5 * x @ H @ x + f @ x
-        v = core.tail_search(H, f, x, v0, 4, 1, 4, np.inf)
+        v = core.tail_search(H, f, x, v0, 4, 1, 4, *_no_limits())
         assert set(np.unique(x)) <= {0.0, 1.0}
         assert v == pytest.approx(0.5 * x @ H @ x + f @ x)
         assert v <= v0
 
 
 def test_shift_search_finds_an_earlier_pulse_train() -> None:
-    from cdpr_damping.solvers import _bnb_core as core
+    from cdpr_damping.solvers._bnb import heuristics as core
 
     H, F, Ad, Bd = mpc_instance(N=10)
     for k, x0 in enumerate(mpc_states(Ad, Bd, 4)):
@@ -277,7 +308,7 @@ def test_shift_search_finds_an_earlier_pulse_train() -> None:
         x = np.zeros(40)
         x[4 + k % 4] = x[12 + (k + 1) % 4] = 1.0  # pulses at steps 1 and 3
         v0 = 0.5 * x @ H @ x + f @ x
-        v = core.shift_search(H, f, x, 4, 8, 8, np.inf)
+        v = core.shift_search(H, f, x, 4, 8, 8, *_no_limits())
         assert set(np.unique(x)) <= {0.0, 1.0}
         assert v == pytest.approx(0.5 * x @ H @ x + f @ x)
         assert v <= v0

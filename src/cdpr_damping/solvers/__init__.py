@@ -1,7 +1,8 @@
 """Binary quadratic programming for the thruster MPC: ``min 1/2 x'Hx + f'x, x in {0,1}^n``.
 
-One module per backend (``bnb``, ``enumerate``, ``gurobi``, ``daqp``), a registry filled at
-import with the backends whose dependencies are installed, and two entry points:
+One module per backend (``bnb``, ``enumerate``, ``gurobi``, ``daqp``), a lazy registry (a
+backend's module, and so its dependency, is imported the first time it is asked for;
+:data:`available_solvers` tries them all), and two entry points:
 
 * :func:`make_solver` builds a reusable solver for a fixed ``H`` (everything depending on
   ``H`` is precomputed once); its ``.solve(f, time_limit=None, warm_start=None)`` is what
@@ -74,38 +75,46 @@ _KNOWN: dict[str, tuple[str, str, str | None]] = {
     "daqp": ("daqp", "DaqpSolver", 'pip install "cdpr-damping[daqp]"  (or: pip install daqp)'),
 }
 
-#: Backends that imported successfully: name -> solver class. Filled at import.
+#: Backends imported so far: name -> solver class.
 _REGISTRY: dict[str, type[MIQPSolver]] = {}
 #: Why a known backend failed to import: name -> error text.
 _IMPORT_ERRORS: dict[str, str] = {}
 
 #: Names of the known backends, default first.
 known_solvers: list[str] = list(_KNOWN)
-#: Names of the installed (usable) backends, default first. Filled at import.
-available_solvers: list[str] = []
 
 
-def _register_all() -> None:
-    for name, (mod, cls, _hint) in _KNOWN.items():
-        try:
-            module = importlib.import_module(f"{__name__}.{mod}")
-        except ImportError as exc:
-            _IMPORT_ERRORS[name] = f"{type(exc).__name__}: {exc}"
-            continue
-        _REGISTRY[name] = getattr(module, cls)
-        available_solvers.append(name)
+def _load(name: str) -> type[MIQPSolver] | None:
+    """Import backend ``name`` once (its class, or None when its dependency is missing)."""
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    if name in _IMPORT_ERRORS:
+        return None
+    mod, cls, _hint = _KNOWN[name]
+    try:
+        module = importlib.import_module(f"{__name__}.{mod}")
+    except ImportError as exc:
+        _IMPORT_ERRORS[name] = f"{type(exc).__name__}: {exc}"
+        return None
+    _REGISTRY[name] = getattr(module, cls)
+    return _REGISTRY[name]
 
 
-_register_all()
+def __getattr__(attr: str) -> Any:
+    # ``available_solvers`` is computed on first use: it imports every backend.
+    if attr == "available_solvers":
+        return [name for name in _KNOWN if _load(name) is not None]
+    raise AttributeError(f"module {__name__!r} has no attribute {attr!r}")
 
 
 def _solver_class(name: str) -> type[MIQPSolver]:
     if not isinstance(name, str) or name not in _KNOWN:
+        installed = [n for n in _KNOWN if _load(n) is not None]
         raise ValueError(
             f"unknown solver {name!r}; known solvers: {', '.join(known_solvers)} "
-            f"(installed: {', '.join(available_solvers) or 'none'})"
+            f"(installed: {', '.join(installed) or 'none'})"
         )
-    cls = _REGISTRY.get(name)
+    cls = _load(name)
     if cls is None:
         hint = _KNOWN[name][2]
         why = _IMPORT_ERRORS.get(name, "not installed")

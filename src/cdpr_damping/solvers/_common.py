@@ -33,6 +33,7 @@ __all__ = [
     "optimality_tolerance",
     "validate_H",
     "validate_f",
+    "validate_time_limit",
     "validate_warm_start",
 ]
 
@@ -43,10 +44,12 @@ DEFAULT_RTOL: float = 1e-6
 #: times :data:`DEFAULT_RTOL`).
 DEFAULT_ATOL: float = 1e-6
 
-#: The statuses a :class:`Solution` can carry.
-STATUSES: tuple[str, ...] = ("optimal", "time_limit", "node_limit", "error")
+#: The statuses a :class:`Solution` can carry. New statuses are appended, so that the codes
+#: of :data:`STATUS_CODES` never move.
+STATUSES: tuple[str, ...] = ("optimal", "time_limit", "node_limit", "error", "work_limit")
 #: Numeric code of each status, as logged per step in a run's diagnostics (key ``"status"``):
-#: ``optimal`` 0, ``time_limit`` 1, ``node_limit`` 2, ``error`` 3. Only 0 counts as certified.
+#: ``optimal`` 0, ``time_limit`` 1, ``node_limit`` 2, ``error`` 3, ``work_limit`` 4. Only 0
+#: counts as certified.
 STATUS_CODES: dict[str, int] = {name: code for code, name in enumerate(STATUSES)}
 
 
@@ -91,9 +94,10 @@ class Solution:
         A proven lower bound on the optimal ``J`` (cost units); ``-inf`` when the solver
         proved nothing.
     status : str
-        ``"optimal"`` (certified within the solver's tolerance), ``"time_limit"``,
-        ``"node_limit"`` or ``"error"`` (the plan is then only a fallback, e.g. the warm start
-        or zeros).
+        One of :data:`STATUSES`: ``"optimal"`` (certified within the solver's tolerance),
+        ``"time_limit"`` (stopped by the wall-clock limit), ``"work_limit"`` (stopped by the
+        deterministic work budget), ``"node_limit"``, or ``"error"`` (the plan is then only a
+        fallback, e.g. the warm start or zeros).
     solve_time : float
         Wall-clock time of the solve, s.
     nodes : int
@@ -195,15 +199,25 @@ def validate_warm_start(x0: ArrayLike | None, n: int) -> NDArray[np.float64] | N
     return (x0 >= 0.5).astype(np.float64)
 
 
-def validate_time_limit(time_limit: float | None) -> float | None:
-    """Check a time limit (s): ``None`` (no limit) or a positive finite number."""
+def validate_time_limit(time_limit: float | None, name: str = "time_limit") -> float | None:
+    """Check a time limit (s): ``None`` or ``inf`` (no limit) or a positive finite number.
+
+    Raises
+    ------
+    ValueError
+        On a non-numeric, non-positive or nan value (the message names ``name``).
+    """
     if time_limit is None:
         return None
-    t = float(time_limit)
+    try:
+        t = float(time_limit)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number of seconds, "
+                         f"got {time_limit!r}") from None
     if not np.isfinite(t) or t <= 0.0:
         if t == float("inf"):
             return None
-        raise ValueError(f"time_limit must be a positive number of seconds, got {time_limit!r}")
+        raise ValueError(f"{name} must be a positive number of seconds, got {time_limit!r}")
     return t
 
 
@@ -227,15 +241,21 @@ class MIQPSolver:
     #: Structure hints every backend accepts and may ignore.
     HINTS: frozenset[str] = frozenset({"block_size", "threads"})
 
-    def __init__(self, H: ArrayLike, **options: Any) -> None:
-        unknown = sorted(set(options) - self.HINTS)
-        if unknown:  # a misspelt option must not be silently ignored
-            import inspect
+    @classmethod
+    def accepted_options(cls) -> frozenset[str]:
+        """Names of the options the backend accepts (its constructor's keywords and
+        :attr:`HINTS`)."""
+        import inspect
 
-            own = [p for p in inspect.signature(type(self).__init__).parameters
-                   if p not in ("self", "H", "options")]
+        own = [p for p in inspect.signature(cls.__init__).parameters
+               if p not in ("self", "H", "options")]
+        return frozenset(own) | cls.HINTS
+
+    def __init__(self, H: ArrayLike, **options: Any) -> None:
+        unknown = sorted(set(options) - self.accepted_options())
+        if unknown:  # a misspelt option must not be silently ignored
             raise ValueError(f"solver {self.name!r}: unknown option(s) {', '.join(unknown)}; "
-                             f"accepted: {', '.join(sorted(set(own) | self.HINTS))}")
+                             f"accepted: {', '.join(sorted(self.accepted_options()))}")
         self.H = validate_H(H)
         self.n = self.H.shape[0]
         self.options = dict(options)
@@ -245,6 +265,7 @@ class MIQPSolver:
         f: ArrayLike,
         time_limit: float | None = None,
         warm_start: ArrayLike | None = None,
+        work_limit: float | None = None,
     ) -> Solution:
         """Minimise ``1/2 x'Hx + f'x`` over binary ``x``.
 
@@ -256,6 +277,11 @@ class MIQPSolver:
             Wall-clock budget, s. ``None``: no limit.
         warm_start : array_like, shape (n,), optional
             A candidate plan (rounded to binary) used as first incumbent / MIP start.
+        work_limit : float, optional
+            Deterministic work budget, nominal s (``None``: none): the solver stops after the
+            work it does in that time on the calibration machine, whatever the load, so that
+            the plan is the same on every run. How each backend maps it is documented on the
+            backend (``bnb``: counted work; ``gurobi``: its ``WorkLimit``).
 
         Returns
         -------
@@ -264,8 +290,9 @@ class MIQPSolver:
         t0 = time.perf_counter()
         f = validate_f(f, self.n)
         tl = validate_time_limit(time_limit)
+        wl = validate_time_limit(work_limit, "work_limit")
         ws = validate_warm_start(warm_start, self.n)
-        sol = self._solve(f, tl, ws, t0)
+        sol = self._solve(f, tl, ws, t0, wl)
         x = np.where(np.asarray(sol.x, dtype=np.float64) >= 0.5, 1.0, 0.0)
         sol.x = x
         sol.objective = objective(self.H, f, x)
@@ -280,6 +307,7 @@ class MIQPSolver:
         time_limit: float | None,
         warm_start: NDArray[np.float64] | None,
         t0: float,
+        work_limit: float | None = None,
     ) -> Solution:
         raise NotImplementedError
 

@@ -78,6 +78,7 @@ class DaqpSolver(MIQPSolver):
         time_limit: float | None,
         warm_start: NDArray[np.float64] | None,
         t0: float,
+        work_limit: float | None = None,
     ) -> Solution:
         kw = dict(self._settings)
         if time_limit is not None:

@@ -60,6 +60,7 @@ class EnumerateSolver(MIQPSolver):
         time_limit: float | None,
         warm_start: NDArray[np.float64] | None,
         t0: float,
+        work_limit: float | None = None,
     ) -> Solution:
         n = self.n
         total = 1 << n

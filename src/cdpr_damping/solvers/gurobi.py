@@ -88,6 +88,7 @@ class GurobiSolver(MIQPSolver):
         time_limit: float | None,
         warm_start: NDArray[np.float64] | None,
         t0: float,
+        work_limit: float | None = None,
     ) -> Solution:
         m, x = self._model, self._x
         x.Obj = f

@@ -1,0 +1,14 @@
+"""Compiled kernels of the ``bnb`` backend (numba ``@njit(cache=True)``), by concern.
+
+* :mod:`.options`: :class:`BnBOptions` (every option, its default and its type: the one
+  definition read by the solver, its error messages and the kernels), the statistics record
+  :data:`STATS_DTYPE` and the search limits :class:`Limits`.
+* :mod:`.budget`: the clock and the deterministic work counter (when to stop).
+* :mod:`.linalg`: small dense loops (no BLAS on the search path).
+* :mod:`.dual`: the node bound (the Lagrange dual of the relaxation, maximised by Newton).
+* :mod:`.heuristics`: incumbents (local search, pattern, re-timing and tail moves).
+* :mod:`.tree`: the depth-first tree loop (reduced-cost fixing, branching, final bound).
+
+Everything here also runs as plain Python with ``NUMBA_DISABLE_JIT=1`` (slowly). See
+:mod:`cdpr_damping.solvers.bnb` for the algorithm.
+"""
