@@ -105,6 +105,53 @@ def collect_instances(scenario: str = "paper-table3", plant: str = "nonlinear",
     return inst, {k: np.array(v) for k, v in rec.items()}
 
 
+def mpc_controller(scenario: str = "paper-table3", N: int | None = None,
+                   **params) -> tuple[object, object]:
+    """The scenario's first MPC controller, reset on its robot (``N`` and other parameters
+    overridden when given): returns ``(controller, scenario)``; ``controller.problem`` holds
+    ``H`` and the linear term."""
+    from cdpr_damping.linear import linearize
+    from cdpr_damping.scenario import build_controller, load_scenario
+
+    sc = load_scenario(scenario)
+    spec = next(s for s in sc.controllers if s.type == "mpc")
+    if N is not None:
+        params["N"] = N
+    ctrl = build_controller(spec.with_params(**params))
+    ctrl.reset(sc.robot, linearize(sc.robot), sc.Ts)
+    return ctrl, sc
+
+
+def state_instances(scenario: str = "paper-table3", kind: str = "box", K: int = 20,
+                    seed: int = 0, N: int | None = None) -> Instances:
+    """MPC instances at sampled states (not from any closed loop).
+
+    ``kind="box"``: pose deviation uniform in the disturbance box ``+-[30 mm, 30 mm, 50 mrad]``
+    (planar; spatial: ``+-20 mm`` / ``+-20 mrad`` on every coordinate, the robot's slack-free
+    range), at rest. ``kind="near"``: near equilibrium, pose within +-1 mm / +-1 mrad and a
+    random velocity within +-10 mm/s, +-20 mrad/s (a sub-millimetre oscillation's). The
+    states follow ``numpy.random.default_rng(seed)``.
+    """
+    ctrl, sc = mpc_controller(scenario, N=N)
+    n = sc.robot.n
+    rng = np.random.default_rng(seed)
+    if n == 3:
+        box, vel = np.array([0.03, 0.03, 0.05]), np.array([0.01, 0.01, 0.02])
+    else:
+        box, vel = np.full(n, 0.02), np.r_[np.full(3, 0.01), np.full(3, 0.02)]
+    states, fs = [], []
+    for _ in range(K):
+        if kind == "box":
+            x0 = np.r_[rng.uniform(-box, box), np.zeros(n)]
+        elif kind == "near":
+            x0 = np.r_[rng.uniform(-1e-3, 1e-3, n), rng.uniform(-vel, vel)]
+        else:
+            raise ValueError(f"unknown state kind {kind!r}")
+        states.append(x0)
+        fs.append(ctrl.problem.linear_term(x0))
+    return Instances(ctrl.problem.H, fs, states, block_size=ctrl.n_a)
+
+
 def shifted(plan: np.ndarray, b: int = NA) -> np.ndarray:
     """The plan moved one time step earlier, closed valves appended (as the MPC does)."""
     return np.concatenate([plan[b:], np.zeros(b)])

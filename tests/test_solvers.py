@@ -106,7 +106,7 @@ def check_solution(sol: Solution, H: np.ndarray, f: np.ndarray) -> None:
     assert sol.objective == pytest.approx(obj, rel=1e-9, abs=1e-9)
     tol = optimality_tolerance(sol.objective)
     assert sol.bound <= sol.objective + tol
-    assert sol.status in ("optimal", "time_limit", "node_limit", "error")
+    assert sol.status in solvers.STATUSES
     assert sol.solve_time >= 0.0
     assert sol.gap >= 0.0
     if sol.certified:
@@ -262,7 +262,7 @@ def _no_limits():
     """Limits and a statistics record for calling a bnb kernel directly, without limits."""
     from cdpr_damping.solvers._bnb.options import Limits, new_stats
 
-    return Limits(np.inf, np.inf, 1.0, 1.0, 1.0, 1.0), new_stats()[0]
+    return Limits(np.inf, np.inf, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0), new_stats()[0]
 
 
 def test_block_search_ends_at_pattern_local_optimum() -> None:

@@ -162,6 +162,7 @@ def solve_miqp(
     solver: str = "bnb",
     time_limit: float | None = None,
     warm_start: ArrayLike | None = None,
+    work_limit: float | None = None,
     **options: Any,
 ) -> Solution:
     """Solve ``min 1/2 x'Hx + f'x`` over ``x in {0,1}^n`` once.
@@ -187,4 +188,5 @@ def solve_miqp(
     Solution
     """
     return make_solver(solver, H, **options).solve(f, time_limit=time_limit,
-                                                   warm_start=warm_start)
+                                                   warm_start=warm_start,
+                                                   work_limit=work_limit)

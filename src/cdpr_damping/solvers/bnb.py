@@ -103,10 +103,11 @@ from ._common import STATUSES, MIQPSolver, Solution
 __all__ = ["WORK_WEIGHTS", "BnBOptions", "BnBSolver"]
 
 #: Calibration of the work budget: nominal seconds per counted operation of each kind
-#: (tree bookkeeping, dual evaluations, Newton systems, heuristic moves), fitted so that the
+#: (tree bookkeeping, dual evaluations, Newton systems, heuristic moves) and per kernel call
+#: (see :data:`~cdpr_damping.solvers._bnb.options.STATS_DTYPE`), fitted so that the
 #: weighted work of a search is its duration on the calibration machine. Re-measure with
 #: ``python benchmarks/calibrate_work.py``.
-WORK_WEIGHTS: tuple[float, float, float, float] = (1e-9, 1e-9, 1e-9, 1e-9)
+WORK_WEIGHTS: tuple[float, ...] = (1.874e-09, 1.177e-10, 1.753e-10, 5.47e-10, 1.792e-09, 4.539e-07)
 
 _WARM = False
 

@@ -26,8 +26,11 @@ _STATUS = {
     1: "optimal",        # DAQP_EXIT_OPTIMAL
     2: "optimal",        # DAQP_EXIT_SOFT_OPTIMAL
     -4: "node_limit",    # DAQP_EXIT_ITERLIMIT
-    -7: "time_limit",    # DAQP_EXIT_TIMELIMIT
+    -7: "time_limit",    # DAQP_EXIT_TIMELIMIT (no incumbent)
 }
+#: Exit flag of DAQP's branch and bound (0.11) stopped by its time limit *with* an incumbent:
+#: the returned plan is that (binary, feasible) incumbent; not a proof of optimality.
+_FLAG_LIMIT_WITH_INCUMBENT = 5
 
 
 class DaqpSolver(MIQPSolver):
@@ -50,8 +53,12 @@ class DaqpSolver(MIQPSolver):
     proven lower bound when it stops early, so ``bound`` is ``-inf`` then; on a time limit
     the returned plan is DAQP's iterate if binary, else the warm start or zeros. The warm
     start is only used as that fallback (DAQP's MIQP has no MIP-start input).
-    Exit flags: 1, 2 -> ``"optimal"``, -7 -> ``"time_limit"``, -4 -> ``"node_limit"``,
-    others -> ``"error"``.
+    Exit flags: 1, 2 -> ``"optimal"``; -7, and 5 (the limit reached with an incumbent) ->
+    ``"time_limit"``; -4 -> ``"node_limit"``; others -> ``"error"``.
+
+    ``work_limit`` is not supported: DAQP has no deterministic limit over its whole branch
+    and bound (its ``iter_limit`` bounds each node's QP), so ``solve(..., work_limit=...)``
+    raises ``ValueError`` rather than silently running on the clock.
     """
 
     name = "daqp"
@@ -80,6 +87,10 @@ class DaqpSolver(MIQPSolver):
         t0: float,
         work_limit: float | None = None,
     ) -> Solution:
+        if work_limit is not None:
+            raise ValueError("solver 'daqp' has no deterministic work limit (its iter_limit "
+                             "bounds each node's QP, not the branch and bound); use "
+                             "time_limit, or the 'bnb' or 'gurobi' backend for work_limit")
         kw = dict(self._settings)
         if time_limit is not None:
             kw["time_limit"] = float(time_limit)
@@ -87,6 +98,8 @@ class DaqpSolver(MIQPSolver):
                                           self._sense.copy(), **kw)
         flag = int(flag)
         status = _STATUS.get(flag, "error")
+        if flag == _FLAG_LIMIT_WITH_INCUMBENT and time_limit is not None:
+            status = "time_limit"
         x = np.asarray(x, dtype=np.float64)
         binary = x.shape == (self.n,) and bool(np.all(np.isfinite(x))) and bool(
             np.all(np.minimum(np.abs(x), np.abs(x - 1.0)) <= 1e-6))

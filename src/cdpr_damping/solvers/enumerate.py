@@ -37,8 +37,9 @@ class EnumerateSolver(MIQPSolver):
 
     Notes
     -----
-    The time limit is ignored (the run time is bounded by ``2^20`` evaluations, well under
-    a second). Ties are broken towards the plan with the smallest integer code
+    The time limit and the work limit are ignored (the run time is bounded by ``2^20``
+    evaluations, well under a second; the result is deterministic anyway). Ties are broken
+    towards the plan with the smallest integer code
     ``sum_i x_i 2^i``.
     """
 

@@ -4,7 +4,7 @@ Install with ``pip install "cdpr-damping[gurobi]"`` (or ``pip install gurobipy``
 licence of gurobipy limits model size; the MPC problems (160 binaries) fit.
 
 The model is built once per ``H`` (:class:`GurobiSolver`); each :meth:`solve` only changes
-the linear objective coefficients, the time limit and the MIP start.
+the linear objective coefficients, the limits and the MIP start.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._common import DEFAULT_RTOL, MIQPSolver, Solution
 
-__all__ = ["GurobiSolver"]
+__all__ = ["GUROBI_WORK_PER_SECOND", "GurobiSolver"]
 
 _STATUS = {
     GRB.OPTIMAL: "optimal",
@@ -26,7 +26,14 @@ _STATUS = {
     GRB.NODE_LIMIT: "node_limit",
     GRB.SUBOPTIMAL: "time_limit",
     GRB.INTERRUPTED: "time_limit",
+    GRB.WORK_LIMIT: "work_limit",
 }
+
+#: Gurobi work units (its ``Work`` attribute) done per second of single-threaded runtime on
+#: the calibration machine, on the MPC instances (``python benchmarks/calibrate_work.py``
+#: measures it): ``work_limit`` (nominal s) is passed as ``WorkLimit = work_limit *
+#: GUROBI_WORK_PER_SECOND``.
+GUROBI_WORK_PER_SECOND: float = 1.0
 
 
 class GurobiSolver(MIQPSolver):
@@ -50,9 +57,13 @@ class GurobiSolver(MIQPSolver):
     Notes
     -----
     Status mapping: ``OPTIMAL -> "optimal"``, ``TIME_LIMIT``/``SUBOPTIMAL``/``INTERRUPTED``
-    -> ``"time_limit"``, ``NODE_LIMIT -> "node_limit"``, anything else ``"error"``. When no
-    incumbent exists at the end (e.g. a very short time limit), the plan falls back to the
-    warm start or to zeros, both feasible.
+    -> ``"time_limit"``, ``WORK_LIMIT -> "work_limit"``, ``NODE_LIMIT -> "node_limit"``,
+    anything else ``"error"``. When no incumbent exists at the end (e.g. a very short time
+    limit), the plan falls back to the warm start or to zeros, both feasible.
+
+    ``work_limit`` is Gurobi's deterministic ``WorkLimit`` (scaled by
+    :data:`GUROBI_WORK_PER_SECOND`): with ``threads = 1`` the same model, start and limit
+    give the same result on every run, whatever the load.
     """
 
     name = "gurobi"
@@ -93,6 +104,8 @@ class GurobiSolver(MIQPSolver):
         m, x = self._model, self._x
         x.Obj = f
         m.Params.TimeLimit = float("inf") if time_limit is None else max(1e-4, time_limit)
+        m.Params.WorkLimit = (float("inf") if work_limit is None
+                              else max(1e-6, work_limit * GUROBI_WORK_PER_SECOND))
         m.NumStart = 0
         if warm_start is not None:
             x.Start = warm_start
@@ -117,9 +130,14 @@ class GurobiSolver(MIQPSolver):
             nodes = int(m.NodeCount)
         except (gp.GurobiError, AttributeError):
             nodes = 0
+        try:
+            work = float(m.Work)
+        except (gp.GurobiError, AttributeError):
+            work = float("nan")
         return Solution(x=xs, objective=np.nan, bound=bound, status=status, solve_time=0.0,
                         nodes=nodes, solver=self.name,
-                        info={"grb_status": int(st), "runtime": float(m.Runtime)})
+                        info={"grb_status": int(st), "runtime": float(m.Runtime),
+                              "work": work})
 
     def __del__(self) -> None:  # release the licence token promptly
         try:

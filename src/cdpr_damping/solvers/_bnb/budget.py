@@ -34,7 +34,8 @@ def now() -> float:
 def work_done(lim, st) -> float:
     """Work done so far, nominal s: the operation counters of ``st`` weighted by ``lim``."""
     return (lim.w_tree * st["tree_ops"] + lim.w_dual * st["dual_ops"]
-            + lim.w_factor * st["factor_ops"] + lim.w_heuristic * st["heuristic_ops"])
+            + lim.w_factor * st["factor_ops"] + lim.w_heuristic * st["heuristic_ops"]
+            + lim.w_pair * st["pair_ops"] + lim.w_calls * st["calls"])
 
 
 @njit(cache=True)
@@ -84,4 +85,5 @@ def part_limits(lim, st, frac):
     if w < np.inf:
         w0 = work_done(lim, st)
         w = w0 + frac * (w - w0)
-    return Limits(d, w, lim.w_tree, lim.w_dual, lim.w_factor, lim.w_heuristic)
+    return Limits(d, w, lim.w_tree, lim.w_dual, lim.w_factor, lim.w_heuristic, lim.w_pair,
+                  lim.w_calls)

@@ -70,6 +70,7 @@ def dual_eval(W, c, eps, fixed, lam, s, x, z, st):
         zz += z[j] * z[j]
     P = 0.5 * zz + 0.5 * eps * xx + cx
     st["dual_ops"] += float(n * k + n + m * k + 2 * k)
+    st["calls"] += 1.0
     return g, P
 
 
@@ -84,6 +85,7 @@ def _newton_dir(W, eps, fixed, s, r, d, st):
     for j in range(k):
         d[j] = r[j]
     st["factor_ops"] += float(n + k)
+    st["calls"] += 1.0
     if m == 0:
         return
     A = np.empty(m, dtype=np.int64)
@@ -136,6 +138,7 @@ def _exact_step(W, s, d, lam, fixed, eps, u, st):
     Each evaluation of the directional derivative costs O(n) once ``u = W d`` is known.
     """
     n, k = W.shape
+    st["calls"] += 1.0
     matvec(W, d, u)
     lam_d = dot(lam, d)
     dd = dot(d, d)

@@ -26,6 +26,7 @@ def _objective(H, f, x, st):
     g = np.empty(n)
     ones = grad(H, f, x, g)
     st["heuristic_ops"] += float(n * (1 + ones) + 2 * n)
+    st["calls"] += 1.0
     return 0.5 * (dot(x, g) + dot(x, f))
 
 
@@ -41,6 +42,7 @@ def local_search(H, f, x, max_moves, two_flip, lim, st):
     g = np.empty(n)
     ones = grad(H, f, x, g)
     st["heuristic_ops"] += float(n * (1 + ones) + 2 * n)
+    st["calls"] += 1.0
     val = 0.5 * (dot(x, g) + dot(x, f))
     dlt = np.empty(n)
     for mv in range(max_moves):
@@ -65,7 +67,7 @@ def local_search(H, f, x, max_moves, two_flip, lim, st):
                         best = d2
                         bi = i
                         bj = j
-            st["heuristic_ops"] += 0.5 * n * (n - 1)
+            st["pair_ops"] += 0.5 * n * (n - 1)
         if bi < 0:
             break
         for idx in (bi, bj):
@@ -101,6 +103,7 @@ def block_search_from(H, f, x, b, max_rounds, lim, st, t_lo):
     g = np.empty(n)
     ones = grad(H, f, x, g)
     st["heuristic_ops"] += float(n * (1 + ones) + 2 * n)
+    st["calls"] += 1.0
     val = 0.5 * (dot(x, g) + dot(x, f))
     if b > 4 or n % b != 0:
         return val
@@ -210,6 +213,7 @@ def shift_search(H, f, x, b, max_len, max_rounds, lim, st):
     g = np.empty(n)
     ones = grad(H, f, x, g)
     st["heuristic_ops"] += float(n * (1 + ones) + 2 * n)
+    st["calls"] += 1.0
     val = 0.5 * (dot(x, g) + dot(x, f))
     if n % b != 0:
         return val

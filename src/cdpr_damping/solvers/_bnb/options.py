@@ -243,9 +243,9 @@ class Limits(NamedTuple):
     work_limit : float
         Work budget, nominal s (``inf``: none). The work done is the weighted sum of the
         operation counters of :data:`STATS_DTYPE` with the weights below.
-    w_tree, w_dual, w_factor, w_heuristic : float
-        Nominal seconds per counted operation of each kind (the calibration,
-        :data:`cdpr_damping.solvers.bnb.WORK_WEIGHTS`).
+    w_tree, w_dual, w_factor, w_heuristic, w_pair, w_calls : float
+        Nominal seconds per counted operation of each kind and per kernel call (the
+        calibration, :data:`cdpr_damping.solvers.bnb.WORK_WEIGHTS`).
     """
 
     deadline: float
@@ -254,6 +254,8 @@ class Limits(NamedTuple):
     w_dual: float
     w_factor: float
     w_heuristic: float
+    w_pair: float
+    w_calls: float
 
 
 #: Statistics record filled by the kernels, one field per statistic (read by name).
@@ -264,7 +266,9 @@ class Limits(NamedTuple):
 #: (s from the start of the search to the end of the root / of the start heuristics),
 #: ``work`` (nominal s, the weighted sum below). Operation counters (multiply-add sized
 #: steps): ``tree_ops`` (node bookkeeping), ``dual_ops`` (dual evaluations and line
-#: searches), ``factor_ops`` (Newton systems), ``heuristic_ops`` (local search and moves).
+#: searches), ``factor_ops`` (Newton systems), ``heuristic_ops`` (one-flip, pattern and
+#: re-timing moves), ``pair_ops`` (two-flip scans), ``calls`` (kernel calls: their fixed
+#: cost, e.g. work-array allocation).
 #: Internal state: ``last_iter_time`` (s) and ``last_iter_work`` (nominal s) of the last
 #: Newton iteration, so that one that would overrun the limits is not started.
 STATS_DTYPE = np.dtype([
@@ -273,7 +277,7 @@ STATS_DTYPE = np.dtype([
     ("root_bound", np.float64), ("root_newton_iters", np.int64), ("root_time", np.float64),
     ("heuristic_time", np.float64), ("work", np.float64),
     ("tree_ops", np.float64), ("dual_ops", np.float64), ("factor_ops", np.float64),
-    ("heuristic_ops", np.float64),
+    ("heuristic_ops", np.float64), ("pair_ops", np.float64), ("calls", np.float64),
     ("last_iter_time", np.float64), ("last_iter_work", np.float64),
 ])
 

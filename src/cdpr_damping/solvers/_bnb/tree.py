@@ -268,6 +268,7 @@ def bnb_search(H, f, W, c, cands, lam0, opts, lim, x_best, x_root, lam_root, sta
         lam[:] = st_lam[sp]
         nb = st_nb[sp]
         st["tree_ops"] += float(n + k)
+        st["calls"] += 1.0
         tol = max(opts.atol, opts.rtol * abs(ub))
         if nb >= ub - tol:
             lb_closed = min(lb_closed, nb)
