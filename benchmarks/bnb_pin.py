@@ -112,32 +112,41 @@ def pin(out: Path) -> None:
     print(f"wrote {out / 'pinned.npz'}")
 
 
-def check(out: Path) -> int:
+def check(out: Path, rtol: float = 1e-12) -> int:
+    """Compare with the pinned results: plans, statuses and counts exactly, floats within
+    ``rtol`` (relative, floor 1); a float difference within ``rtol`` is reported as round-off
+    (e.g. a sum evaluated in another order), not as a change of behaviour."""
     inst = dict(np.load(out / "instances.npz"))
     ref = dict(np.load(out / "pinned.npz"))
     res = _solve_all(inst)
     bad = 0
     labels = sorted({k.split("|")[0] for k in ref})
     for label in labels:
-        diffs = []
+        diffs, roundoff = [], []
         for key in [k for k in ref if k.startswith(label + "|")]:
             a, b = ref[key], res.get(key)
-            if b is None or a.shape != b.shape or not np.array_equal(a, b):
-                if b is not None and a.dtype.kind == "f" and a.shape == b.shape:
-                    fin = np.isfinite(a) & np.isfinite(b)
+            field = key.split("|")[1]
+            if b is not None and a.shape == b.shape and np.array_equal(a, b):
+                continue
+            if b is not None and a.dtype.kind == "f" and a.shape == b.shape and field != "x":
+                fin = np.isfinite(a) & np.isfinite(b)
+                if np.array_equal(np.isfinite(a), np.isfinite(b)):
                     dev = np.max(np.abs(a[fin] - b[fin]) / np.maximum(1.0, np.abs(a[fin])),
                                  initial=0.0)
                     ndiff = int(np.sum(a != b))
-                    diffs.append(f"{key.split('|')[1]}: {ndiff} differ (max rel {dev:.2e})")
-                else:
-                    diffs.append(f"{key.split('|')[1]}: differs")
+                    (roundoff if dev <= rtol else diffs).append(
+                        f"{field}: {ndiff} differ (max rel {dev:.1e})")
+                    continue
+            diffs.append(f"{field}: differs")
         n = len(ref[label + "|objective"])
         if diffs:
             bad += 1
-            print(f"DIFF  {label:<24s} ({n} solves): " + "; ".join(diffs))
+            print(f"DIFF      {label:<24s} ({n} solves): " + "; ".join(diffs + roundoff))
+        elif roundoff:
+            print(f"round-off {label:<24s} ({n} solves): " + "; ".join(roundoff))
         else:
-            print(f"same  {label:<24s} ({n} solves)")
-    print("all identical" if not bad else f"{bad} configuration(s) differ")
+            print(f"same      {label:<24s} ({n} solves)")
+    print("all identical up to round-off" if not bad else f"{bad} configuration(s) differ")
     return 1 if bad else 0
 
 

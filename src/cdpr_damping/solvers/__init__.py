@@ -36,8 +36,12 @@ Examples
 from __future__ import annotations
 
 import importlib
+import time
+import zlib
+from collections import OrderedDict
 from typing import Any
 
+import numpy as np
 from numpy.typing import ArrayLike
 
 from ._common import (
@@ -48,7 +52,12 @@ from ._common import (
     MIQPSolver,
     Solution,
     SolverNotInstalledError,
+    cheap_plan,
     optimality_tolerance,
+    validate_f,
+    validate_H,
+    validate_time_limit,
+    validate_warm_start,
 )
 
 __all__ = [
@@ -60,10 +69,13 @@ __all__ = [
     "Solution",
     "SolverNotInstalledError",
     "available_solvers",
+    "clear_cache",
     "known_solvers",
     "make_solver",
     "optimality_tolerance",
+    "prepare",
     "solve_miqp",
+    "warmup",
 ]
 
 #: Every backend the package knows: name -> (module, class name, install hint or None).
@@ -140,20 +152,53 @@ def make_solver(name: str = "bnb", H: ArrayLike | None = None, **options: Any) -
     Returns
     -------
     MIQPSolver
-        Object with ``.solve(f, time_limit=None, warm_start=None) -> Solution`` and
-        ``.reset()``.
+        Object with ``.solve(f, time_limit=None, warm_start=None, work_limit=None) ->
+        Solution`` and ``.reset()``.
 
     Raises
     ------
     ValueError
-        Unknown solver name, or invalid ``H``.
+        Unknown solver name or option, or invalid ``H``.
     SolverNotInstalledError
         Known backend whose package is missing (message carries the pip command).
+
+    Notes
+    -----
+    The construction (the setup for ``H``) is not timed by any limit: build the solver once,
+    outside the control loop. Its duration updates the backend's setup-time model used by
+    :func:`solve_miqp`.
     """
     cls = _solver_class(name)
     if H is None:
         raise ValueError("make_solver needs the Hessian H")
-    return cls(H, **options)
+    t0 = time.perf_counter()
+    solver = cls(H, **options)
+    # a backend that measures its own setup (bnb: without the one-off kernel warm-up) says so
+    cls.record_setup(solver.n, getattr(solver, "setup_seconds", time.perf_counter() - t0))
+    return solver
+
+
+#: Solvers built by :func:`solve_miqp`, by (backend, options, H contents); most recent last.
+_ONE_SHOT: OrderedDict[tuple, MIQPSolver] = OrderedDict()
+#: How many per-H setups :func:`solve_miqp` keeps.
+ONE_SHOT_CACHE_SIZE: int = 8
+
+
+def _one_shot_key(name: str, H: np.ndarray, options: dict[str, Any]) -> tuple:
+    return (name, H.shape[0], zlib.crc32(H.view(np.uint8)), repr(sorted(options.items())))
+
+
+def _cached_solver(key: tuple, H: np.ndarray) -> MIQPSolver | None:
+    solver = _ONE_SHOT.get(key)
+    if solver is not None and np.array_equal(solver.H, H):  # contents, not just the checksum
+        _ONE_SHOT.move_to_end(key)
+        return solver
+    return None
+
+
+def clear_cache() -> None:
+    """Forget the per-H setups kept by :func:`solve_miqp`."""
+    _ONE_SHOT.clear()
 
 
 def solve_miqp(
@@ -176,17 +221,103 @@ def solve_miqp(
     solver : str
         Backend name (default ``"bnb"``).
     time_limit : float, optional
-        Wall-clock budget, s (``None``: none). On expiry the best plan so far is returned
+        Wall-clock budget of the **whole call**, s (``None``: none), setup for ``H``
+        included. When the setup cannot fit in it (e.g. the eigen-decomposition of a large
+        ``H``, or bnb's compiled kernels not loaded yet in this process: call
+        :func:`warmup` at start-up), the call returns at once the best plan that needs no
+        setup (zeros or the warm start, improved by 1-flip descent) with status
+        ``"time_limit"`` and ``info["reason"]``. On expiry the best plan so far is returned
         with status ``"time_limit"``.
     warm_start : array_like, shape (n,), optional
         Candidate plan used as first incumbent.
+    work_limit : float, optional
+        Deterministic work budget, nominal s (see :meth:`MIQPSolver.solve`); not counting
+        the setup.
     **options
-        Backend options (see :func:`make_solver`).
+        Backend options (see :func:`make_solver`). For MPC problems pass ``block_size``, the
+        number of thrusters per time step (variables ordered time-step-major): ``bnb``'s
+        branching order, pattern moves and shifted plans work per time step. When it is
+        missing, ``bnb`` infers it from the time-step structure of ``H``
+        (:func:`cdpr_damping.solvers.bnb.infer_block_size`) and warns when it finds none in
+        a large problem.
 
     Returns
     -------
     Solution
+        ``solve_time`` is the wall time of the whole call; ``info["setup_time"]`` the part
+        spent building the solver for ``H`` (0 when it came from the cache).
+
+    Notes
+    -----
+    The setup for ``H`` is kept (up to :data:`ONE_SHOT_CACHE_SIZE` matrices, keyed on the
+    contents of ``H``, the backend and the options), so repeated calls with the same ``H``
+    pay it once; each call starts from a reset solver (no state from the previous call).
+    The setup runs with single-threaded BLAS. For a control loop, build the solver once
+    with :func:`make_solver` instead.
     """
-    return make_solver(solver, H, **options).solve(f, time_limit=time_limit,
-                                                   warm_start=warm_start,
-                                                   work_limit=work_limit)
+    t_entry = time.perf_counter()
+    cls = _solver_class(solver)
+    tl = validate_time_limit(time_limit)
+    Hv = validate_H(H)
+    n = Hv.shape[0]
+    key = _one_shot_key(solver, Hv, options)
+    s = _cached_solver(key, Hv)
+    setup_time = 0.0
+    if s is None:
+        reason = None
+        if tl is not None:
+            reason = cls.setup_blocker(n, options)
+            remaining = tl - (time.perf_counter() - t_entry)
+            if reason is None and cls.setup_estimate(n, options) > 0.5 * remaining:
+                reason = (f"the setup of solver {solver!r} for this H (n = {n}, about "
+                          f"{1e3 * cls.setup_estimate(n, options):.2g} ms) does not fit in "
+                          f"time_limit = {1e3 * tl:.3g} ms; prepare it once with "
+                          "cdpr_damping.solvers.prepare(H, ...) or use make_solver()")
+        if reason is not None:
+            fv = validate_f(f, n)
+            ws = validate_warm_start(warm_start, n)
+            sol = cheap_plan(Hv, fv, ws, t_entry + 0.8 * tl, reason)
+            sol.solver = solver
+            sol.solve_time = time.perf_counter() - t_entry
+            sol.info["setup_time"] = 0.0
+            return sol
+        t_setup = time.perf_counter()
+        prepare(Hv, solver, **options)
+        s = _ONE_SHOT[key]
+        setup_time = time.perf_counter() - t_setup
+    s.reset()
+    remaining = None
+    if tl is not None:
+        remaining = tl - (time.perf_counter() - t_entry)
+        if remaining <= 1e-4:
+            fv = validate_f(f, n)
+            sol = cheap_plan(Hv, fv, validate_warm_start(warm_start, n),
+                             t_entry + tl, "no time left after the setup")
+            sol.solver = solver
+            sol.solve_time = time.perf_counter() - t_entry
+            sol.info["setup_time"] = setup_time
+            return sol
+    sol = s.solve(f, time_limit=remaining, warm_start=warm_start, work_limit=work_limit)
+    sol.solve_time = time.perf_counter() - t_entry
+    sol.info["setup_time"] = setup_time
+    return sol
+
+
+def prepare(H: ArrayLike, solver: str = "bnb", **options: Any) -> None:
+    """Do the setup of :func:`solve_miqp` for ``H`` now, untimed, and keep it (the cache is
+    keyed on the contents of ``H``, the backend and the options), so that later calls with
+    a time limit do not pay it, however short the limit."""
+    Hv = validate_H(H)
+    key = _one_shot_key(solver, Hv, options)
+    if _cached_solver(key, Hv) is None:
+        _ONE_SHOT[key] = make_solver(solver, Hv, **options)
+        while len(_ONE_SHOT) > ONE_SHOT_CACHE_SIZE:
+            _ONE_SHOT.popitem(last=False)
+
+
+def warmup() -> None:
+    """Load (or compile) bnb's numba kernels now, e.g. at the start-up of a control program,
+    so that no later call pays for it (a first ``make_solver("bnb", ...)`` does the same)."""
+    from .bnb import _warmup
+
+    _warmup()

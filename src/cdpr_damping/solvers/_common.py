@@ -29,6 +29,7 @@ __all__ = [
     "STATUS_CODES",
     "Solution",
     "SolverNotInstalledError",
+    "cheap_plan",
     "objective",
     "optimality_tolerance",
     "validate_H",
@@ -136,8 +137,63 @@ class Solution:
 
 
 def objective(H: NDArray[np.float64], f: NDArray[np.float64], x: NDArray[np.float64]) -> float:
-    """Return ``1/2 x'Hx + f'x`` (cost units)."""
-    return float(0.5 * x @ (H @ x) + f @ x)
+    """Return ``1/2 x'Hx + f'x`` (cost units) for a 0/1 plan ``x``.
+
+    Sums the entries of ``H`` and ``f`` selected by ``x`` (no BLAS call: this runs on the
+    timed path of every solve, where a multi-threaded BLAS could oversubscribe the CPU).
+    """
+    idx = np.flatnonzero(x >= 0.5)
+    if idx.size == 0:
+        return 0.0
+    return float(0.5 * H[np.ix_(idx, idx)].sum() + f[idx].sum())
+
+
+def cheap_plan(
+    H: NDArray[np.float64],
+    f: NDArray[np.float64],
+    warm_start: NDArray[np.float64] | None,
+    deadline: float,
+    reason: str,
+) -> Solution:
+    """The best plan that costs no setup: zeros or the warm start, improved by 1-flip descent.
+
+    Used when a time limit cannot cover a backend's setup (e.g. the eigen-decomposition of a
+    large ``H``). Each move flips the variable that lowers ``J`` most (``(1 - 2 x_i) g_i +
+    H_ii / 2`` with ``g = Hx + f``), at most ``2n`` moves, stopping at ``deadline``
+    (``time.perf_counter()`` s); numpy only, no BLAS.
+
+    Returns
+    -------
+    Solution
+        Status ``"time_limit"``, bound ``-inf``, ``info["reason"] = reason``; the fields
+        ``objective``, ``solve_time`` and ``solver`` are filled in by the caller.
+    """
+    n = H.shape[0]
+    diag = np.diag(H).copy()
+    best_x, best_v = np.zeros(n), 0.0
+    starts = [np.zeros(n)] + ([warm_start] if warm_start is not None else [])
+    moves = 0
+    for x0 in starts:
+        x = np.where(x0 >= 0.5, 1.0, 0.0)
+        idx = np.flatnonzero(x)
+        g = f + H[:, idx].sum(axis=1)
+        v = objective(H, f, x)
+        for _ in range(2 * n):
+            if time.perf_counter() > deadline:
+                break
+            delta = (1.0 - 2.0 * x) * g + 0.5 * diag
+            i = int(np.argmin(delta))
+            if not delta[i] < -1e-12 * max(1.0, abs(v)):
+                break
+            g += (1.0 - 2.0 * x[i]) * H[:, i]
+            x[i] = 1.0 - x[i]
+            v += float(delta[i])
+            moves += 1
+        if v < best_v:
+            best_x, best_v = x, v
+    return Solution(x=best_x, objective=best_v, bound=-np.inf, status="time_limit",
+                    solve_time=0.0, nodes=0, solver="",
+                    info={"reason": reason, "cheap_plan_moves": moves})
 
 
 def validate_H(H: ArrayLike, *, sym_tol: float = 1e-9) -> NDArray[np.float64]:
@@ -240,6 +296,35 @@ class MIQPSolver:
 
     #: Structure hints every backend accepts and may ignore.
     HINTS: frozenset[str] = frozenset({"block_size", "threads"})
+
+    #: Model of the construction time (s) for a Hessian of order ``n``:
+    #: ``rate * n ** SETUP_POWER``, the rate being the median of the last constructions timed
+    #: by :func:`~cdpr_damping.solvers.make_solver` (:attr:`SETUP_RATE` before any).
+    SETUP_POWER: float = 2.0
+    SETUP_RATE: float = 1e-8
+
+    @classmethod
+    def setup_estimate(cls, n: int, options: dict[str, Any]) -> float:
+        """Predicted construction time for order ``n``, s (no cache counted)."""
+        obs = cls.__dict__.get("_setup_rates")
+        rate = float(np.median(obs)) if obs else cls.SETUP_RATE
+        return rate * float(n) ** cls.SETUP_POWER
+
+    @classmethod
+    def record_setup(cls, n: int, seconds: float) -> None:
+        """Add a measured construction to the setup-time model (the last 9 are kept; their
+        median, so that a construction slowed down by a loaded machine does not stick)."""
+        if n > 0 and seconds > 0.0:
+            if "_setup_rates" not in cls.__dict__:
+                cls._setup_rates = []
+            cls._setup_rates.append(seconds / float(n) ** cls.SETUP_POWER)
+            del cls._setup_rates[:-9]
+
+    @classmethod
+    def setup_blocker(cls, n: int, options: dict[str, Any]) -> str | None:
+        """Why the backend cannot be set up right now within a time limit, if anything
+        besides its setup time forbids it (e.g. kernels not compiled yet); else ``None``."""
+        return None
 
     @classmethod
     def accepted_options(cls) -> frozenset[str]:

@@ -91,16 +91,18 @@ budget, the dense loops, the dual bound, the heuristics and the tree loop, one m
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._bnb.linalg import rmatvec
 from ._bnb.options import BnBOptions, Limits, make_options, new_stats, resolve, stats_dict
 from ._bnb.tree import bnb_search
 from ._common import STATUSES, MIQPSolver, Solution
 
-__all__ = ["WORK_WEIGHTS", "BnBOptions", "BnBSolver"]
+__all__ = ["WORK_WEIGHTS", "BnBOptions", "BnBSolver", "infer_block_size"]
 
 #: Calibration of the work budget: nominal seconds per counted operation of each kind
 #: (tree bookkeeping, dual evaluations, Newton systems, heuristic moves) and per kernel call
@@ -116,10 +118,78 @@ def _warmup() -> None:
     """Compile (or load from the numba cache) the kernels once per process."""
     global _WARM
     if not _WARM:
+        _single_threaded_blas()
         H = np.array([[2.0, 1.0, 0.0, 0.0], [1.0, 2.0, 0.0, 0.0],
                       [0.0, 0.0, 2.0, -1.0], [0.0, 0.0, -1.0, 2.0]])
-        BnBSolver(H, block_size=2, warmup=False).solve(np.array([-1.0, 0.5, -2.0, 1.0]))
+        s = BnBSolver(H, block_size=2, warmup=False)
+        s.solve(np.array([-1.0, 0.5, -2.0, 1.0]))
+        s.solve(np.array([-1.0, 0.5, -2.0, 1.0]), time_limit=1.0, work_limit=1.0)
         _WARM = True
+
+
+def _kernels_ready() -> bool:
+    """True when the search kernels are compiled in this process (or run as Python)."""
+    return _WARM or not hasattr(bnb_search, "signatures") or bool(bnb_search.signatures)
+
+
+_BLAS = None
+
+
+def _single_threaded_blas():
+    """Context manager limiting BLAS/LAPACK to one thread (``threadpoolctl``): the setup's
+    eigen-decomposition on a multi-threaded BLAS is many times slower whenever another
+    process holds a core. A no-op when threadpoolctl is not installed."""
+    global _BLAS
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # pragma: no cover - a dependency, but degrade gracefully
+        import contextlib
+
+        return contextlib.nullcontext()
+    if _BLAS is None:
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")
+
+
+def infer_block_size(H: NDArray[np.float64], max_block: int = 16) -> int:
+    """Variables per time step of a condensed-MPC Hessian, from its structure; 1 if none.
+
+    A condensed MPC Hessian (variables ordered time-step-major, ``b`` inputs per step) is
+    close to shift-invariant along its diagonal by whole time steps: ``H[i + b, j + b]`` has
+    the pattern of ``H[i, j]``, scaled by the slow decay along the horizon, while a shift by
+    a number of variables that is not a multiple of ``b`` pairs different inputs. For every
+    divisor ``b <= max_block`` of ``n`` with at least 3 steps, the cosine distance
+    ``delta(b) = 1 - <A, B> / (|A| |B|)`` of ``A = H[b:, b:]`` and ``B = H[:-b, :-b]``
+    (Frobenius) measures it; the answer is the smallest ``b`` within 20 % of the smallest
+    ``delta``, accepted when ``delta(b) < delta(1) / 4`` (a shift by one variable must look
+    clearly worse), else 1 (e.g. a random matrix, or a horizon too short to tell).
+
+    Parameters
+    ----------
+    H : ndarray, shape (n, n)
+        Symmetric matrix.
+    max_block : int
+        Largest block size tried.
+
+    Returns
+    -------
+    int
+        The inferred block size, or 1.
+    """
+    n = H.shape[0]
+
+    def delta(b: int) -> float:
+        A, B = H[b:, b:], H[:-b, :-b]
+        na, nb = float(np.sqrt(np.sum(A * A))), float(np.sqrt(np.sum(B * B)))
+        return 1.0 - float(np.sum(A * B)) / (na * nb) if na > 0 and nb > 0 else np.inf
+
+    cands = [b for b in range(2, min(max_block, n // 3) + 1) if n % b == 0]
+    if not cands:
+        return 1
+    ds = {b: delta(b) for b in cands}
+    best = min(ds.values())
+    b = min(b for b in cands if ds[b] <= 1.2 * best)
+    return b if ds[b] < 0.25 * delta(1) else 1
 
 
 def _budget(limit: float | None) -> float:
@@ -160,19 +230,40 @@ class BnBSolver(MIQPSolver):
     """
 
     name = "bnb"
+    #: Setup model (see :meth:`MIQPSolver.setup_estimate`): the eigen-decomposition, O(n^3).
+    SETUP_POWER = 3.0
+    SETUP_RATE = 4e-10
 
     @classmethod
     def accepted_options(cls) -> frozenset[str]:
         return frozenset(BnBOptions._fields)
+
+    @classmethod
+    def setup_blocker(cls, n: int, options: dict[str, Any]) -> str | None:
+        if options.get("warmup", True) and not _kernels_ready():
+            return ("bnb's compiled kernels are not loaded in this process yet (about 0.5 s); "
+                    "call cdpr_damping.solvers.warmup() once at start-up")
+        return None
 
     def __init__(self, H: ArrayLike, **options: Any) -> None:
         opts = make_options(**options)
         super().__init__(H)
         self.options = dict(options)
         self.settings = opts
-        block_size = 1 if opts.block_size is None else opts.block_size
-
-        ev, V = np.linalg.eigh(self.H)
+        blas_limit = _single_threaded_blas()  # (its first creation inspects the BLAS libraries)
+        t_setup = time.perf_counter()
+        with blas_limit:  # the whole setup: no BLAS threads
+            block_size = (infer_block_size(self.H) if opts.block_size is None
+                          else opts.block_size)
+            ev, V = np.linalg.eigh(self.H)
+        if opts.block_size is None:
+            if block_size == 1 and self.n >= 64:
+                warnings.warn(f"bnb: no time-step structure found in H (n = {self.n}) and no "
+                              "block_size given; using block_size=1. For an MPC pass "
+                              "block_size=<inputs per time step>", RuntimeWarning,
+                              stacklevel=3)
+        #: True when ``block_size`` was inferred from ``H``.
+        self.block_size_inferred = opts.block_size is None
         lam_max = max(float(ev[-1]), 0.0)
         if ev[0] < -1e-9 * max(1.0, lam_max):
             raise ValueError(f"H must be positive semidefinite (min eigenvalue {ev[0]:.3g})")
@@ -194,6 +285,8 @@ class BnBSolver(MIQPSolver):
         self.options_resolved = resolve(opts, block_size=block_size, prox=eps)
         self._prev_x: NDArray[np.float64] | None = None
         self._prev_root: NDArray[np.float64] | None = None
+        #: Duration of the setup for ``H`` (s), the kernel warm-up left out.
+        self.setup_seconds = time.perf_counter() - t_setup
         if opts.warmup:
             _warmup()
 
@@ -228,7 +321,7 @@ class BnBSolver(MIQPSolver):
             cands.append(self._shift(self._prev_x, "repeat"))
             cands.append(self._shift(self._prev_x, "zero"))
         if opts.warm_shift and self._prev_root is not None:
-            lam0 = self.W.T @ self._shift(self._prev_root, "repeat")
+            rmatvec(self.W, self._shift(self._prev_root, "repeat"), lam0)  # W'x, no BLAS
         cands_arr = np.ascontiguousarray(np.array(cands, dtype=np.float64))
         if work_limit is None:
             work_limit = self.settings.work_limit
