@@ -27,7 +27,11 @@ measures the weights on this machine so that ``work_limit = T`` takes about ``T`
 4. Validation with the fitted weights: CPU and wall time of ``work_limit = 5 ms`` solves
    (cold, one repeat each: the wall time shows the machine's load).
 
-Paste the printed tuple into ``WORK_WEIGHTS`` in ``src/cdpr_damping/solvers/bnb.py``.
+5. Gurobi (when installed): its ``Work`` attribute per second of single-threaded
+   runtime on the planar instances (time limits 5 ms to 100 ms), the median ratio.
+
+Paste the printed tuple into ``WORK_WEIGHTS`` in ``src/cdpr_damping/solvers/bnb.py`` and the
+Gurobi ratio into ``GUROBI_WORK_PER_SECOND`` in ``src/cdpr_damping/solvers/gurobi.py``.
 """
 
 from __future__ import annotations
@@ -129,6 +133,29 @@ def _p90(a) -> float:
     return float(np.percentile(a, 90))
 
 
+def gurobi_rate(sets) -> str:
+    """Gurobi work units per second of runtime on the planar instance sets."""
+    from cdpr_damping.solvers import available_solvers
+
+    if "gurobi" not in available_solvers:
+        return "gurobi: not installed"
+    ratios = []
+    for _label, H, fs, _b in sets:
+        if H.shape[0] > 200:  # the pip licence's size limit
+            continue
+        s = make_solver("gurobi", H, threads=1)
+        for f in fs:
+            for tl in (5e-3, 2e-2, 1e-1):
+                sol = s.solve(f, time_limit=tl)
+                rt, work = sol.info["runtime"], sol.info["work"]
+                if rt > 2e-3 and np.isfinite(work):
+                    ratios.append(work / rt)
+    r = np.array(ratios)
+    return (f"gurobi: Work per runtime second over {len(r)} solves: median {np.median(r):.4g} "
+            f"(p10 {np.percentile(r, 10):.3g}, p90 {np.percentile(r, 90):.3g})\n"
+            f"GUROBI_WORK_PER_SECOND = {np.median(r):.4g}")
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawTextHelpFormatter)
@@ -168,6 +195,7 @@ def main(argv=None) -> None:
     else:
         weights = shipped
     print(validate(sets, weights))
+    print(gurobi_rate(sets))
     print(f"total {time.perf_counter() - t0:.0f} s")
 
 

@@ -6,6 +6,9 @@ Usage::
     python benchmarks/miqp.py --instances 300
     python benchmarks/miqp.py --quick          # 20 instances
     python benchmarks/miqp.py --plant linear   # undamped linear plant: harder instances
+    python benchmarks/miqp.py --anytime        # best objective vs budget, 4 sources
+    python benchmarks/miqp.py --anytime --budget work   # the same on work budgets
+    python benchmarks/miqp.py --anytime --scenario spatial-demo --N 25
 
 The closed loop of the scenario (paper-table3: 1000 steps = 10 s on the nonlinear model, as
 ``cdpr-damping compare`` runs it) is run with the MPC controller and ``bnb`` (5 ms deadline)
@@ -38,6 +41,8 @@ class Instances:
     fs: list[np.ndarray]
     states: list[np.ndarray] = field(default_factory=list)
     block_size: int = NA
+    #: Warm start of each instance (the previous sample's plan shifted by one step), or None.
+    warm: list[np.ndarray | None] = field(default_factory=list)
 
 
 class _Recorder:
@@ -102,6 +107,7 @@ def collect_instances(scenario: str = "paper-table3", plant: str = "nonlinear",
             x = disc.A @ x + disc.B @ u
     rec = recorder.rec
     inst = Instances(ctrl.problem.H, rec.pop("f"), block_size=ctrl.n_a)
+    inst.warm = [None] + [shifted(p, ctrl.n_a) for p in rec["plan"][:-1]]
     return inst, {k: np.array(v) for k, v in rec.items()}
 
 
@@ -130,26 +136,37 @@ def state_instances(scenario: str = "paper-table3", kind: str = "box", K: int = 
     (planar; spatial: ``+-20 mm`` / ``+-20 mrad`` on every coordinate, the robot's slack-free
     range), at rest. ``kind="near"``: near equilibrium, pose within +-1 mm / +-1 mrad and a
     random velocity within +-10 mm/s, +-20 mrad/s (a sub-millimetre oscillation's). The
-    states follow ``numpy.random.default_rng(seed)``.
+    sampled state is that of the *previous* sample: bnb (5 ms work budget) plans there, its
+    first move is applied on the linear model, and the instance is the next state, with the
+    plan shifted by one step as warm start (what a controller has). The states follow
+    ``numpy.random.default_rng(seed)``.
     """
+    from cdpr_damping.linear import linearize
+
     ctrl, sc = mpc_controller(scenario, N=N)
-    n = sc.robot.n
+    disc = linearize(sc.robot).c2d(sc.Ts)
+    n, b = sc.robot.n, ctrl.n_a
     rng = np.random.default_rng(seed)
     if n == 3:
         box, vel = np.array([0.03, 0.03, 0.05]), np.array([0.01, 0.01, 0.02])
     else:
         box, vel = np.full(n, 0.02), np.r_[np.full(3, 0.01), np.full(3, 0.02)]
-    states, fs = [], []
+    prev = make_solver("bnb", ctrl.problem.H, block_size=b)
+    states, fs, warm = [], [], []
     for _ in range(K):
         if kind == "box":
-            x0 = np.r_[rng.uniform(-box, box), np.zeros(n)]
+            xp = np.r_[rng.uniform(-box, box), np.zeros(n)]
         elif kind == "near":
-            x0 = np.r_[rng.uniform(-1e-3, 1e-3, n), rng.uniform(-vel, vel)]
+            xp = np.r_[rng.uniform(-1e-3, 1e-3, n), rng.uniform(-vel, vel)]
         else:
             raise ValueError(f"unknown state kind {kind!r}")
+        prev.reset()
+        plan = prev.solve(ctrl.problem.linear_term(xp), work_limit=5e-3).x
+        x0 = disc.A @ xp + disc.B @ plan[:b]
         states.append(x0)
         fs.append(ctrl.problem.linear_term(x0))
-    return Instances(ctrl.problem.H, fs, states, block_size=ctrl.n_a)
+        warm.append(shifted(plan, b))
+    return Instances(ctrl.problem.H, fs, states, block_size=b, warm=warm)
 
 
 def shifted(plan: np.ndarray, b: int = NA) -> np.ndarray:
@@ -248,6 +265,140 @@ def report(res: dict[str, dict[str, np.ndarray]], ref: str = "bnb 5ms",
     return "\n".join(lines)
 
 
+#: Budgets of the anytime curve, ms.
+BUDGETS_MS: tuple[float, ...] = (1, 2, 5, 10, 20, 50, 100, 1000)
+
+
+def anytime_sources(scenario: str = "paper-table3", K: int = 10, seed: int = 0,
+                    N: int | None = None) -> dict[str, Instances]:
+    """The instance sources of the anytime curve, ``K`` instances each: the scenario's closed
+    loop on the nonlinear plant (``loop``) and on the undamped linear plant (``linear``),
+    random states in the disturbance box (``box``) and near-equilibrium states with random
+    velocity (``near``). Every instance carries a warm start (the previous sample's plan
+    shifted by one step)."""
+    out = {}
+    if N is None:
+        for name, plant in (("loop", "nonlinear"), ("linear", "linear")):
+            inst, _ = collect_instances(scenario, plant)
+            idx = np.unique(np.linspace(1, len(inst.fs) - 1, K).round().astype(int))
+            out[name] = Instances(inst.H, [inst.fs[i] for i in idx], [],
+                                  inst.block_size, [inst.warm[i] for i in idx])
+    for kind in ("box", "near"):
+        out[kind] = state_instances(scenario, kind, K, seed, N=N)
+    return out
+
+
+def _solve_budget(name, s, f, warm, budget_s, kind, block_size):
+    if name == "bnb":
+        s.reset()
+    try:
+        if kind == "time":
+            sol = s.solve(f, time_limit=budget_s, warm_start=warm)
+        else:
+            sol = s.solve(f, work_limit=budget_s, warm_start=warm)
+    except Exception as exc:  # noqa: BLE001  (e.g. a size-limited licence)
+        return np.nan, -np.inf, False, f"{type(exc).__name__}: {exc}"
+    return sol.objective, sol.bound, sol.certified, None
+
+
+def anytime(sources: dict[str, Instances], budgets_ms=BUDGETS_MS,
+            solver_names: Sequence[str] = ("bnb", "gurobi"), kind: str = "time",
+            verbose: bool = True) -> dict[tuple[str, str, str], dict[str, np.ndarray]]:
+    """Best objective against budget for each (source, solver, mode).
+
+    ``mode`` is ``"cold"`` (no warm start, solver reset) or ``"warm"`` (the instance's warm
+    start; bnb still reset, so both solvers get the same information). ``kind="time"``:
+    wall-clock ``time_limit``; ``"work"``: deterministic ``work_limit`` (nominal s).
+    Returns ``{(source, solver, mode): {"obj", "bound", "certified"}}``, arrays of shape
+    (instances, budgets).
+    """
+    res = {}
+    for src, inst in sources.items():
+        for name in solver_names:
+            if name not in available_solvers:
+                continue
+            opts = {"block_size": inst.block_size} if name == "bnb" else {"threads": 1}
+            try:
+                s = make_solver(name, inst.H, **opts)
+            except Exception as exc:  # noqa: BLE001
+                print(f"  {src} {name}: {type(exc).__name__}: {exc}")
+                continue
+            t0 = time.perf_counter()
+            for mode in ("cold", "warm"):
+                shape = (len(inst.fs), len(budgets_ms))
+                obj, bnd, cert = np.full(shape, np.nan), np.full(shape, -np.inf), \
+                    np.zeros(shape, bool)
+                err = None
+                for i, f in enumerate(inst.fs):
+                    w = inst.warm[i] if mode == "warm" and inst.warm else None
+                    for j, b in enumerate(budgets_ms):
+                        obj[i, j], bnd[i, j], cert[i, j], e = _solve_budget(
+                            name, s, f, w, b * 1e-3, kind, inst.block_size)
+                        err = err or e
+                res[(src, name, mode)] = {"obj": obj, "bound": bnd, "certified": cert}
+                if err and verbose:
+                    print(f"  {src} {name} {mode}: {err}")
+            if verbose:
+                print(f"  {src:<7s} {name:<7s} done in {time.perf_counter() - t0:6.1f} s",
+                      flush=True)
+    return res
+
+
+def anytime_report(res, budgets_ms=BUDGETS_MS) -> str:
+    """Tables of the anytime curve and the goal lines of issue 10.
+
+    Per source and mode, per solver and budget: the median and the worst gap to the best
+    objective known for the instance (over every run), ``(obj - best) / max(1, |best|)``,
+    and the share of instances on the best (gap <= 1e-6).
+    """
+    lines = []
+    srcs = list(dict.fromkeys(k[0] for k in res))
+    for src in srcs:
+        keys = [k for k in res if k[0] == src]
+        objs = np.concatenate([res[k]["obj"] for k in keys], axis=1)
+        best = np.nanmin(objs, axis=1)
+        scale = np.maximum(1.0, np.abs(best))
+        lines.append(f"\nsource {src} ({len(best)} instances): gap to the best known objective "
+                     "(median / max, x1e-6) and share at the best [%]")
+        lines.append(f"{'solver':<7s} {'mode':<5s} " + " ".join(f"{b:>14g}" for b in budgets_ms)
+                     + "   (budget, ms)")
+        for k in keys:
+            gap = (res[k]["obj"] - best[:, None]) / scale[:, None]
+            cells = []
+            for j in range(len(budgets_ms)):
+                g = gap[:, j]
+                if np.all(np.isnan(g)):
+                    cells.append(f"{'-':>14s}")
+                    continue
+                cells.append(f"{np.nanmedian(g) * 1e6:5.0f}/{np.nanmax(g) * 1e6:5.0f} "
+                             f"{100 * np.nanmean(g <= 1e-6):3.0f}")
+            lines.append(f"{k[1]:<7s} {k[2]:<5s} " + " ".join(cells))
+        for mode in ("cold", "warm"):
+            b, g = res.get((src, "bnb", mode)), res.get((src, "gurobi", mode))
+            if b is None or g is None or not {5, 10, 100, 1000} <= set(budgets_ms):
+                continue
+            j5, j10, j100 = (list(budgets_ms).index(x) for x in (5, 10, 100))
+            go = g["obj"][:, j100]
+            worse = b["obj"][:, j5] > go + 1e-6 * np.maximum(1.0, np.abs(go))
+            ok = ~np.isnan(go)
+            lines.append(f"  {mode}: bnb 5 ms worse than gurobi 100 ms on {int(np.sum(worse & ok))}"
+                         f" / {int(ok.sum())}" + (
+                             f" (max excess {np.nanmax(((b['obj'][:, j5] - go) / np.maximum(1.0, np.abs(go)))[worse]):.1e} rel)"  # noqa: E501
+                             if np.any(worse & ok) else ""))
+            gc = g["certified"][:, -1]
+            same = b["certified"][:, j10] & (np.abs(b["obj"][:, j10] - g["obj"][:, -1])
+                                              <= 1e-6 * np.maximum(1.0, np.abs(g["obj"][:, -1])))
+            lines.append(f"  {mode}: gurobi certifies within 1 s on {int(gc.sum())}; bnb "
+                         f"certifies the same optimum within 10 ms on {int((same & gc).sum())}"
+                         f" of them (and certifies {int(b['certified'][:, j10].sum())} in all)")
+            below = [int(np.sum(b["obj"][:, j] <= g["obj"][:, j] + 1e-6 * np.maximum(
+                1.0, np.abs(g["obj"][:, j])))) for j in range(len(budgets_ms))]
+            lines.append(f"  {mode}: instances where bnb <= gurobi at each budget: "
+                         + ", ".join(f"{b_}ms {c}/{int(ok.sum())}"
+                                     for b_, c in zip(budgets_ms, below, strict=True)))
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--instances", type=int, default=100, help="instances re-solved by all backends")
@@ -257,7 +408,25 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--plant", choices=("nonlinear", "linear"), default="nonlinear",
                    help="close the loop on the nonlinear simulator (default) or on the MPC's "
                         "undamped linear model (harder instances)")
+    p.add_argument("--anytime", action="store_true",
+                   help="anytime curve: best objective vs budget (1 ms .. 1 s) for bnb and "
+                        "Gurobi, cold and warm, on four instance sources")
+    p.add_argument("--per-source", type=int, default=10,
+                   help="instances per source of the anytime curve (default 10)")
+    p.add_argument("--budget", choices=("time", "work"), default="time",
+                   help="anytime curve budgets as wall-clock time_limit (default) or as "
+                        "deterministic work_limit")
+    p.add_argument("--N", type=int, help="horizon override (anytime: state sources only)")
     args = p.parse_args(argv)
+    if args.anytime:
+        K = 4 if args.quick else args.per_source
+        budgets = (1, 5, 100) if args.quick else BUDGETS_MS
+        print(f"anytime curve on {args.scenario}: {K} instances per source, budgets "
+              f"{budgets} ms ({args.budget})", flush=True)
+        sources = anytime_sources(args.scenario, K, N=args.N)
+        res = anytime(sources, budgets, kind=args.budget)
+        print(anytime_report(res, budgets))
+        return
     K = 20 if args.quick else args.instances
 
     print(f"closed loop of {args.scenario} ({args.plant} plant) with bnb (5 ms deadline) ...",

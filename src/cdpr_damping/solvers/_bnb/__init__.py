@@ -11,4 +11,10 @@
 
 Everything here also runs as plain Python with ``NUMBA_DISABLE_JIT=1`` (slowly). See
 :mod:`cdpr_damping.solvers.bnb` for the algorithm.
+
+Editing these kernels: numba's on-disk cache (``cache=True``) is invalidated by a change of
+the function's own source file only, not by a change in a callee defined in another module
+(the caller keeps the old callee compiled in). After editing a kernel, delete the
+``__pycache__`` directories of this package (an installed release is not affected: all its
+files are new).
 """
