@@ -98,32 +98,43 @@ def test_time_limit_covers_the_whole_call(mpc, fresh_cache) -> None:
     """Setup included: first call for an H (setup inside the limit) and repeated calls."""
     H, F, _, _ = mpc
     rng = np.random.default_rng(0)
-    walls = []
+    walls, cpus = [], []
     for k in range(10):
         if k % 2 == 0:
             solvers.clear_cache()
         x0 = np.r_[rng.uniform(-1e-3, 1e-3, 3), rng.uniform(-0.01, 0.01, 3)]
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         sol = solve_miqp(H, F @ x0, time_limit=5e-3, block_size=4)
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.thread_time() - c0)
         check_solution(sol, H, F @ x0)
         assert sol.status in ("time_limit", "optimal")
         assert sol.solve_time <= walls[-1]
-    # generous bounds: the machine is shared (a descheduled process overruns any deadline)
-    assert np.median(walls) < 0.015 and max(walls) < 0.2
+    _check_deadline(walls, cpus, 5e-3)
+
+
+def _check_deadline(walls, cpus, limit) -> None:
+    """The call's own computation (CPU time of the thread) stays within the limit; the wall
+    time, which another process on a shared machine inflates at will, within generous
+    bounds that still catch a blocking setup (e.g. a multi-threaded BLAS waiting for a busy
+    core: tens to hundreds of ms per call)."""
+    assert np.percentile(cpus, 80) <= limit + 2e-3
+    assert np.median(walls) < 0.05 and max(walls) < 0.5
 
 
 def test_time_limit_with_a_busy_neighbour(mpc, fresh_cache, cpu_burner) -> None:  # noqa: F811
     H, F, _, _ = mpc
-    solvers.prepare(H, block_size=4)
     rng = np.random.default_rng(1)
-    walls = []
-    for _ in range(20):
+    walls, cpus = [], []
+    for k in range(20):
+        if k % 4 == 0:  # first calls for this H too: the setup runs inside the limit
+            solvers.clear_cache()
         x0 = np.r_[rng.uniform(-1e-3, 1e-3, 3), rng.uniform(-0.01, 0.01, 3)]
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         solve_miqp(H, F @ x0, time_limit=5e-3, block_size=4)
         walls.append(time.perf_counter() - t0)
-    assert np.median(walls) < 0.015 and max(walls) < 0.2
+        cpus.append(time.thread_time() - c0)
+    _check_deadline(walls, cpus, 5e-3)
 
 
 def test_block_size_inferred(mpc) -> None:

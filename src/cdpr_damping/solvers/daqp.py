@@ -9,13 +9,14 @@ DAQP run its built-in branch and bound with the dual active-set QP solver on the
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import daqp as _daqp  # noqa: E402  (import error => backend not registered)
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._common import MIQPSolver, Solution
+from ._common import MIQPSolver, Solution, objective
 
 __all__ = ["DaqpSolver"]
 
@@ -39,8 +40,9 @@ class DaqpSolver(MIQPSolver):
     Parameters
     ----------
     H : array_like, shape (n, n)
-        Symmetric Hessian; DAQP wants it positive definite (for singular ``H`` its default
-        automatic proximal regularisation ``eps_prox < 0`` kicks in).
+        Symmetric PSD Hessian. DAQP wants it positive definite: a singular ``H`` is shifted
+        to ``H + delta I`` with the linear term ``f - delta/2``, the same objective on every
+        binary plan (``x_i^2 = x_i``).
     settings : dict, optional
         Extra DAQP settings passed as keywords to ``daqp.solve`` (e.g. ``iter_limit``).
     block_size, threads : optional
@@ -51,8 +53,9 @@ class DaqpSolver(MIQPSolver):
     The time limit is passed as DAQP's ``time_limit`` setting (s); DAQP checks it inside its
     branch and bound every 32 nodes and inside its QP iterations. DAQP does not return a
     proven lower bound when it stops early, so ``bound`` is ``-inf`` then; on a time limit
-    the returned plan is DAQP's iterate if binary, else the warm start or zeros. The warm
-    start is only used as that fallback (DAQP's MIQP has no MIP-start input).
+    the returned plan is the best of DAQP's iterate (if binary), the warm start and zeros
+    (DAQP's MIQP has no MIP-start input). The limit passed to DAQP is what is left of
+    ``time_limit`` after the call's own overhead.
     Exit flags: 1, 2 -> ``"optimal"``; -7, and 5 (the limit reached with an incumbent) ->
     ``"time_limit"``; -4 -> ``"node_limit"``; others -> ``"error"``.
 
@@ -73,6 +76,15 @@ class DaqpSolver(MIQPSolver):
     ) -> None:
         super().__init__(H, **options)
         n = self.n
+        # DAQP needs a positive definite H. On binary x, x_i^2 = x_i, so H + delta I with the
+        # linear term f - delta/2 is the same problem (same objective on every plan):
+        # singular Hessians (e.g. low rank) are shifted by delta.
+        ev = np.linalg.eigvalsh(self.H)
+        scale = max(1.0, float(ev[-1]))
+        self._delta = 0.0
+        if ev[0] < 1e-6 * scale:
+            self._delta = float(1e-6 * scale - ev[0] + 1e-3 * max(1e-12, np.mean(np.diag(self.H))))
+        self._Hd = self.H + self._delta * np.eye(n)
         self._A = np.zeros((0, n), dtype=np.float64)
         self._bu = np.ones(n, dtype=np.float64)
         self._bl = np.zeros(n, dtype=np.float64)
@@ -92,9 +104,11 @@ class DaqpSolver(MIQPSolver):
                              "bounds each node's QP, not the branch and bound); use "
                              "time_limit, or the 'bnb' or 'gurobi' backend for work_limit")
         kw = dict(self._settings)
-        if time_limit is not None:
-            kw["time_limit"] = float(time_limit)
-        x, fval, flag, info = _daqp.solve(self.H, f, self._A, self._bu.copy(), self._bl.copy(),
+        if time_limit is not None:  # what is left of the call's limit (0 would mean none)
+            kw["time_limit"] = max(1e-5, float(time_limit) - (time.perf_counter() - t0)
+                                   - min(2e-4, 0.05 * time_limit))
+        x, fval, flag, info = _daqp.solve(self._Hd, f - 0.5 * self._delta, self._A,
+                                          self._bu.copy(), self._bl.copy(),
                                           self._sense.copy(), **kw)
         flag = int(flag)
         status = _STATUS.get(flag, "error")
@@ -110,7 +124,11 @@ class DaqpSolver(MIQPSolver):
             if status == "optimal":
                 status = "error"
             if not binary:
-                x = warm_start.copy() if warm_start is not None else np.zeros(self.n)
+                x = np.zeros(self.n)
+            # DAQP has no MIP start: the warm start (or zeros) is kept when it is better
+            for cand in (warm_start, np.zeros(self.n)):
+                if cand is not None and objective(self.H, f, cand) < objective(self.H, f, x):
+                    x = cand.copy()
         return Solution(x=x, objective=np.nan, bound=bound, status=status, solve_time=0.0,
                         nodes=int(info.get("nodes", 0)), solver=self.name,
                         info={"exitflag": flag,

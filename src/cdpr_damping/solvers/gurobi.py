@@ -9,6 +9,7 @@ the linear objective coefficients, the limits and the MIP start.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import gurobipy as gp  # noqa: E402  (import error => backend not registered)
@@ -103,7 +104,9 @@ class GurobiSolver(MIQPSolver):
     ) -> Solution:
         m, x = self._model, self._x
         x.Obj = f
-        m.Params.TimeLimit = float("inf") if time_limit is None else max(1e-4, time_limit)
+        # what is left of the call's limit after its own overhead (validation, this set-up)
+        m.Params.TimeLimit = (float("inf") if time_limit is None
+                              else max(1e-4, time_limit - (time.perf_counter() - t0)))
         m.Params.WorkLimit = (float("inf") if work_limit is None
                               else max(1e-6, work_limit * GUROBI_WORK_PER_SECOND))
         m.NumStart = 0
