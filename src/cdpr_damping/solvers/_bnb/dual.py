@@ -219,7 +219,7 @@ def maximise_dual(W, c, eps, fixed, lam, ub, iters, root, opts, lim, st,
         if best_g >= ub - tol:
             pruned = True
             break
-        if opts.early_branch and P < ub - tol and it > 0 and not root:
+        if opts.early_branch and P < ub - tol and it >= opts.early_branch_after and not root:
             break           # relaxation is below the incumbent: cannot prune, branch
         if P - best_g <= opts.newton_tol * max(1.0, abs(P)):
             break           # converged

@@ -57,7 +57,8 @@ class BnBOptions(NamedTuple):
         formula but makes nodes cheaper.
     rank_tol : float
         Eigenvalues of ``H - dI`` below ``rank_tol * lambda_max`` go to the dropped PSD
-        remainder (default 1e-9).
+        remainder (default 1e-7): a smaller factor ``W`` makes every node cheaper, a larger
+        remainder makes the bounds weaker (``benchmarks/miqp.py --anytime`` measures it).
     rtol, atol : float
         Optimality tolerances (defaults ``1e-6`` and ``1e-6`` cost units): a node is pruned
         when its bound is ``>= UB - max(atol, rtol |UB|)``.
@@ -74,7 +75,12 @@ class BnBOptions(NamedTuple):
         so the maximiser is found by regula falsi; False uses Armijo backtracking.
     early_branch : bool
         Stop a node's Newton iteration (and branch) as soon as the relaxation provably lies
-        below the incumbent (default True).
+        below the incumbent (default True): its primal value ``P(x(lam))`` bounds the
+        relaxation from above, so no Newton step can prune the node.
+    early_branch_after : int
+        Newton iterations a child node does at least before that test applies (default 1;
+        0: a child whose parent multipliers already prove it cannot be pruned is branched
+        at once, at the cost of a dual evaluation, without a Newton system).
     branching : {"first", "block", "score", "step"}
         ``"first"`` (default): first free variable in time order (earliest time step first);
         ``"block"``: best dual score in the earliest time step with a fractional variable;
@@ -121,7 +127,7 @@ class BnBOptions(NamedTuple):
     block_size: int | None = None
     prox: float | None = None
     prox_frac: float = 1.0
-    rank_tol: float = 1e-9
+    rank_tol: float = 1e-7
     rtol: float = DEFAULT_RTOL
     atol: float = DEFAULT_ATOL
     max_newton: int = 60
@@ -129,6 +135,7 @@ class BnBOptions(NamedTuple):
     newton_tol: float = 1e-9
     exact_line_search: bool = True
     early_branch: bool = True
+    early_branch_after: int = 1
     branching: str = "first"
     max_nodes: int | None = None
     two_flip: bool = True
@@ -158,6 +165,7 @@ _RANGES: dict[str, tuple[Any, str]] = {
     "atol": (lambda v: v >= 0.0, ">= 0"),
     "max_newton": (lambda v: v >= 0, ">= 0"),
     "max_newton_child": (lambda v: v >= 0, ">= 0"),
+    "early_branch_after": (lambda v: v >= 0, ">= 0"),
     "newton_tol": (lambda v: v >= 0.0, ">= 0"),
     "branching": (lambda v: v in BRANCHING, f"one of {list(BRANCHING)}"),
     "max_nodes": (lambda v: v >= 0, ">= 0"),
