@@ -50,12 +50,16 @@ class _Recorder:
 
     def __init__(self, solver):
         self.solver = solver
-        self.rec: dict[str, list] = {"f": [], "time": [], "obj": [], "certified": [],
-                                     "nodes": [], "plan": []}
+        self.rec: dict[str, list] = {"f": [], "time": [], "cpu": [], "obj": [],
+                                     "certified": [], "nodes": [], "plan": []}
 
-    def solve(self, f, time_limit=None, warm_start=None):
-        sol = self.solver.solve(f, time_limit=time_limit, warm_start=warm_start)
-        for key, value in (("f", f), ("time", sol.solve_time), ("obj", sol.objective),
+    def solve(self, f, time_limit=None, warm_start=None, work_limit=None):
+        c0 = time.thread_time()
+        sol = self.solver.solve(f, time_limit=time_limit, warm_start=warm_start,
+                                work_limit=work_limit)
+        cpu = time.thread_time() - c0
+        for key, value in (("f", f), ("time", sol.solve_time), ("cpu", cpu),
+                           ("obj", sol.objective),
                            ("certified", sol.certified), ("nodes", sol.nodes),
                            ("plan", sol.x)):
             self.rec[key].append(value)
@@ -66,16 +70,17 @@ class _Recorder:
 
 
 def collect_instances(scenario: str = "paper-table3", plant: str = "nonlinear",
-                      t_end: float | None = None, deadline: float = 5e-3
-                      ) -> tuple[Instances, dict[str, np.ndarray]]:
+                      t_end: float | None = None, deadline: float = 5e-3,
+                      N: int | None = None) -> tuple[Instances, dict[str, np.ndarray]]:
     """Record the MPC instances of a closed-loop run of ``scenario`` with ``bnb`` in the loop.
 
     ``plant="nonlinear"`` (default) runs the package's nonlinear simulator, as ``compare``
     does; ``plant="linear"`` closes the loop on the MPC's own prediction model (no cable
     damping: the oscillation never dies out, a harder stream of instances).
 
-    Returns the instances and the per-step results of ``bnb`` in the loop: ``time`` (s),
-    ``obj``, ``certified``, ``nodes``, ``plan``.
+    ``N`` overrides the MPC horizon. Returns the instances and the per-step results of
+    ``bnb`` in the loop: ``time`` (s), ``cpu`` (thread CPU time, s), ``obj``, ``certified``,
+    ``nodes``, ``plan``.
     """
     from cdpr_damping.linear import linearize
     from cdpr_damping.scenario import build_controller, load_scenario
@@ -84,7 +89,8 @@ def collect_instances(scenario: str = "paper-table3", plant: str = "nonlinear",
     sc = load_scenario(scenario)
     t_end = sc.t_end if t_end is None else t_end
     spec = next(s for s in sc.controllers if s.type == "mpc")
-    ctrl = build_controller(spec.with_params(solver="bnb", time_limit=deadline))
+    extra = {} if N is None else {"N": N}
+    ctrl = build_controller(spec.with_params(solver="bnb", time_limit=deadline, **extra))
     model = linearize(sc.robot)
     ctrl.reset(sc.robot, model, sc.Ts)
     recorder = _Recorder(ctrl.solver)

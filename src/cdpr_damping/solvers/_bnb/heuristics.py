@@ -345,16 +345,30 @@ def start_incumbent(H, f, cands, opts, lim, st, x_best):
     """The best of the candidate plans (rows of ``cands``), each improved by local search,
     then improved by ``opts.block_moves`` rounds of pattern moves; written to ``x_best``.
 
-    Returns its objective.
+    With ``opts.start_best_first`` the candidates are first ranked by their objective and
+    searched best first, the 2-flip search (``two_flip``) only on the best one, so that a
+    short budget is spent on the likeliest start (the warm start, as a rule) instead of on
+    the all-off plan. Returns the incumbent's objective.
     """
     n = H.shape[0]
+    m = cands.shape[0]
     ub = np.inf
     xc = np.empty(n)
-    for r in range(cands.shape[0]):
+    order = np.arange(m)
+    if opts.start_best_first:
+        vals = np.empty(m)
+        for r in range(m):
+            for i in range(n):
+                xc[i] = 1.0 if cands[r, i] >= 0.5 else 0.0
+            vals[r] = _objective(H, f, xc, st)
+        order = np.argsort(vals, kind="mergesort")
+    for q in range(m):
+        r = order[q]
         for i in range(n):
             xc[i] = 1.0 if cands[r, i] >= 0.5 else 0.0
         st["heuristic_ops"] += float(n)
-        v = local_search(H, f, xc, 4 * n, opts.two_flip, lim, st)
+        two = opts.two_flip and (q == 0 or not opts.start_best_first)
+        v = local_search(H, f, xc, 4 * n, two, lim, st)
         if v < ub:
             ub = v
             x_best[:] = xc

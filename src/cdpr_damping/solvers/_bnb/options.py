@@ -93,6 +93,10 @@ class BnBOptions(NamedTuple):
     two_flip : bool
         Also run 2-flip local search on the starting candidates (zeros, warm start, shifted
         plans); default True.
+    start_best_first : bool
+        Rank the starting candidates by objective and search them best first, the 2-flip
+        search on the best one only (default True; False: in the given order, 2-flip on
+        all).
     node_search : int
         Incumbent heuristic at every node: 0 none, 1 rounding of the relaxed solution,
         2 (default) rounding then 1-flip local search when the rounding is promising,
@@ -139,6 +143,7 @@ class BnBOptions(NamedTuple):
     branching: str = "first"
     max_nodes: int | None = None
     two_flip: bool = True
+    start_best_first: bool = True
     node_search: int = 2
     block_moves: int = 8
     tail_frac: float = 0.3
