@@ -294,6 +294,17 @@ def anytime_sources(scenario: str = "paper-table3", K: int = 10, seed: int = 0,
     return out
 
 
+def bench_solver(name: str, inst: Instances, label: str = ""):
+    """The backend ``name`` for the instances' ``H`` as the benchmarks run it (bnb with the
+    block size, others single threaded), or None (and a printed reason) when it fails."""
+    opts = {"block_size": inst.block_size} if name == "bnb" else {"threads": 1}
+    try:
+        return make_solver(name, inst.H, **opts)
+    except Exception as exc:  # noqa: BLE001  (e.g. a size-limited licence)
+        print(f"  {label} {name}: {type(exc).__name__}: {exc}")
+        return None
+
+
 def _solve_budget(name, s, f, warm, budget_s, kind, block_size):
     if name == "bnb":
         s.reset()
@@ -323,11 +334,8 @@ def anytime(sources: dict[str, Instances], budgets_ms=BUDGETS_MS,
         for name in solver_names:
             if name not in available_solvers:
                 continue
-            opts = {"block_size": inst.block_size} if name == "bnb" else {"threads": 1}
-            try:
-                s = make_solver(name, inst.H, **opts)
-            except Exception as exc:  # noqa: BLE001
-                print(f"  {src} {name}: {type(exc).__name__}: {exc}")
+            s = bench_solver(name, inst, src)
+            if s is None:
                 continue
             t0 = time.perf_counter()
             for mode in ("cold", "warm"):

@@ -30,8 +30,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from cdpr_damping.solvers import available_solvers, make_solver  # noqa: E402
-from miqp import Instances, collect_instances, state_instances  # noqa: E402
+from cdpr_damping.solvers import available_solvers  # noqa: E402
+from miqp import Instances, bench_solver, collect_instances, state_instances  # noqa: E402
 
 SCENARIO = "spatial-demo"
 
@@ -89,11 +89,8 @@ def quality(N: int, K: int, long_s: float, solvers_: list[str]) -> None:
     for src, inst in sources.items():
         res = {}
         for name, tl in cfgs:
-            opts = {"block_size": inst.block_size} if name == "bnb" else {"threads": 1}
-            try:
-                s = make_solver(name, inst.H, **opts)
-            except Exception as exc:  # noqa: BLE001
-                print(f"  {name}: {type(exc).__name__}: {exc}")
+            s = bench_solver(name, inst, src)
+            if s is None:
                 continue
             obj, cert = [], []
             for f, w in zip(inst.fs, inst.warm, strict=True):
