@@ -294,10 +294,12 @@ def anytime_sources(scenario: str = "paper-table3", K: int = 10, seed: int = 0,
     return out
 
 
-def bench_solver(name: str, inst: Instances, label: str = ""):
+def bench_solver(name: str, inst: Instances, label: str = "", **bnb_options):
     """The backend ``name`` for the instances' ``H`` as the benchmarks run it (bnb with the
-    block size, others single threaded), or None (and a printed reason) when it fails."""
-    opts = {"block_size": inst.block_size} if name == "bnb" else {"threads": 1}
+    block size and ``bnb_options``, others single threaded), or None (and a printed reason)
+    when it fails."""
+    opts = ({"block_size": inst.block_size, **bnb_options} if name == "bnb"
+            else {"threads": 1})
     try:
         return make_solver(name, inst.H, **opts)
     except Exception as exc:  # noqa: BLE001  (e.g. a size-limited licence)

@@ -73,6 +73,10 @@ def _weights(sc):
 
 
 def quality(N: int, K: int, long_s: float, solvers_: list[str]) -> None:
+    from cdpr_damping.scenario import load_scenario
+
+    spec = next(s for s in load_scenario(SCENARIO).controllers if s.type == "mpc")
+    bnb_options = dict(spec.params.get("solver_options", {}))  # as the scenario runs bnb
     loop, _ = collect_instances(SCENARIO, "nonlinear", N=N)
     idx = np.unique(np.linspace(1, len(loop.fs) - 1, K).round().astype(int))
     sources = {"loop": Instances(loop.H, [loop.fs[i] for i in idx], [], loop.block_size,
@@ -81,7 +85,7 @@ def quality(N: int, K: int, long_s: float, solvers_: list[str]) -> None:
                "near": state_instances(SCENARIO, "near", K, seed=4, N=N)}
     n = loop.H.shape[0]
     print(f"\nN = {N} ({n} binaries), {K} instances per source, warm-started; reference runs "
-          f"of {long_s:g} s")
+          f"of {long_s:g} s; bnb options {bnb_options}")
     cfgs = [("bnb", 5e-3), ("bnb", long_s)] + [(s, t) for s in solvers_ if s != "bnb"
                                                  for t in (0.1, long_s)]
     head = f"{'source':<6s} " + " ".join(f"{s + ' ' + _fmt(t):>16s}" for s, t in cfgs)
@@ -89,7 +93,7 @@ def quality(N: int, K: int, long_s: float, solvers_: list[str]) -> None:
     for src, inst in sources.items():
         res = {}
         for name, tl in cfgs:
-            s = bench_solver(name, inst, src)
+            s = bench_solver(name, inst, src, **bnb_options)
             if s is None:
                 continue
             obj, cert = [], []

@@ -168,3 +168,21 @@ def test_missing_block_size_warned_when_not_inferable() -> None:
         warnings.simplefilter("error")
         solvers.make_solver("bnb", H, block_size=1)
         solvers.make_solver("bnb", random_qp(16, 0, "pd")[0])  # small: no warning
+
+
+def test_setup_leaves_blas_threads_as_they_were(monkeypatch) -> None:
+    """The setup runs with single-threaded BLAS and restores the process's thread limits (a
+    leaked limit changes the rounding of every later matrix product, e.g. the MPC's H)."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+
+    def limits():
+        return [(i["filepath"], i["num_threads"]) for i in threadpoolctl.threadpool_info()]
+
+    monkeypatch.setattr(bnb, "_WARM", False)  # warm up (and create the controller) again
+    monkeypatch.setattr(bnb, "_BLAS", None)
+    before = limits()
+    solvers.warmup()
+    H, _ = random_qp(30, 1, "pd")
+    solvers.make_solver("bnb", H, block_size=1)
+    solvers.prepare(H * 2.0, block_size=1)
+    assert limits() == before

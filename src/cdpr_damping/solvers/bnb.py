@@ -90,6 +90,7 @@ budget, the dense loops, the dual bound, the heuristics and the tree loop, one m
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
 from typing import Any
@@ -118,7 +119,7 @@ def _warmup() -> None:
     """Compile (or load from the numba cache) the kernels once per process."""
     global _WARM
     if not _WARM:
-        _single_threaded_blas()
+        _blas_controller()
         H = np.array([[2.0, 1.0, 0.0, 0.0], [1.0, 2.0, 0.0, 0.0],
                       [0.0, 0.0, 2.0, -1.0], [0.0, 0.0, -1.0, 2.0]])
         s = BnBSolver(H, block_size=2, warmup=False)
@@ -135,20 +136,30 @@ def _kernels_ready() -> bool:
 _BLAS = None
 
 
-def _single_threaded_blas():
-    """Context manager limiting BLAS/LAPACK to one thread (``threadpoolctl``): the setup's
-    eigen-decomposition on a multi-threaded BLAS is many times slower whenever another
-    process holds a core. A no-op when threadpoolctl is not installed."""
+def _blas_controller():
+    """The process's ``threadpoolctl.ThreadpoolController`` (created once: it inspects the
+    loaded BLAS libraries), or None when threadpoolctl is not installed."""
     global _BLAS
-    try:
-        from threadpoolctl import ThreadpoolController
-    except ImportError:  # pragma: no cover - a dependency, but degrade gracefully
-        import contextlib
-
-        return contextlib.nullcontext()
     if _BLAS is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # pragma: no cover - a dependency, but degrade gracefully
+            return None
         _BLAS = ThreadpoolController()
-    return _BLAS.limit(limits=1, user_api="blas")
+    return _BLAS
+
+
+@contextlib.contextmanager
+def _single_threaded_blas():
+    """Limit BLAS/LAPACK to one thread inside the ``with`` block (``threadpoolctl``), and
+    restore the previous limits on leaving it: the setup's eigen-decomposition on a
+    multi-threaded BLAS is many times slower whenever another process holds a core."""
+    ctl = _blas_controller()
+    if ctl is None:  # pragma: no cover
+        yield
+        return
+    with ctl.limit(limits=1, user_api="blas"):
+        yield
 
 
 def infer_block_size(H: NDArray[np.float64], max_block: int = 16) -> int:
@@ -250,9 +261,9 @@ class BnBSolver(MIQPSolver):
         super().__init__(H)
         self.options = dict(options)
         self.settings = opts
-        blas_limit = _single_threaded_blas()  # (its first creation inspects the BLAS libraries)
+        _blas_controller()  # (its first creation inspects the BLAS libraries: not timed)
         t_setup = time.perf_counter()
-        with blas_limit:  # the whole setup: no BLAS threads
+        with _single_threaded_blas():  # the whole setup: no BLAS threads
             block_size = (infer_block_size(self.H) if opts.block_size is None
                           else opts.block_size)
             ev, V = np.linalg.eigh(self.H)

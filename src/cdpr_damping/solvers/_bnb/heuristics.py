@@ -290,7 +290,7 @@ def shift_search(H, f, x, b, max_len, max_rounds, lim, st):
 
 
 @njit(cache=True)
-def tail_search(H, f, x_best, ub, b, step, rounds, lim, st):
+def tail_search(H, f, x_best, ub, b, step, rounds, lim, st, wide=False):
     """Tail re-planning moves on the incumbent ``x_best`` (in place); returns its objective.
 
     On sparse incumbents (at most ``n/8`` valves open) first segment re-timing moves
@@ -299,10 +299,11 @@ def tail_search(H, f, x_best, ub, b, step, rounds, lim, st):
     on, re-plan by 1-flip search, pattern moves on the steps ``>= t - 2`` and 1-flip search
     again; keep the result if it beats the incumbent. The depth-first tree branches in time
     order and so never revisits the end of the horizon within a short budget, where the
-    near-equilibrium optimum differs from the shifted plan by a re-timed pulse train.
+    near-equilibrium optimum differs from the shifted plan by a re-timed pulse train. With
+    more than 4 variables per step (no pattern moves) it runs only when ``wide``.
     """
     n = x_best.shape[0]
-    if b > 4 or n % b != 0:
+    if n % b != 0 or (b > 4 and not wide):
         return ub
     nb = n // b
     xc = np.empty(n)

@@ -110,6 +110,10 @@ class BnBOptions(NamedTuple):
         Without any budget they run at once; a tree exhausted before that point never pays.
     tail_rounds : int
         Pattern-move rounds per re-planned tail (default 4).
+    wide_tail : bool
+        Also run the re-timing and tail re-planning moves when a time step has more than 4
+        variables (then without the pattern moves, which need ``block_size <= 4``); default
+        True.
     root_polish : bool
         Improve the root rounding by 1-/2-flip search and ``block_moves`` rounds of pattern
         moves whatever its value (default True).
@@ -148,6 +152,7 @@ class BnBOptions(NamedTuple):
     block_moves: int = 8
     tail_frac: float = 0.3
     tail_rounds: int = 4
+    wide_tail: bool = True
     root_polish: bool = True
     warm_shift: bool = True
     work_limit: float | None = None

@@ -245,7 +245,8 @@ def bnb_search(H, f, W, c, cands, lam0, opts, lim, x_best, x_root, lam_root, sta
     # tail re-planning runs on the incumbent once the share 1 - tail_frac of what is left of
     # the limits after the start heuristics is spent (at once without limits; never when the
     # tree is exhausted before: no cost to certify)
-    tail_due = not (opts.tail_frac > 0.0 and opts.tail_rounds > 0 and block <= 4
+    tail_due = not (opts.tail_frac > 0.0 and opts.tail_rounds > 0
+                    and (block <= 4 or opts.wide_tail)
                     and n % block == 0)
     unlimited = lim.deadline == np.inf and lim.work_limit == np.inf
     tail_lim = part_limits(lim, st, 1.0 - opts.tail_frac)
@@ -253,7 +254,8 @@ def bnb_search(H, f, W, c, cands, lam0, opts, lim, x_best, x_root, lam_root, sta
         t_node, w_node = reading(lim, st)
         if not tail_due and nodes > 0 and (unlimited or over(tail_lim, t_node, w_node)):
             tail_due = True
-            ub = tail_search(H, f, x_best, ub, block, 1, opts.tail_rounds, lim, st)
+            ub = tail_search(H, f, x_best, ub, block, 1, opts.tail_rounds, lim, st,
+                             opts.wide_tail)
             t_node, w_node = reading(lim, st)
         hit = limit_hit(lim, t_node, w_node)
         if hit >= 0:
