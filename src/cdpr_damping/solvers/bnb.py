@@ -252,7 +252,7 @@ class BnBSolver(MIQPSolver):
     @classmethod
     def setup_blocker(cls, n: int, options: dict[str, Any]) -> str | None:
         if options.get("warmup", True) and not _kernels_ready():
-            return ("bnb's compiled kernels are not loaded in this process yet (about 0.5 s); "
+            return ("bnb's compiled kernels are not loaded in this process yet (a one-off load); "
                     "call cdpr_damping.solvers.warmup() once at start-up")
         return None
 
