@@ -108,9 +108,10 @@ __all__ = ["WORK_WEIGHTS", "BnBOptions", "BnBSolver", "infer_block_size"]
 #: Calibration of the work budget: nominal seconds per counted operation of each kind
 #: (tree bookkeeping, dual evaluations, Newton systems, heuristic moves) and per kernel call
 #: (see :data:`~cdpr_damping.solvers._bnb.options.STATS_DTYPE`), fitted so that the
-#: weighted work of a search is its duration on the calibration machine. Re-measure with
-#: ``python benchmarks/calibrate_work.py``.
-WORK_WEIGHTS: tuple[float, ...] = (1.874e-09, 1.177e-10, 1.753e-10, 5.47e-10, 1.792e-09, 4.539e-07)
+#: weighted work of a search is its duration on the calibration machine (the project's
+#: 2-core shared Xeon VM, thread CPU time, minimum of 5 repeats; a zero weight: absorbed by
+#: another counter in the fit). Re-measure with ``python benchmarks/calibrate_work.py``.
+WORK_WEIGHTS: tuple[float, ...] = (0.0, 2.398e-10, 2.059e-10, 7.502e-10, 2.931e-09, 5.814e-07)
 
 _WARM = False
 

@@ -34,7 +34,7 @@ _STATUS = {
 #: the calibration machine, on the MPC instances (``python benchmarks/calibrate_work.py``
 #: measures it): ``work_limit`` (nominal s) is passed as ``WorkLimit = work_limit *
 #: GUROBI_WORK_PER_SECOND``.
-GUROBI_WORK_PER_SECOND: float = 1.0
+GUROBI_WORK_PER_SECOND: float = 0.5333
 
 
 class GurobiSolver(MIQPSolver):
