@@ -42,8 +42,10 @@ subtree, and each child is created with the bound ``g + d_child`` (or not at all
 
 *Search.* Depth first; branching on the first free variable in time order (earliest time
 step first), the child with the smaller bound increase first. Incumbents: zeros, the warm
-start, the previous plan shifted by one time step (last step repeated, or zeros), all
-improved by 1-/2-flip local search; then time-step pattern moves on the best of them (all
+start, the previous plan shifted by one time step (last step repeated, or zeros), ranked
+by objective and improved best first by 1-flip local search (and 2-flip on the best one, so
+that a short budget goes to the likeliest start); then time-step pattern moves on the best
+of them (all
 ``2^b`` patterns of one step or ``4^b`` of two consecutive steps, e.g. a +x pulse followed by
 a -x pulse, the typical near-equilibrium optimum that no 1-/2-flip reaches); plus the
 rounding of every node relaxation, improved by 1-flip search (and pattern moves when it
@@ -53,7 +55,8 @@ shifted plan). In the last ``tail_frac`` of the budget (time or work; at once wh
 none) the incumbent gets, when sparse (at most ``n/8`` valves open), segment
 re-timing moves (the patterns of up to 8 consecutive steps moved one step earlier or later,
 e.g. a pulse train started one step sooner, in at most a quarter of that budget), then tail
-re-planning moves: for each time step ``t``, latest first, close every valve from ``t`` on
+re-planning moves (both also with more than 4 variables per step, without the pattern
+moves, with ``wide_tail``): for each time step ``t``, latest first, close every valve from ``t`` on
 and re-plan the tail by 1-flip search and pattern moves; near equilibrium the depth-first
 tree, branching in time order, never reaches the end of the horizon, where the better plans
 differ by a re-timed pulse train. The root
