@@ -10,7 +10,8 @@ Cases: the planar MPC Hessian (160 binaries) and the spatial one (320), near-equ
 states with random velocity (``miqp.state_instances(kind="near")``); every call is either
 the first one for its ``H`` (the per-H setup cache cleared before each call: the setup is
 inside the limit) or a repeated one (setup cached). Each case runs on an idle machine and
-with a neighbour process keeping one core busy (as on a robot's control PC). The process is
+with a neighbour process keeping one core busy (as on a robot's control PC); "idle" means
+no neighbour of ours (other users of a shared machine still count). The process is
 warmed up first (``cdpr_damping.solvers.warmup()``). Goal of issue 10: whole-call wall time
 <= 5.5 ms for ``time_limit = 5 ms``.
 """
@@ -39,16 +40,17 @@ def _spin(stop) -> None:
 
 
 def run_case(H, fs, limit, first_call, block_size):
-    t, statuses, setup = [], [], []
+    t, c, statuses, setup = [], [], [], []
     for f in fs:
         if first_call:
             solvers.clear_cache()
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         sol = solvers.solve_miqp(H, f, time_limit=limit, block_size=block_size)
         t.append(time.perf_counter() - t0)
-        statuses.append(sol.status)
+        c.append(time.thread_time() - c0)
+        statuses.append(sol.status if "reason" not in sol.info else "cheap plan")
         setup.append(sol.info.get("setup_time", 0.0))
-    return np.array(t) * 1e3, statuses, np.array(setup) * 1e3
+    return np.array(t) * 1e3, np.array(c) * 1e3, statuses, np.array(setup) * 1e3
 
 
 def main(argv=None) -> None:
@@ -63,8 +65,10 @@ def main(argv=None) -> None:
              for scen in ("paper-table3", "spatial-demo")]
     print(f"solve_miqp(H, f, time_limit={a.limit * 1e3:g} ms), {a.calls} calls per row; "
           "wall time of the whole call")
-    print(f"{'H':<14s} {'n':>4s} {'calls':<8s} {'neighbour':<10s} {'med ms':>7s} {'p99 ms':>7s} "
-          f"{'max ms':>7s} {'setup med ms':>13s}  statuses")
+    print("wall time of the call, and in brackets the CPU time of the calling thread (which "
+          "another process does not inflate)")
+    print(f"{'H':<14s} {'n':>4s} {'calls':<8s} {'neighbour':<10s} {'med ms':>14s} "
+          f"{'p99 ms':>14s} {'max ms':>14s} {'setup med ms':>13s}  statuses")
     for burn in ([False] if a.no_burner else [False, True]):
         proc = stop = None
         if burn:
@@ -76,11 +80,13 @@ def main(argv=None) -> None:
         try:
             for scen, inst in cases:
                 for first in (True, False):
-                    t, st, setup = run_case(inst.H, inst.fs, a.limit, first, inst.block_size)
+                    t, c, st, setup = run_case(inst.H, inst.fs, a.limit, first,
+                                               inst.block_size)
                     counts = {s: st.count(s) for s in dict.fromkeys(st)}
+                    cells = " ".join(f"{fn(t):6.2f} ({fn(c):5.2f})" for fn in (
+                        np.median, lambda a: np.percentile(a, 99), np.max))
                     print(f"{scen:<14s} {inst.H.shape[0]:4d} {'first' if first else 'repeat':<8s} "
-                          f"{'busy' if burn else 'idle':<10s} {np.median(t):7.2f} "
-                          f"{np.percentile(t, 99):7.2f} {t.max():7.2f} {np.median(setup):13.2f}"
+                          f"{'busy' if burn else 'idle':<10s} {cells} {np.median(setup):13.2f}"
                           f"  {counts}", flush=True)
         finally:
             if proc is not None:

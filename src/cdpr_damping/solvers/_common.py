@@ -298,8 +298,10 @@ class MIQPSolver:
     HINTS: frozenset[str] = frozenset({"block_size", "threads"})
 
     #: Model of the construction time (s) for a Hessian of order ``n``:
-    #: ``rate * n ** SETUP_POWER``, the rate being the median of the last constructions timed
-    #: by :func:`~cdpr_damping.solvers.make_solver` (:attr:`SETUP_RATE` before any).
+    #: ``rate * n ** SETUP_POWER``, the rate being the smallest of the last constructions
+    #: timed by :func:`~cdpr_damping.solvers.make_solver` (:attr:`SETUP_RATE` before any):
+    #: the cost of the computation itself, which a loaded machine only stretches, as it
+    #: stretches the search.
     SETUP_POWER: float = 2.0
     SETUP_RATE: float = 1e-8
 
@@ -307,13 +309,12 @@ class MIQPSolver:
     def setup_estimate(cls, n: int, options: dict[str, Any]) -> float:
         """Predicted construction time for order ``n``, s (no cache counted)."""
         obs = cls.__dict__.get("_setup_rates")
-        rate = float(np.median(obs)) if obs else cls.SETUP_RATE
+        rate = float(min(obs)) if obs else cls.SETUP_RATE
         return rate * float(n) ** cls.SETUP_POWER
 
     @classmethod
     def record_setup(cls, n: int, seconds: float) -> None:
-        """Add a measured construction to the setup-time model (the last 9 are kept; their
-        median, so that a construction slowed down by a loaded machine does not stick)."""
+        """Add a measured construction to the setup-time model (the last 9 are kept)."""
         if n > 0 and seconds > 0.0:
             if "_setup_rates" not in cls.__dict__:
                 cls._setup_rates = []
