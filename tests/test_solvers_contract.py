@@ -183,7 +183,7 @@ def test_unknown_option_refused(backend) -> None:
 
 
 def test_work_limit_deterministic_or_refused(backend) -> None:
-    H, F, _, _ = mpc_instance(N=5)
+    H, F, _, _ = mpc_instance(N=4)
     f = F @ np.array([4e-4, -3e-4, 8e-4, 1e-3, 0.0, -2e-3])
     try:
         a = _solver(backend, H).solve(f, work_limit=2e-3)
