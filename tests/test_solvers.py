@@ -434,3 +434,22 @@ def test_misspelt_option_is_refused(name: str) -> None:
     with pytest.raises(ValueError, match=r"unknown option\(s\) max_newtn.*accepted: .*block_size"):
         solvers.make_solver(name, H, max_newtn=3)
     solvers.make_solver(name, H, block_size=1, threads=1)  # hints: accepted everywhere
+
+
+@pytest.mark.parametrize("opt,value", [("branching", "best"), ("node_search", 7),
+                                       ("block_size", 0), ("two_flip", "yes"),
+                                       ("tail_frac", 1.5), ("prox", -1.0),
+                                       ("max_newton", 2.5), ("rank_tol", float("nan"))])
+def test_bnb_option_values_checked(opt, value) -> None:
+    with pytest.raises(ValueError, match=rf"bnb option {opt} must be"):
+        make_solver("bnb", np.eye(3), warmup=False, **{opt: value})
+
+
+def test_bnb_options_single_source() -> None:
+    from cdpr_damping.solvers.bnb import BnBOptions, BnBSolver
+
+    assert BnBSolver.accepted_options() == frozenset(BnBOptions._fields)
+    s = make_solver("bnb", np.eye(4), warmup=False, max_nodes=None, threads=None)
+    assert s.settings == BnBOptions(warmup=False)  # None: the field's own (automatic) default
+    r = s.options_resolved
+    assert None not in r and r.block_size == 1 and r.max_nodes > 10**18
