@@ -93,7 +93,6 @@ KNOWN: dict[str, set[str]] = {
     "cdpr_damping.simulate.simulate": {"PR03"},
     # solvers: the backends' constructors take **options (the structure hints block_size,
     # threads passed on to MIQPSolver) and have no ``**options`` entry
-    "cdpr_damping.solvers.bnb.BnBSolver": {"PR01"},
     "cdpr_damping.solvers.daqp.DaqpSolver": {"PR01"},
     "cdpr_damping.solvers.enumerate.EnumerateSolver": {"PR01"},
     "cdpr_damping.solvers.gurobi.GurobiSolver": {"PR01"},

@@ -306,7 +306,17 @@ def solve_miqp(
 def prepare(H: ArrayLike, solver: str = "bnb", **options: Any) -> None:
     """Do the setup of :func:`solve_miqp` for ``H`` now, untimed, and keep it (the cache is
     keyed on the contents of ``H``, the backend and the options), so that later calls with
-    a time limit do not pay it, however short the limit."""
+    a time limit do not pay it, however short the limit.
+
+    Parameters
+    ----------
+    H : array_like, shape (n, n)
+        Symmetric PSD Hessian.
+    solver : str
+        Backend name.
+    **options
+        Backend options (as for :func:`make_solver`).
+    """
     Hv = validate_H(H)
     key = _one_shot_key(solver, Hv, options)
     if _cached_solver(key, Hv) is None:

@@ -307,14 +307,34 @@ class MIQPSolver:
 
     @classmethod
     def setup_estimate(cls, n: int, options: dict[str, Any]) -> float:
-        """Predicted construction time for order ``n``, s (no cache counted)."""
+        """Predicted construction time for order ``n``, s (no cache counted).
+
+        Parameters
+        ----------
+        n : int
+            Order of H.
+        options : dict
+            Backend options.
+
+        Returns
+        -------
+        float
+        """
         obs = cls.__dict__.get("_setup_rates")
         rate = float(min(obs)) if obs else cls.SETUP_RATE
         return rate * float(n) ** cls.SETUP_POWER
 
     @classmethod
     def record_setup(cls, n: int, seconds: float) -> None:
-        """Add a measured construction to the setup-time model (the last 9 are kept)."""
+        """Add a measured construction to the setup-time model (the last 9 are kept).
+
+        Parameters
+        ----------
+        n : int
+            Order of H.
+        seconds : float
+            Measured construction time, s.
+        """
         if n > 0 and seconds > 0.0:
             if "_setup_rates" not in cls.__dict__:
                 cls._setup_rates = []
@@ -324,13 +344,31 @@ class MIQPSolver:
     @classmethod
     def setup_blocker(cls, n: int, options: dict[str, Any]) -> str | None:
         """Why the backend cannot be set up right now within a time limit, if anything
-        besides its setup time forbids it (e.g. kernels not compiled yet); else ``None``."""
+        besides its setup time forbids it (e.g. kernels not compiled yet).
+
+        Parameters
+        ----------
+        n : int
+            Order of H.
+        options : dict
+            Backend options.
+
+        Returns
+        -------
+        str or None
+            The reason, or ``None``.
+        """
         return None
 
     @classmethod
     def accepted_options(cls) -> frozenset[str]:
         """Names of the options the backend accepts (its constructor's keywords and
-        :attr:`HINTS`)."""
+        :attr:`HINTS`).
+
+        Returns
+        -------
+        frozenset of str
+        """
         import inspect
 
         own = [p for p in inspect.signature(cls.__init__).parameters

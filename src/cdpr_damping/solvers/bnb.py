@@ -225,11 +225,6 @@ class BnBSolver(MIQPSolver):
         The fields of :class:`BnBOptions` (names, defaults and meaning are defined there),
         e.g. ``block_size`` (thrusters per time step), ``max_nodes``, ``branching``.
 
-    Raises
-    ------
-    ValueError
-        If ``H`` is not symmetric PSD, or on an unknown option or an invalid option value.
-
     Attributes
     ----------
     settings : BnBOptions
@@ -242,6 +237,11 @@ class BnBSolver(MIQPSolver):
         Proximal weight of the relaxation (cost units).
     W : ndarray, shape (n, k)
         Low-rank factor of ``H - dI``.
+    Raises
+    ------
+    ValueError
+        If ``H`` is not symmetric PSD, or on an unknown option or an invalid option value.
+
     """
 
     name = "bnb"
@@ -251,10 +251,29 @@ class BnBSolver(MIQPSolver):
 
     @classmethod
     def accepted_options(cls) -> frozenset[str]:
+        """The option names: the fields of :class:`BnBOptions`.
+
+        Returns
+        -------
+        frozenset of str
+        """
         return frozenset(BnBOptions._fields)
 
     @classmethod
     def setup_blocker(cls, n: int, options: dict[str, Any]) -> str | None:
+        """Why bnb cannot be set up within a time limit now: its kernels not loaded yet.
+
+        Parameters
+        ----------
+        n : int
+            Order of H.
+        options : dict
+            Options (``warmup``).
+
+        Returns
+        -------
+        str or None
+        """
         if options.get("warmup", True) and not _kernels_ready():
             return ("bnb's compiled kernels are not loaded in this process yet (a one-off load); "
                     "call cdpr_damping.solvers.warmup() once at start-up")
