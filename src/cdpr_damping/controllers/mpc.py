@@ -73,7 +73,12 @@ class MPCSettings(Settings):
     solver : str
         Backend of :mod:`cdpr_damping.solvers` (default ``"bnb"``).
     time_limit : float or None
-        Per-step solver deadline in s; ``None`` or 0: solve to optimality. Default 5 ms.
+        Per-step solver deadline in s (wall clock); ``None`` or 0: none. Default 5 ms.
+    work_limit : float or None
+        Per-step deterministic work budget of the solver, in nominal seconds (the work it
+        does in that time on the calibration machine, see
+        :mod:`cdpr_damping.solvers`): the same plan on a loaded or an idle machine. ``None``
+        or 0: none (default). With both limits, whichever comes first stops the solve.
     switch_penalty : float
         ``w_s`` of the optional switching penalty, >= 0 (default 0, as in the paper).
     cable_damping : bool
@@ -90,6 +95,7 @@ class MPCSettings(Settings):
     N: int = 40
     solver: str = "bnb"
     time_limit: float | None = 5e-3
+    work_limit: float | None = None
     switch_penalty: float = 0.0
     cable_damping: bool = False
     terminal: str = "paper"
@@ -105,6 +111,9 @@ class MPCSettings(Settings):
         tl = self.time_limit
         if tl is not None:
             tl = chk.number(tl, "time_limit", low=0.0) or None  # 0: no limit
+        wl = self.work_limit
+        if wl is not None:
+            wl = chk.number(wl, "work_limit", low=0.0) or None
         if not isinstance(self.solver, str) or self.solver not in known_solvers:
             raise SettingsError("solver", "unknown MIQP solver; known solvers: "
                                 + ", ".join(known_solvers), self.solver)
@@ -112,6 +121,7 @@ class MPCSettings(Settings):
         for name, value in (("Q", Q), ("r", chk.number(self.r, "r", low=0.0, low_open=True,
                                                        high=MAX_WEIGHT)),
                             ("N", chk.integer(self.N, "N", low=1)), ("time_limit", tl),
+                            ("work_limit", wl),
                             ("switch_penalty", chk.number(self.switch_penalty,
                                                           "switch_penalty", low=0.0)),
                             ("cable_damping", chk.boolean(self.cable_damping,
@@ -470,6 +480,7 @@ class MPCController:
     cable_damping = property(lambda self: self.settings.cable_damping, doc="Damped model.")
     terminal = property(lambda self: self.settings.terminal, doc="Terminal weight kind.")
     solver_options = property(lambda self: self.settings.solver_options, doc="Backend options.")
+    work_limit = property(lambda self: self.settings.work_limit, doc="Work budget per step.")
 
     # -- set-up -----------------------------------------------------------------------------
     def reset(self, robot: Robot, model: LinearModel | None, Ts: float) -> None:
@@ -538,8 +549,11 @@ class MPCController:
             self.problem = None
             self.solver = None
         else:
-            self.problem = condense(Ad, Bs_free, Q, self.r, self.N, P=P,
-                                    w_s=self.switch_penalty, B_const=B_const)
+            from threadpoolctl import threadpool_limits
+
+            with threadpool_limits(1):  # the same H (to the last bit) on every machine
+                self.problem = condense(Ad, Bs_free, Q, self.r, self.N, P=P,
+                                        w_s=self.switch_penalty, B_const=B_const)
             opts = {"block_size": self.n_plan, **self.solver_options}
             self.solver = make_solver(self.solver_name, self.problem.H, **opts)
         self._plan = np.zeros(self.N * self.n_plan)
@@ -570,7 +584,8 @@ class MPCController:
             self.problems.append({"state": np.array(state, dtype=float), "f": f,
                                   "warm_start": warm})
         try:
-            sol = self.solver.solve(f, time_limit=self.time_limit, warm_start=warm)
+            sol = self.solver.solve(f, time_limit=self.time_limit, warm_start=warm,
+                                    work_limit=self.settings.work_limit)
         except Exception as exc:  # never crash the control loop: fall back to the warm start
             self.n_errors += 1
             if self.n_errors == 1:
