@@ -30,6 +30,28 @@ def run(sc, kind, valve, t_fault, reconfigure):
     return compare(sc.replace(faults=(fault,), fdi=fdi)).metrics[1:]
 
 
+def false_alarms(sc, cases: int) -> None:
+    """Fault-free runs: every declaration is a false alarm."""
+    rng = np.random.default_rng(2026)
+    counts: dict[str, list[int]] = {}
+    sc = sc.replace(faults=())
+    for k in range(cases):
+        dx0 = rng.uniform(-1.0, 1.0, sc.robot.n) * np.abs(sc.dx0)
+        case = sc.replace(dx0=dx0, sensor=sc.sensor.replace(seed=1000 + k),
+                          plant=sc.plant.replace(seed=2000 + k),
+                          valves=sc.valves.replace(seed=3000 + k))
+        for m in compare(case).metrics[1:]:
+            false = (m.faults or {}).get("false", [])
+            c = counts.setdefault(m.controller, [0, 0])
+            c[0] += 1
+            c[1] += bool(false)
+            if false:
+                print(f"case {k} {m.controller}: {false}", flush=True)
+    print(f"{sc.name}: fault-free runs with a declaration (false alarm), per controller")
+    for name, (n, bad) in counts.items():
+        print(f"  {name:8s} {bad} of {n}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawTextHelpFormatter)
@@ -38,10 +60,16 @@ def main() -> None:
     p.add_argument("--valves", nargs="+", type=int)
     p.add_argument("--t-fault", type=float, default=0.2, help="fault time, s")
     p.add_argument("--t-end", type=float, help="run length, s (default: the scenario's)")
+    p.add_argument("--false-alarms", type=int, metavar="CASES",
+                   help="instead: CASES fault-free runs per controller (random disturbance "
+                        "in the paper's box, fresh noise and plant seeds), count declarations")
     args = p.parse_args()
     sc = load_scenario(args.scenario)
     if args.t_end:
         sc = sc.replace(t_end=args.t_end)
+    if args.false_alarms:
+        false_alarms(sc, args.false_alarms)
+        return
     valves = args.valves or list(range(1, sc.robot.n_a + 1))
     labels = sc.robot.pose_labels
     print(f"{sc.name}: faults at t = {args.t_fault:g} s, {sc.t_end:g} s runs")

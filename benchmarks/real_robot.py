@@ -15,8 +15,9 @@ Usage::
    offset estimate: what a controller that does not estimate the rest pose wastes).
 3. The Kalman filter's cost per controller step (median, p99), timed in the loop.
 
-Deterministic: every random draw is seeded in the scenario; the MPC rows depend on the wall
-clock of the solver (5 ms deadline) and vary slightly from run to run.
+Deterministic: every random draw is seeded in the scenario, and by default the MPC rows
+solve under a work budget equal to their deadline (``--budget work``: the same plan on any
+load); ``--budget wall`` keeps the 5 ms wall-clock deadline (results then vary a little).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np
 
 from cdpr_damping import compare, load_scenario
 from cdpr_damping.estimation import EstimatorSettings, KalmanFilter
+from cdpr_damping.fdi import FaultDetectionSettings
 from cdpr_damping.plant import PlantSettings
 from cdpr_damping.sensing import SensorSettings
 from cdpr_damping.simulate import SimulationSettings
@@ -57,7 +59,10 @@ def one_at_a_time(sc):
         ("tank", ideal.replace(tank=sc.tank)),
         ("robot as built + Kalman", ideal.replace(plant=sc.plant, sensor=perfect_rate,
                                                   estimator=kalman)),
-        ("robot as built, exact state", ideal.replace(plant=sc.plant)),
+        # (no fault detector here: with the exact state and no offset estimate it reads the
+        # robot's rest-pose offset as a stuck valve; this row isolates the offset's cost)
+        ("robot as built, exact state", ideal.replace(
+            plant=sc.plant, fdi=FaultDetectionSettings(detect=False))),
         ("all (real-robot)", sc),
     ]
 
@@ -106,8 +111,14 @@ def main() -> None:
                                 formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--scenario", default="real-robot")
     p.add_argument("--quick", action="store_true", help="3 s runs")
+    p.add_argument("--budget", choices=("work", "wall"), default="work",
+                   help="MPC solver budget: work (deterministic, default) or wall clock")
     args = p.parse_args()
     sc = load_scenario(args.scenario)
+    if args.budget == "work":
+        sc = sc.replace(controllers=tuple(
+            s.with_params(work_limit=s.settings.time_limit, time_limit=None)
+            if s.type == "mpc" else s for s in sc.controllers))
     if args.quick:
         sc = sc.replace(t_end=3.0)
     head = (f"{'':7s} {'N_s':>5s} {'T_d [s] per axis':>20s}  {'gas':>6s}  "

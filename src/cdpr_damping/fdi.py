@@ -38,6 +38,10 @@ from .valves import ValveDriver
 
 __all__ = ["Detection", "FaultDetectionSettings", "FaultDetector", "FaultMonitor", "Health"]
 
+#: Samples over which the exact-state residual's mean is first averaged (then it follows
+#: with the time constant ``bias_time``).
+BIAS_START = 10
+
 #: Largest fault size a hypothesis may explain (fraction of T_max): beyond it the hypothesis
 #: is not plausible (its signature is too weak for what it would have to explain).
 MAX_SIZE = 1.5
@@ -71,6 +75,10 @@ class FaultDetectionSettings(Settings):
     windows : int
         Number of staggered test windows (their starts are ``window / windows`` apart, so
         that one of them starts soon after any fault onset).
+    bias_time : float
+        Time constant of the running mean removed from the exact-state residual, s: a robot
+        as built differs from the model by a nearly constant force (its rest-pose offset),
+        which must not read as a stuck-open valve.
     holdoff : float
         With a Kalman filter, no test during the first ``holdoff`` seconds of a run nor before
         its covariance has first converged (its innovations are not white before); with any
@@ -83,9 +91,10 @@ class FaultDetectionSettings(Settings):
     window: float = 0.1
     false_alarm: float = 1e-9
     persistence: int = 3
-    min_loss: float = 0.3
+    min_loss: float = 0.4
     failed_above: float = 0.7
     min_extra: float = 0.5
+    bias_time: float = 1.0
     margin: float = 10.0
     windows: int = 4
     holdoff: float = 0.3
@@ -101,6 +110,8 @@ class FaultDetectionSettings(Settings):
         set_(self, "persistence", chk.integer(self.persistence, "persistence", low=1))
         set_(self, "holdoff", chk.number(self.holdoff, "holdoff", low=0.0))
         set_(self, "margin", chk.number(self.margin, "margin", low=0.0))
+        set_(self, "bias_time", chk.number(self.bias_time, "bias_time", low=0.0,
+                                           low_open=True))
         set_(self, "windows", chk.integer(self.windows, "windows", low=1, high=16))
         for name in ("min_loss", "failed_above", "min_extra"):
             set_(self, name, chk.number(getattr(self, name), name, low=0.0, low_open=True,
@@ -382,9 +393,10 @@ class FaultDetector:
         i = k % self.n_a
         s = self.settings
         if k < self.n_a:
-            kind = "stuck_closed" if size >= s.failed_above else "degraded"
-            remaining = 0.0 if kind == "stuck_closed" else max(0.0, 1.0 - size)
-            self.health.factor[i] *= remaining
+            # the thrust left after this loss (on top of earlier ones); little left: failed
+            remaining = self.health.factor[i] * max(0.0, 1.0 - size)
+            kind = "stuck_closed" if remaining <= 1.0 - s.failed_above else "degraded"
+            self.health.factor[i] = 0.0 if kind == "stuck_closed" else remaining
             if kind == "stuck_closed":  # a degraded valve stays under test (it may be worse)
                 self._done[[k, i + self.n_a]] = True
         else:
@@ -520,6 +532,9 @@ class FaultMonitor:
         self.H = np.eye(2 * n)
         self.detector = FaultDetector(settings, robot, self.driver, prop.propagate, 2 * n, Ts)
         self._last: tuple[float, np.ndarray] | None = None
+        self._bias = np.zeros(2 * n)  # running mean of the residual (the model's offset)
+        self._seen = 0
+        self._alpha = Ts / settings.bias_time
 
     @property
     def health(self) -> Health:
@@ -561,7 +576,13 @@ class FaultMonitor:
             t0, s0 = self._last
             pred = self.predictor.predict(s0, t0, t, self.driver, self.health, self.T_told)
             r = state - pred
-            det = self.detector.step(t0, t, r, self.S_inv, self.H, None, True)
+            self._seen += 1
+            # a running mean over the first samples, then a slow exponential one (a fault
+            # must not be absorbed before it is tested)
+            alpha = 1.0 / self._seen if self._seen <= BIAS_START else self._alpha
+            self._bias += alpha * (r - self._bias)
+            det = self.detector.step(t0, t, r - self._bias if self._seen > 1 else 0 * r,
+                                     self.S_inv, self.H, None, True)
             if det is not None:
                 self.pending.append(det)
         self._last = (t, np.array(state, float))
