@@ -1,0 +1,308 @@
+"""Run a campaign into a directory: resumable, one row per run as it finishes.
+
+``DIR/campaign.json`` holds the resolved campaign (scenario, controllers with the budget
+applied, seed, sampling) and its fingerprint; a directory made by a different campaign is
+refused. Re-running the same campaign into the same directory runs only the missing
+(case, controller) rows; raising ``cases`` extends a campaign (case ``i``'s inputs do not
+depend on the number of cases).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import CdprError
+from .columns import result_columns
+from .executors import ExecutorHandle, make_process_pool, open_executor
+from .sampling import case_inputs
+from .spec import Campaign
+from .store import FORMATS, ResultStore
+from .worker import Task, package_provenance, run_task
+
+__all__ = ["CampaignDirError", "CampaignRun", "campaign_store", "plan_tasks", "run_campaign"]
+
+JSON_FORMAT = "cdpr-damping-campaign-1"
+#: How often a local pool may lose a worker process before the campaign stops.
+MAX_POOL_RESTARTS = 3
+
+
+class CampaignDirError(CdprError):
+    """The output directory belongs to another campaign, or holds another format."""
+
+
+@dataclass
+class CampaignRun:
+    """What one invocation did.
+
+    Attributes
+    ----------
+    total : int
+        Rows of the campaign (cases x controllers).
+    before : int
+        Rows already there when it started (resumed).
+    ran : int
+        Rows written by this invocation.
+    failed : int
+        Of those, rows with ``status = "failed"``.
+    unfinished : int
+        Rows still missing (interrupted, lost workers): re-run to finish them.
+    wall_s : float
+        Wall-clock time of this invocation, s.
+    executor : str
+        Description of the executor.
+    interrupted : bool
+        Stopped by Ctrl-C.
+    notes : list of str
+        Infrastructure problems met (lost workers, ...).
+    """
+
+    total: int
+    before: int
+    ran: int = 0
+    failed: int = 0
+    unfinished: int = 0
+    wall_s: float = 0.0
+    executor: str = ""
+    interrupted: bool = False
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def runs_per_s(self) -> float:
+        """Rows written per second of wall-clock time by this invocation."""
+        return self.ran / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+def campaign_store(campaign: Campaign, directory: Path, fmt: str) -> ResultStore:
+    """The result table of ``campaign`` in ``directory`` (its columns from the campaign).
+
+    Parameters
+    ----------
+    campaign : Campaign
+    directory : Path
+    fmt : {"parquet", "csv"}
+
+    Returns
+    -------
+    ResultStore
+    """
+    names = list(case_inputs(campaign, 0).columns(campaign.labels))
+    return ResultStore(directory, result_columns(campaign.labels, names), fmt)
+
+
+def plan_tasks(campaign: Campaign, timeout: float | None = None) -> list[Task]:
+    """Every run of the campaign, longest first (MPC rows), then by case.
+
+    Parameters
+    ----------
+    campaign : Campaign
+    timeout : float, optional
+        Per-run timeout, s (default: the campaign's).
+
+    Returns
+    -------
+    list of Task
+    """
+    limit = campaign.timeout if timeout is None else timeout
+    inputs = [case_inputs(campaign, i) for i in range(campaign.cases)]
+    order = sorted(range(len(campaign.controllers)),
+                   key=lambda k: campaign.controllers[k].type != "mpc")
+    return [Task(campaign.scenario, inp, campaign.controllers[k], limit)
+            for k in order for inp in inputs]
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
+    os.replace(tmp, path)
+
+
+def prepare_directory(campaign: Campaign, directory: Path, fmt: str) -> None:
+    """Create ``directory`` for ``campaign``, or check that it is this campaign's.
+
+    Parameters
+    ----------
+    campaign : Campaign
+    directory : Path
+    fmt : {"parquet", "csv"}
+
+    Raises
+    ------
+    CampaignDirError
+        Another campaign's directory, another format, or a non-empty directory that is not
+        a campaign's.
+    """
+    meta_path = directory / "campaign.json"
+    if directory.exists() and not directory.is_dir():
+        raise CampaignDirError(f"--out {directory} exists and is not a directory")
+    version, commit = package_provenance()
+    if meta_path.exists():
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise CampaignDirError(f"{meta_path} cannot be read ({exc}); not resuming "
+                                   "into it") from exc
+        if meta.get("fingerprint") != campaign.fingerprint():
+            old, new = meta.get("campaign", {}), campaign.identity()
+            diff = sorted(k for k in new if json.dumps(old.get(k), sort_keys=True,
+                                                       default=str)
+                          != json.dumps(new[k], sort_keys=True, default=str))
+            raise CampaignDirError(
+                f"{directory} holds results of a different campaign (differs in: "
+                f"{', '.join(diff) or 'its fingerprint'}); use another --out directory")
+        if meta.get("format") != fmt:
+            raise CampaignDirError(f"{directory} holds {meta.get('format')} results; "
+                                   f"resume it with --format {meta.get('format')}")
+    elif directory.exists() and any(directory.iterdir()):
+        raise CampaignDirError(f"--out {directory} is not empty and holds no campaign.json; "
+                               "use a new or empty directory")
+    directory.mkdir(parents=True, exist_ok=True)
+    _write_json(meta_path, {"format_version": JSON_FORMAT, "format": fmt,
+                            "results": FORMATS[fmt], "fingerprint": campaign.fingerprint(),
+                            "cases": campaign.cases, "version": version, "git": commit,
+                            "campaign": campaign.to_dict()})
+
+
+def _failed_row(task: Task, error: str) -> dict[str, Any]:
+    version, commit = package_provenance()
+    row = {"case": task.inputs.case, "controller": task.spec.name, "status": "failed",
+           "error": error, "worker": "", "version": version, "git": commit}
+    row.update(task.inputs.columns(tuple(task.scenario.robot.pose_labels)))
+    return row
+
+
+def _is_killed_worker(exc: BaseException) -> bool:
+    return type(exc).__name__ == "KilledWorker"
+
+
+def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "process",
+                 workers: int | None = None, fmt: str = "parquet",
+                 timeout: float | None = None, quiet: bool = False,
+                 on_row: Callable[[dict[str, Any]], None] | None = None) -> CampaignRun:
+    """Run (or resume) ``campaign`` into ``directory``.
+
+    Parameters
+    ----------
+    campaign : Campaign
+    directory : str or Path
+        The campaign directory (created; refused if it belongs to another campaign).
+    executor : str
+        ``process`` (default), ``dask``, ``dask://HOST:PORT`` / ``tcp://HOST:PORT``, or
+        ``inline`` (see :mod:`~cdpr_damping.campaign.executors`).
+    workers : int, optional
+        Local workers (default: all cores).
+    fmt : {"parquet", "csv"}
+        Result format.
+    timeout : float, optional
+        Per-run wall-clock timeout, s (default: the campaign file's, else none).
+    quiet : bool
+        No progress bar.
+    on_row : callable, optional
+        Called with each row after it is written.
+
+    Returns
+    -------
+    CampaignRun
+
+    Raises
+    ------
+    CampaignDirError
+        ``directory`` belongs to another campaign.
+    ExecutorError
+        The executor cannot be started.
+    """
+    directory = Path(directory)
+    t0 = time.perf_counter()
+    prepare_directory(campaign, directory, fmt)
+    store = campaign_store(campaign, directory, fmt)
+    tasks = plan_tasks(campaign, timeout)
+    done = store.done_keys(t.key for t in tasks)
+    todo = [t for t in tasks if t.key not in done]
+    report = CampaignRun(total=len(tasks), before=len(done))
+    if not todo:
+        report.wall_s = time.perf_counter() - t0
+        return report
+    from ._deps import require
+
+    tqdm = require("tqdm").tqdm
+    bar = tqdm(total=len(tasks), initial=len(done), unit="run", file=sys.stderr,
+               disable=quiet, dynamic_ncols=True, smoothing=0.05)
+
+    def record(row: dict[str, Any]) -> None:
+        store.append(row)
+        report.ran += 1
+        report.failed += row["status"] != "ok"
+        bar.update(1)
+        if report.failed:
+            bar.set_postfix(failed=report.failed)
+        if on_row is not None:
+            on_row(row)
+
+    try:
+        with open_executor(executor, workers) as handle:
+            report.executor = handle.description
+            if not quiet:
+                bar.write(f"campaign {campaign.name}: {len(todo)} of {len(tasks)} runs to do "
+                          f"on {handle.description}", file=sys.stderr)
+            try:
+                _drive(handle, todo, record, report)
+            except KeyboardInterrupt:
+                report.interrupted = True
+                handle.terminate()
+    finally:
+        bar.close()
+        report.wall_s = time.perf_counter() - t0
+        report.unfinished = len(tasks) - len(store.done_keys(t.key for t in tasks))
+    return report
+
+
+def _drive(handle: ExecutorHandle, todo: list[Task], record: Callable[[dict[str, Any]], None],
+           report: CampaignRun) -> None:
+    """Submit every task, write rows as they finish; restart a broken local pool."""
+    remaining = list(todo)
+    restarts = 0
+    while remaining:
+        futures: dict[Future, Task] = {handle.executor.submit(run_task, t): t
+                                       for t in remaining}
+        remaining = []
+        broken = False
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                task = futures[fut]
+                try:
+                    row = fut.result()
+                except BrokenProcessPool:
+                    broken = True
+                    remaining.append(task)
+                    continue
+                except CancelledError:
+                    remaining.append(task)
+                    continue
+                except Exception as exc:
+                    if _is_killed_worker(exc):  # Dask gave up: the run kills its workers
+                        record(_failed_row(task, f"worker died running it ({exc})"))
+                    else:  # infrastructure (lost scheduler, ...): left for a re-run
+                        report.notes.append(f"case {task.inputs.case} {task.spec.name}: "
+                                            f"{type(exc).__name__}: {exc}")
+                    continue
+                record(row)
+        if broken:
+            restarts += 1
+            report.notes.append(f"a worker process died; {len(remaining)} runs resubmitted "
+                                f"to a new pool (restart {restarts} of {MAX_POOL_RESTARTS})")
+            if restarts > MAX_POOL_RESTARTS:
+                return
+            handle.executor.shutdown(wait=False, cancel_futures=True)
+            handle.executor = make_process_pool(handle.workers)
+        else:
+            remaining = []

@@ -1,0 +1,625 @@
+"""Campaign files: a base scenario, its controllers, the number of cases, a seed, what is sampled.
+
+A campaign is a TOML file (shipped examples in ``data/campaigns``)::
+
+    scenario = "paper-table3"          # base scenario: shipped name, or a path (relative to
+                                       # this file)
+    controllers = ["PWM", "ST", "MPC"] # default: all of the scenario's
+    cases = 200                        # number of sampled cases (>= 1)
+    seed = 1                           # seed of numpy.random.SeedSequence (>= 0)
+    t_end = 10.0                       # optional: duration of every run, s
+    budget = "work"                    # MPC solver budget: "work" (deterministic, default)
+                                       # or "wall" (the scenario's wall-clock time_limit)
+    timeout = 120.0                    # optional: per-run timeout, s of wall-clock time
+
+    [sample]                           # what is drawn per case (all optional)
+    dx0 = { low = [-0.03, -0.03, -0.05], high = [0.03, 0.03, 0.05] }   # m, rad; uniform
+    xdot0 = { low = [-0.1, -0.1, -0.2], high = [0.1, 0.1, 0.2] }       # m/s, rad/s; uniform
+    energy = { level = 0.2, state = "pose" }  # J; instead of a box, see EnergySample
+    seeds = true                       # fresh seeds of the scenario's random sections
+
+    [sample.kick]                      # one impulsive disturbance per case (scenario.kicks)
+    t = { low = 1.0, high = 3.0 }      # s; a number for a fixed time
+    duration = 0.05                    # s; a number or { low, high }
+    wrench = { low = [-5, -5, -0.5], high = [5, 5, 0.5] }   # N, N m; a list when fixed
+
+    [sample.plant]                     # any field of a settings section of the scenario
+    mass = { low = 0.95, high = 1.05 } # (plant, sensor, valves, ...): a fixed value or
+    k_s = 1.1                          # { low, high } drawn uniformly
+
+Every controller runs on the same cases (paired comparison). The inputs of case ``i`` are a
+pure function of ``(seed, i)`` (see :mod:`cdpr_damping.campaign.sampling`). Errors name the
+file, the field and the value, before anything runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import settings as chk
+from ..controllers.registry import ControllerSpec
+from ..errors import NO_VALUE, FileError, NotFoundError, SettingsError
+from ..scenario import Scenario, load_scenario
+from ..settings import Settings
+from ..tomlio import located, read_toml
+
+__all__ = ["BUDGETS", "CAMPAIGN_KEYS", "Box", "Campaign", "CampaignFileError", "EnergySample",
+           "KickSample", "Range", "SampleSpec", "campaign_from_dict", "load_campaign"]
+
+#: Top-level keys of a campaign file.
+CAMPAIGN_KEYS: tuple[str, ...] = ("name", "description", "scenario", "controllers", "cases",
+                                  "seed", "t_end", "budget", "timeout", "sample")
+#: MPC solver budgets: deterministic solver work, or the wall clock.
+BUDGETS: tuple[str, ...] = ("work", "wall")
+#: Which part of the state an energy level is spread over.
+ENERGY_STATES: tuple[str, ...] = ("pose", "velocity", "both")
+#: Keys of ``[sample]`` that are not scenario sections.
+SAMPLE_KEYS: tuple[str, ...] = ("dx0", "xdot0", "energy", "seeds", "kick")
+#: Largest number of cases of one campaign (the case index is stored as int64 anyway; this
+#: catches a typo such as ``cases = 2e6`` written as an integer).
+MAX_CASES = 10_000_000
+
+
+class CampaignFileError(FileError):
+    """A campaign file is invalid; the message names the file, the field and the value.
+
+    See :class:`~cdpr_damping.errors.FileError` for the parameters.
+    """
+
+    KIND = "campaign"
+
+
+def _is_range_table(value: Any) -> bool:
+    return isinstance(value, dict) and set(value) == {"low", "high"}
+
+
+@dataclass(frozen=True, eq=False)
+class Range(Settings):
+    """A scalar drawn uniformly in ``[low, high]`` (``low == high``: fixed).
+
+    Parameters
+    ----------
+    low, high : float
+        Bounds, in the unit of the sampled field; ``low <= high``.
+    """
+
+    low: float
+    high: float
+
+    def __post_init__(self) -> None:
+        low = chk.number(self.low, "low")
+        high = chk.number(self.high, "high", low=low)
+        object.__setattr__(self, "low", low)
+        object.__setattr__(self, "high", high)
+
+    @classmethod
+    def parse(cls, value: Any, field_name: str) -> Range:
+        """A number (fixed) or a ``{ low, high }`` table.
+
+        Parameters
+        ----------
+        value : object
+        field_name : str
+            For the error message.
+
+        Returns
+        -------
+        Range
+        """
+        if isinstance(value, dict):
+            if not _is_range_table(value):
+                raise SettingsError(field_name, "must be a number or { low = ..., high = ... }",
+                                    value)
+            try:
+                return cls(value["low"], value["high"])
+            except SettingsError as err:
+                raise err.within(field_name) from err
+        v = chk.number(value, field_name)
+        return cls(v, v)
+
+    @property
+    def fixed(self) -> bool:
+        """Whether nothing is drawn (``low == high``)."""
+        return self.low == self.high
+
+
+@dataclass(frozen=True, eq=False)
+class Box(Settings):
+    """A vector drawn uniformly per component in ``[low_j, high_j]`` (fixed where equal).
+
+    Parameters
+    ----------
+    low, high : sequence of float
+        Bounds per component, same length, ``low <= high`` component-wise.
+    """
+
+    low: Any
+    high: Any
+
+    def __post_init__(self) -> None:
+        low = chk.vector(self.low, "low")
+        high = chk.vector(self.high, "high", len(low))
+        bad = np.flatnonzero(high < low)
+        if bad.size:
+            raise SettingsError(f"high[{int(bad[0])}]", f"must be >= low[{int(bad[0])}] = "
+                                f"{low[bad[0]]:g}", float(high[bad[0]]))
+        object.__setattr__(self, "low", low)
+        object.__setattr__(self, "high", high)
+
+    @classmethod
+    def parse(cls, value: Any, field_name: str, size: int | None = None) -> Box:
+        """A list (fixed) or a ``{ low = [...], high = [...] }`` table.
+
+        Parameters
+        ----------
+        value : object
+        field_name : str
+            For the error message.
+        size : int, optional
+            Required length (the robot's pose dimension).
+
+        Returns
+        -------
+        Box
+        """
+        if isinstance(value, dict):
+            if not _is_range_table(value):
+                raise SettingsError(field_name, "must be a list of numbers or "
+                                    "{ low = [...], high = [...] }", value)
+            try:
+                box = cls(value["low"], value["high"])
+            except SettingsError as err:
+                raise err.within(field_name) from err
+        else:
+            v = chk.vector(value, field_name)
+            box = cls(v, v)
+        if size is not None and len(box.low) != size:
+            raise SettingsError(field_name, f"must have {size} entries for this robot",
+                                box.low.tolist())
+        return box
+
+
+@dataclass(frozen=True, eq=False)
+class EnergySample(Settings):
+    """Initial state of a given energy in a uniformly random direction.
+
+    The state is drawn so that the linear model's energy ``1/2 dx' K_x dx + 1/2 xdot' M xdot``
+    equals ``level``: ``w = [K_x^(1/2) dx; M^(1/2) xdot]`` is uniform on the sphere of radius
+    ``sqrt(2 level)`` (restricted to the pose or the velocity part by ``state``).
+
+    Parameters
+    ----------
+    level : float or Range
+        Energy in J, > 0; a ``{ low, high }`` table draws it uniformly per case.
+    state : {"pose", "velocity", "both"}
+        Where the energy goes: the deviation only (rates zero), the rates only (deviation
+        zero), or both. Default ``"pose"``.
+    """
+
+    level: Any
+    state: str = "pose"
+
+    def __post_init__(self) -> None:
+        level = self.level if isinstance(self.level, Range) else Range.parse(self.level,
+                                                                             "level")
+        if not level.low > 0:
+            raise SettingsError("level", "must be > 0 J", level.low)
+        object.__setattr__(self, "level", level)
+        object.__setattr__(self, "state", chk.choice(self.state, "state", ENERGY_STATES))
+
+
+@dataclass(frozen=True, eq=False)
+class KickSample(Settings):
+    """One impulsive disturbance per case: a generalised wrench held for a duration.
+
+    Parameters
+    ----------
+    t : Range
+        Start time, s, within the run.
+    duration : Range
+        How long the wrench acts, s, > 0.
+    wrench : Box
+        Generalised wrench (N, N m per pose axis).
+    """
+
+    t: Any
+    duration: Any
+    wrench: Any
+
+    def __post_init__(self) -> None:
+        t = self.t if isinstance(self.t, Range) else Range.parse(self.t, "t")
+        d = (self.duration if isinstance(self.duration, Range)
+             else Range.parse(self.duration, "duration"))
+        w = self.wrench if isinstance(self.wrench, Box) else Box.parse(self.wrench, "wrench")
+        if t.low < 0:
+            raise SettingsError("t", "must be >= 0 s", t.low)
+        if not d.low > 0:
+            raise SettingsError("duration", "must be > 0 s", d.low)
+        for name, value in (("t", t), ("duration", d), ("wrench", w)):
+            object.__setattr__(self, name, value)
+
+
+@dataclass(frozen=True, eq=False)
+class SampleSpec:
+    """What is drawn per case.
+
+    Attributes
+    ----------
+    dx0, xdot0 : Box or None
+        Uniform boxes of the initial deviation (m, rad) and rates (m/s, rad/s); ``None``
+        keeps the scenario's (or the energy sample's).
+    energy : EnergySample or None
+        Initial state of a given energy instead of a box.
+    seeds : bool
+        Draw fresh seeds per case for every scenario section that has a ``seed``.
+    kick : KickSample or None
+        One impulsive disturbance per case.
+    sections : dict
+        ``{section: {field: Range or Box}}`` changes of the scenario's settings sections.
+    """
+
+    dx0: Box | None = None
+    xdot0: Box | None = None
+    energy: EnergySample | None = None
+    seeds: bool = False
+    kick: KickSample | None = None
+    sections: dict[str, dict[str, Range | Box]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly form (part of the campaign's identity).
+
+        Returns
+        -------
+        dict
+        """
+        out: dict[str, Any] = {}
+        for key in ("dx0", "xdot0", "energy", "kick"):
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = value.to_dict()
+        out["seeds"] = self.seeds
+        out["sections"] = {s: {f: r.to_dict() for f, r in fields.items()}
+                           for s, fields in self.sections.items()}
+        return out
+
+
+def _seeded_sections(scenario: Scenario) -> list[str]:
+    """Names of the scenario's settings sections that have a ``seed`` field."""
+    out = []
+    for name in getattr(scenario, "__dataclass_fields__", {}):
+        value = getattr(scenario, name)
+        if isinstance(value, Settings) and "seed" in value.keys():
+            out.append(name)
+    return out
+
+
+def _work_budget_supported() -> bool:
+    from ..controllers.mpc import MPCSettings
+
+    return "work_limit" in MPCSettings.keys()
+
+
+@dataclass(frozen=True, eq=False)
+class Campaign:
+    """A validated campaign: base scenario, controllers, cases, seed and sampling.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The base scenario (with the ``t_end`` override applied).
+    controllers : tuple of ControllerSpec
+        The controllers run on every case, with the budget applied to the MPC rows.
+    cases : int
+        Number of cases.
+    seed : int
+        Entropy of ``numpy.random.SeedSequence``.
+    sample : SampleSpec
+        What is drawn per case.
+    budget : {"work", "wall"}
+        MPC solver budget.
+    timeout : float or None
+        Per-run timeout, s of wall-clock time.
+    name, description, source, scenario_ref : str
+        Labels, the campaign file and how it named its scenario.
+    """
+
+    scenario: Scenario
+    controllers: tuple[ControllerSpec, ...]
+    cases: int
+    seed: int
+    sample: SampleSpec = field(default_factory=SampleSpec)
+    budget: str = "work"
+    timeout: float | None = None
+    name: str = "campaign"
+    description: str = ""
+    source: str = "<dict>"
+    scenario_ref: str = ""
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """Pose axis labels of the robot (``y``, ``z``, ``theta``)."""
+        return tuple(self.scenario.robot.pose_labels)
+
+    @property
+    def seeded_sections(self) -> list[str]:
+        """The scenario sections whose ``seed`` is drawn per case (when ``sample.seeds``)."""
+        return _seeded_sections(self.scenario) if self.sample.seeds else []
+
+    def with_cases(self, cases: int) -> Campaign:
+        """The same campaign with another number of cases (the first cases are unchanged).
+
+        Parameters
+        ----------
+        cases : int
+
+        Returns
+        -------
+        Campaign
+        """
+        import dataclasses
+
+        return dataclasses.replace(self, cases=chk.integer(cases, "cases", low=1,
+                                                           high=MAX_CASES))
+
+    def identity(self) -> dict[str, Any]:
+        """What makes two campaigns the same (everything that changes a row, not ``cases``).
+
+        Returns
+        -------
+        dict
+        """
+        return {"scenario": self.scenario.to_dict(),
+                "controllers": [{"name": s.name, "type": s.type, **s.params}
+                                for s in self.controllers],
+                "seed": self.seed, "sample": self.sample.to_dict(), "budget": self.budget,
+                "seeded_sections": self.seeded_sections}
+
+    def fingerprint(self) -> str:
+        """SHA-256 of :meth:`identity` (canonical JSON).
+
+        Returns
+        -------
+        str
+        """
+        text = json.dumps(self.identity(), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved campaign, JSON-friendly (written to ``DIR/campaign.json``).
+
+        Returns
+        -------
+        dict
+        """
+        return {"name": self.name, "description": self.description, "source": self.source,
+                "scenario_ref": self.scenario_ref, "cases": self.cases,
+                "timeout": self.timeout, **self.identity()}
+
+
+def apply_budget(spec: ControllerSpec, budget: str) -> ControllerSpec:
+    """The controller with the campaign's solver budget: on an MPC row, ``budget = "work"``
+    moves the per-step ``time_limit`` to the deterministic ``work_limit``.
+
+    Parameters
+    ----------
+    spec : ControllerSpec
+    budget : {"work", "wall"}
+
+    Returns
+    -------
+    ControllerSpec
+
+    Raises
+    ------
+    SettingsError
+        ``budget = "work"`` with a package whose MPC has no ``work_limit``.
+    """
+    if spec.type != "mpc" or budget == "wall":
+        return spec
+    if not _work_budget_supported():
+        raise SettingsError("budget", "'work' needs MPCSettings.work_limit, which this "
+                            "version of cdpr-damping lacks; use budget = 'wall'", budget)
+    limit = spec.settings.time_limit  # type: ignore[attr-defined]
+    if limit is None:
+        return spec
+    return spec.with_params(work_limit=limit, time_limit=None)
+
+
+def _parse_sample(data: Any, scenario: Scenario) -> SampleSpec:
+    table = chk.table(data, "sample")
+    n = scenario.robot.n
+    sections: dict[str, dict[str, Range | Box]] = {}
+    for key, value in table.items():
+        if key in SAMPLE_KEYS:
+            continue
+        section = getattr(scenario, key, None) if key in getattr(
+            scenario, "__dataclass_fields__", {}) else None
+        if not isinstance(section, Settings):
+            have = [k for k in getattr(scenario, "__dataclass_fields__", {})
+                    if isinstance(getattr(scenario, k), Settings)]
+            raise SettingsError(f"sample.{key}", "unknown key; allowed: "
+                                + ", ".join(sorted([*SAMPLE_KEYS, *have]))
+                                + f" (the settings sections of scenario {scenario.name!r})")
+        fields = chk.table(value, f"sample.{key}")
+        parsed: dict[str, Range | Box] = {}
+        for fname, fvalue in fields.items():
+            where = f"sample.{key}.{fname}"
+            if fname not in section.keys():
+                raise SettingsError(where, f"unknown field of {key}; allowed: "
+                                    + ", ".join(sorted(section.keys())))
+            if fname == "seed":
+                raise SettingsError(where, "seeds are drawn per case with sample.seeds = true")
+            current = getattr(section, fname)
+            vector_field = isinstance(current, np.ndarray) and current.ndim == 1
+            rng: Range | Box = (Box.parse(fvalue, where, len(current)) if vector_field
+                                else Range.parse(fvalue, where))
+            for bound in (rng.low, rng.high):  # the section's own checks, now
+                try:
+                    section.replace(**{fname: bound.tolist() if isinstance(bound, np.ndarray)
+                                       else bound})
+                except SettingsError as err:
+                    raise err.within(f"sample.{key}") from err
+            parsed[fname] = rng
+        sections[key] = parsed
+    dx0 = Box.parse(table["dx0"], "sample.dx0", n) if "dx0" in table else None
+    xdot0 = Box.parse(table["xdot0"], "sample.xdot0", n) if "xdot0" in table else None
+    energy = None
+    if "energy" in table:
+        etab = chk.table(table["energy"], "sample.energy")
+        try:
+            energy = EnergySample.from_dict(etab)
+        except TypeError as exc:
+            raise SettingsError("sample.energy", "needs level (J)", etab) from exc
+        except SettingsError as err:
+            raise err.within("sample.energy") from err
+        clash = {"pose": ["dx0"], "velocity": ["xdot0"], "both": ["dx0", "xdot0"]}
+        for key in clash[energy.state]:
+            if key in table:
+                raise SettingsError(f"sample.{key}", f"cannot be sampled together with "
+                                    f"sample.energy of state {energy.state!r} (both set it)")
+    kick = None
+    if "kick" in table:
+        ktab = chk.table(table["kick"], "sample.kick")
+        missing = [k for k in ("t", "duration", "wrench") if k not in ktab]
+        if missing:
+            raise SettingsError("sample.kick", "needs " + ", ".join(missing), ktab)
+        if not hasattr(scenario, "kicks"):
+            raise SettingsError("sample.kick", "needs a scenario with kicks, which this "
+                                "version of cdpr-damping lacks")
+        try:
+            kick = KickSample.from_dict(ktab)
+        except SettingsError as err:
+            raise err.within("sample.kick") from err
+        if len(kick.wrench.low) != n:
+            raise SettingsError("sample.kick.wrench", f"must have {n} entries for this robot",
+                                kick.wrench.low.tolist())
+        if kick.t.high >= scenario.t_end:
+            raise SettingsError("sample.kick.t", f"must be < t_end = {scenario.t_end:g} s",
+                                kick.t.high)
+    seeds = chk.boolean(table.get("seeds", False), "sample.seeds")
+    if seeds and not _seeded_sections(scenario):
+        raise SettingsError("sample.seeds", f"scenario {scenario.name!r} has no section with "
+                            "a seed (sensor, valves, plant, ...) to draw", seeds)
+    return SampleSpec(dx0=dx0, xdot0=xdot0, energy=energy, seeds=seeds, kick=kick,
+                      sections=sections)
+
+
+def campaign_from_dict(data: dict[str, Any], source: str = "<dict>",
+                       base_dir: Path | None = None) -> Campaign:
+    """Build a :class:`Campaign` from a parsed campaign file.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML document (schema in the module docstring).
+    source : str
+        Where it came from, for error messages.
+    base_dir : Path, optional
+        Directory a relative scenario path is resolved against.
+
+    Returns
+    -------
+    Campaign
+
+    Raises
+    ------
+    CampaignFileError
+        Naming the file, the field and the value.
+    """
+    def fail(field_name: str, problem: str, value: Any = NO_VALUE) -> CampaignFileError:
+        return CampaignFileError(source, field_name, problem, value)
+
+    if not isinstance(data, dict):
+        raise fail("", "must be a table", data)
+    for key in data:
+        if key not in CAMPAIGN_KEYS:
+            raise fail(key, "unknown key; allowed: " + ", ".join(sorted(CAMPAIGN_KEYS)))
+    for key in ("scenario", "cases", "seed"):
+        if key not in data:
+            raise fail(key, "is missing")
+    ref = data["scenario"]
+    if not isinstance(ref, str) or not ref:
+        raise fail("scenario", "must be a shipped scenario name or a path", ref)
+    scenario_path = ref
+    if base_dir is not None and (ref.endswith(".toml") or "/" in ref) and \
+            not Path(ref).is_absolute():
+        scenario_path = str(base_dir / ref)
+    try:
+        scenario = load_scenario(scenario_path)
+    except (FileError, NotFoundError) as exc:
+        raise fail("scenario", str(exc), ref) from exc
+    with located(source, CampaignFileError):
+        cases = chk.integer(data["cases"], "cases", low=1, high=MAX_CASES)
+        seed = chk.integer(data["seed"], "seed", low=0)
+        budget = chk.choice(data.get("budget", "work"), "budget", BUDGETS)
+        timeout = data.get("timeout")
+        if timeout is not None:
+            timeout = chk.number(timeout, "timeout", low=0.0, low_open=True)
+        if "t_end" in data:
+            t_end = chk.number(data["t_end"], "t_end", low=0.0, low_open=True)
+            try:
+                scenario = scenario.replace(t_end=t_end)
+            except SettingsError as err:
+                raise SettingsError("t_end", err.problem, data["t_end"]) from err
+        names = data.get("controllers")
+        if names is None:
+            specs = list(scenario.controllers)
+        else:
+            if (not isinstance(names, list) or not names
+                    or not all(isinstance(x, str) for x in names)):
+                raise SettingsError("controllers", "must be a non-empty list of controller "
+                                    "names", names)
+            if len(set(names)) != len(names):
+                raise SettingsError("controllers", "names must be unique", names)
+            specs = []
+            for name in names:
+                try:
+                    specs.append(scenario.controller(name))
+                except NotFoundError as exc:
+                    raise SettingsError("controllers", str(exc), name) from exc
+        if not specs:
+            raise SettingsError("controllers", f"scenario {scenario.name!r} has no "
+                                "controllers to run")
+        specs = [apply_budget(s, budget) for s in specs]
+        sample = _parse_sample(data.get("sample", {}), scenario)
+        name = data.get("name", Path(source).stem.removesuffix(" (shipped)")
+                        .removesuffix(".toml"))
+        if not isinstance(name, str) or not name:
+            raise SettingsError("name", "must be a non-empty string", name)
+        description = data.get("description", "")
+        if not isinstance(description, str):
+            raise SettingsError("description", "must be a string", description)
+    if timeout is not None and not math.isfinite(timeout):
+        raise fail("timeout", "must be finite", timeout)
+    return Campaign(scenario=scenario, controllers=tuple(specs), cases=cases, seed=seed,
+                    sample=sample, budget=budget, timeout=timeout, name=name,
+                    description=description, source=source, scenario_ref=ref)
+
+
+def load_campaign(name_or_path: str | Path) -> Campaign:
+    """Load a campaign by shipped name or by path to a TOML file.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+
+    Returns
+    -------
+    Campaign
+
+    Raises
+    ------
+    NotFoundError
+        Unknown name or missing file.
+    CampaignFileError
+        Invalid file (names the file, the field and the value).
+    """
+    doc = read_toml(name_or_path, "campaigns", CampaignFileError)
+    return campaign_from_dict(doc.data, doc.source, doc.base_dir)
