@@ -1,5 +1,5 @@
 """Command line: ``cdpr-damping robot|scenario list|show``, ``simulate``, ``compare``,
-``realtime``.
+``realtime``, ``campaign``, ``tune`` (the last two in :mod:`cdpr_damping.campaign.cli`).
 
 Every error a user can cause (a bad file, flag or value) is one ``error:`` line on stderr and
 exit status 2; nothing the user types gives a traceback.
@@ -366,6 +366,10 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--out", help="save the run log (.npz, .csv or .mat)")
     rt.add_argument("--strict", action="store_true", help="exit 1 if a deadline was missed")
     rt.set_defaults(func=cmd_realtime)
+
+    from .campaign.cli import add_parsers as add_campaign_parsers
+
+    add_campaign_parsers(sub)  # campaign, tune
     return p
 
 

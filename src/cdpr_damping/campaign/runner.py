@@ -233,16 +233,16 @@ def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "pro
     from ._deps import require
 
     tqdm = require("tqdm").tqdm
-    bar = tqdm(total=len(tasks), initial=len(done), unit="run", file=sys.stderr,
-               disable=quiet, dynamic_ncols=True, smoothing=0.05)
+    bar = None
 
     def record(row: dict[str, Any]) -> None:
         store.append(row)
         report.ran += 1
         report.failed += row["status"] != "ok"
-        bar.update(1)
-        if report.failed:
-            bar.set_postfix(failed=report.failed)
+        if bar is not None:
+            bar.update(1)
+            if report.failed:
+                bar.set_postfix(failed=report.failed)
         if on_row is not None:
             on_row(row)
 
@@ -250,15 +250,18 @@ def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "pro
         with open_executor(executor, workers) as handle:
             report.executor = handle.description
             if not quiet:
-                bar.write(f"campaign {campaign.name}: {len(todo)} of {len(tasks)} runs to do "
-                          f"on {handle.description}", file=sys.stderr)
+                print(f"campaign {campaign.name}: {len(todo)} of {len(tasks)} runs to do on "
+                      f"{handle.description}", file=sys.stderr)
+            bar = tqdm(total=len(tasks), initial=len(done), unit="run", file=sys.stderr,
+                       disable=quiet, dynamic_ncols=True, smoothing=0.05)
             try:
                 _drive(handle, todo, record, report)
             except KeyboardInterrupt:
                 report.interrupted = True
                 handle.terminate()
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         report.wall_s = time.perf_counter() - t0
         report.unfinished = len(tasks) - len(store.done_keys(t.key for t in tasks))
     return report

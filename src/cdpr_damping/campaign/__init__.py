@@ -1,0 +1,23 @@
+"""Campaigns: Monte Carlo robustness of the controllers, at scale, reproducible and resumable.
+
+A campaign file (:mod:`.spec`) names a base scenario, its controllers, a number of cases, a
+seed and what is sampled per case (:mod:`.sampling`: initial state by box or energy level,
+a kick, plant changes, noise seeds). Every controller runs on the same cases. Runs execute on
+a local process pool or a Dask cluster (:mod:`.executors`) through
+:mod:`cdpr_damping.experiment` (:mod:`.worker`); each finished run is one row of a Parquet or
+CSV table (:mod:`.columns`, :mod:`.store`), so an interrupted campaign resumes where it
+stopped (:mod:`.runner`). :mod:`.stats` and :mod:`.plots` summarise a table; :mod:`.tune`
+tunes controller settings with Optuna over a small campaign.
+
+Command line: ``cdpr-damping campaign SPEC.toml --out DIR`` and ``cdpr-damping tune``.
+Extras: ``campaign`` (pandas, pyarrow, tqdm, tomli-w), ``dask`` (distributed), ``tune``
+(optuna).
+"""
+
+from .runner import CampaignDirError, CampaignRun, campaign_store, run_campaign
+from .sampling import CaseInputs, apply_inputs, case_inputs, case_seed_sequence
+from .spec import Campaign, CampaignFileError, campaign_from_dict, load_campaign
+
+__all__ = ["Campaign", "CampaignDirError", "CampaignFileError", "CampaignRun", "CaseInputs",
+           "apply_inputs", "campaign_from_dict", "campaign_store", "case_inputs",
+           "case_seed_sequence", "load_campaign", "run_campaign"]

@@ -1,0 +1,178 @@
+"""The ``campaign`` and ``tune`` subcommands of ``cdpr-damping`` (parsers and handlers).
+
+Same rules as the rest of the command line: anything a user can type wrong is one ``error:``
+line and exit status 2, checked before anything runs; Ctrl-C keeps every finished row and
+exits 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["add_parsers", "cmd_campaign", "cmd_tune"]
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return v
+
+
+def _executor(text: str) -> str:
+    from ..errors import SettingsError
+    from .executors import parse_executor
+
+    try:
+        parse_executor(text)
+    except SettingsError as err:
+        raise argparse.ArgumentTypeError(err.problem + f" (got {text!r})") from None
+    return text
+
+
+def _write_json(path: Path, data: dict) -> Path:
+    path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def finish_campaign(campaign, out: Path, fmt: str, plots: bool = True,
+                    quiet: bool = False) -> dict:
+    """Statistics, ``summary.json`` and figures of a campaign directory; prints the table.
+
+    Parameters
+    ----------
+    campaign : Campaign
+    out : Path
+    fmt : {"parquet", "csv"}
+    plots : bool
+        Write the PNG figures.
+    quiet : bool
+        Print only the table.
+
+    Returns
+    -------
+    dict
+        The summary.
+    """
+    from .plots import plot_campaign
+    from .runner import campaign_store
+    from .stats import format_summary, summarize
+
+    df = campaign_store(campaign, out, fmt).read()
+    summary = summarize(campaign, df)
+    print(format_summary(summary))
+    written = [_write_json(out / "summary.json", summary)]
+    if plots and len(df):
+        written += plot_campaign(campaign, df, out)
+    for path in written:
+        print(f"wrote {path}")
+    return summary
+
+
+def cmd_campaign(args) -> int:
+    """Run (or resume) a campaign, then write its statistics and figures.
+
+    Returns
+    -------
+    int
+        0 done; 1 runs left unfinished (lost workers); 130 interrupted.
+    """
+    from .runner import run_campaign
+    from .spec import load_campaign
+    from .store import FORMATS
+
+    campaign = load_campaign(args.spec)
+    if args.cases is not None:
+        campaign = campaign.with_cases(args.cases)
+    out = Path(args.out)
+    run = run_campaign(campaign, out, executor=args.executor, workers=args.workers,
+                       fmt=args.format, timeout=args.timeout, quiet=args.quiet)
+    done = run.total - run.unfinished
+    print(f"campaign {campaign.name}: {done} of {run.total} runs in {out / FORMATS[args.format]}"
+          f" ({run.before} already there, {run.ran} run now in {run.wall_s:.1f} s"
+          + (f", {run.runs_per_s:.2f} runs/s on {run.executor}" if run.ran else "")
+          + (f"; {run.failed} failed" if run.failed else "") + ")", file=sys.stderr)
+    for note in run.notes[:20]:
+        print(f"  note: {note}", file=sys.stderr)
+    if run.interrupted:
+        print(f"error: interrupted; {done} of {run.total} runs are saved, re-run the same "
+              "command to resume", file=sys.stderr)
+        return 130
+    finish_campaign(campaign, out, args.format, plots=not args.no_plots, quiet=args.quiet)
+    if run.unfinished:
+        print(f"error: {run.unfinished} runs did not finish (see the notes above); re-run the "
+              "same command to run them", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_tune(args) -> int:
+    """Tune controllers of a scenario with Optuna over a small campaign.
+
+    Returns
+    -------
+    int
+    """
+    from .tune import load_tuning, run_tuning
+
+    tuning = load_tuning(args.spec)
+    if args.trials is not None:
+        tuning = tuning.with_trials(args.trials)
+    result = run_tuning(tuning, Path(args.out), executor=args.executor, workers=args.workers,
+                        quiet=args.quiet)
+    print(result.text())
+    for path in result.written:
+        print(f"wrote {path}")
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """Add ``campaign`` and ``tune`` to the command's subparsers.
+
+    Parameters
+    ----------
+    sub : argparse subparsers action
+    """
+    from ..cli import _positive
+
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--out", required=True, help="output directory (resumable)")
+    common.add_argument("--executor", type=_executor, default="process",
+                        help="process (default: a local pool), dask (a local Dask cluster), "
+                             "dask://HOST:PORT or tcp://HOST:PORT (an existing Dask "
+                             "cluster), inline (this process)")
+    common.add_argument("--workers", type=_positive_int,
+                        help="local workers (default: all cores)")
+    common.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    c = sub.add_parser("campaign", parents=[common],
+                       help="Monte Carlo campaign: every controller on the same sampled cases",
+                       description="Run (or resume) a campaign file into --out: one row per "
+                                   "(case, controller), then summary.json, a text table and "
+                                   "PNG figures.")
+    c.add_argument("spec", help="campaign file (.toml) or shipped campaign name")
+    c.add_argument("--format", choices=("parquet", "csv"), default="parquet",
+                   help="result table: DIR/results.parquet (default) or DIR/results.csv")
+    c.add_argument("--timeout", type=_positive,
+                   help="per-run wall-clock timeout, s (default: the file's, else none)")
+    c.add_argument("--cases", type=_positive_int,
+                   help="number of cases instead of the file's (case i is the same either "
+                        "way: raise it to extend a campaign)")
+    c.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    c.set_defaults(func=cmd_campaign)
+
+    t = sub.add_parser("tune", parents=[common],
+                       help="tune controller settings with Optuna over a small campaign",
+                       description="Multi-objective tuning (Optuna) of controller settings "
+                                   "over a small campaign; writes the Pareto front, a PNG "
+                                   "and a tuned scenario file.")
+    t.add_argument("spec", help="tuning file (.toml) or shipped name")
+    t.add_argument("--trials", type=_positive_int, help="trials per controller "
+                   "(default: the file's)")
+    t.set_defaults(func=cmd_tune)
