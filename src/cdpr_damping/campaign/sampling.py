@@ -219,10 +219,7 @@ def case_inputs(campaign: Campaign, case: int) -> CaseInputs:
         level = _draw(_stream(seed, case, "energy.level"), sample.energy.level)
         dx_e, xdot_e = energy_state(scenario, sample.energy, level,
                                     _stream(seed, case, "energy.direction"))
-        if sample.energy.state in ("pose", "both"):
-            dx0 = dx_e
-        if sample.energy.state in ("velocity", "both"):
-            xdot0 = xdot_e
+        dx0, xdot0 = dx_e, xdot_e  # the part without energy is zero, not the scenario's
     if sample.dx0 is not None:
         dx0 = _draw(_stream(seed, case, "dx0"), sample.dx0)
     if sample.xdot0 is not None:

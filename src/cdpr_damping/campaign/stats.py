@@ -144,6 +144,7 @@ def win_rates(df: Any, challenger: str, baseline: str, columns: list[Column]
     cases = a.index.intersection(b.index)
     return {c.name: win_rate(a.loc[cases, c.name].astype(float).to_numpy(),
                              b.loc[cases, c.name].astype(float).to_numpy(), c.better)
+            if c.name in a else win_rate([], [], c.better)
             for c in columns if c.better is not None}
 
 
@@ -190,7 +191,8 @@ def summarize(campaign: Campaign, df: Any) -> dict[str, Any]:
         out["controllers"][spec.name] = {
             "type": spec.type, "runs": int(len(rows)), "ok": int(len(ok)),
             "failed": int((rows["status"] != "ok").sum()),
-            "metrics": {c.name: describe(ok[c.name].astype(float).to_numpy(), c.better)
+            "metrics": {c.name: describe(ok[c.name].astype(float).to_numpy()
+                                         if c.name in ok else [], c.better)
                         for c in columns}}
     present = set(df["controller"])
     for a, b in _pairs(campaign, present):

@@ -1,0 +1,684 @@
+"""Tuning: Optuna multi-objective search of controller settings over a small campaign.
+
+A tuning file is a campaign file (the cases every trial is scored on) plus a ``[tune]``
+table::
+
+    scenario = "paper-table3"
+    cases = 16
+    seed = 7
+    [sample]
+    dx0 = { low = [-0.03, -0.03, -0.05], high = [0.03, 0.03, 0.05] }
+
+    [tune]
+    controllers = ["PWM", "ST"]       # tuned one after the other, each its own study
+    trials = 60                       # per controller
+    batch = 4                         # trials asked (and told, in order) together
+    objectives = ["J_cl", "gas_s"]    # result columns, or "T_d_worst" (the largest T_d
+                                      # over the axes, "never" counted as t_end)
+    statistic = "mean"                # over the cases: "mean", "median" or "p90"
+    sampler = "tpe"                   # "tpe" or "nsga2"
+    seed = 3                          # the sampler's seed
+    output = "paper-table3-tuned"     # name of the tuned scenario written out
+
+    [tune.space.PWM]                  # per controller: settings fields and their ranges
+    K_f = { low = 5.0, high = 2000.0, log = true, per_axis = true }
+    dead_zone = { low = 0.0, high = 0.5, per_axis = true }
+
+    [tune.space.ST]
+    K_f = { low = 5.0, high = 2000.0, log = true, per_axis = true }
+    on = { low = 0.05, high = 1.5 }
+    off_fraction = { low = 0.0, high = 0.95 }   # off = off_fraction x on (keeps off < on)
+
+Objectives are minimised (maximised for a metric where higher is better, e.g. an RMS
+improvement). A trial is one controller setting run on every case; a trial with a failed
+run is marked failed. Trials run on the campaign executors, a batch at a time; the sampler
+is seeded and each batch is told in trial order, so a tuning is reproducible whatever the
+executor and the number of workers. The chosen setting is the Pareto-optimal trial closest
+to the ideal point, each objective scaled to [0, 1] over the Pareto front.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import settings as chk
+from ..controllers.registry import CONTROLLER_TYPES, ControllerSpec
+from ..errors import NO_VALUE, CdprError, FileError, SettingsError
+from ..tomlio import located, read_toml
+from .columns import metric_columns
+from .executors import open_executor
+from .sampling import case_inputs
+from .spec import Campaign, campaign_from_dict
+from .stats import quantile
+from .worker import Task, run_task
+
+__all__ = ["ParamRange", "TuneFileError", "Tuning", "TuningResult", "load_tuning",
+           "run_tuning", "tuning_from_dict", "write_tuned_scenario"]
+
+TUNE_KEYS: tuple[str, ...] = ("controllers", "trials", "batch", "objectives", "statistic",
+                              "sampler", "seed", "output", "space")
+STATISTICS: tuple[str, ...] = ("mean", "median", "p90")
+SAMPLERS: tuple[str, ...] = ("tpe", "nsga2")
+#: Derived objective: the largest damping time over the axes (never settled: t_end).
+T_D_WORST = "T_d_worst"
+#: Derived parameter of the Schmitt trigger: ``off = off_fraction * on``.
+OFF_FRACTION = "off_fraction"
+
+
+class TuneFileError(FileError):
+    """A tuning file is invalid; the message names the file, the field and the value."""
+
+    KIND = "tuning"
+
+
+@dataclass(frozen=True, eq=False)
+class ParamRange(chk.Settings):
+    """The range of one tuned setting.
+
+    Parameters
+    ----------
+    low, high : float
+        Bounds (``low < high``; ``low > 0`` with ``log``).
+    log : bool
+        Sample on a log scale.
+    per_axis : bool
+        One value per pose axis (a diagonal ``K_f`` or ``Q``, a per-axis dead zone).
+    integer : bool
+        An integer setting (the MPC's horizon ``N``; set by the field, not the file).
+    """
+
+    low: float
+    high: float
+    log: bool = False
+    per_axis: bool = False
+    integer: bool = False
+
+    def __post_init__(self) -> None:
+        low = chk.number(self.low, "low")
+        high = chk.number(self.high, "high", low=low, low_open=True)
+        log = chk.boolean(self.log, "log")
+        if log and not low > 0:
+            raise SettingsError("low", "must be > 0 on a log scale", low)
+        for name, value in (("low", low), ("high", high), ("log", log),
+                            ("per_axis", chk.boolean(self.per_axis, "per_axis")),
+                            ("integer", chk.boolean(self.integer, "integer"))):
+            object.__setattr__(self, name, value)
+
+
+@dataclass(frozen=True, eq=False)
+class Tuning:
+    """A validated tuning: the campaign its trials are scored on, and the search.
+
+    Attributes
+    ----------
+    campaign : Campaign
+        The cases (its controllers are the tuned ones, budget applied).
+    space : dict
+        ``{controller: {field: ParamRange}}``.
+    trials, batch : int
+        Trials per controller, trials per batch.
+    objectives : tuple of str
+    statistic : str
+    sampler : str
+    seed : int
+    output : str
+        Name of the tuned scenario.
+    source : str
+        The tuning file.
+    """
+
+    campaign: Campaign
+    space: dict[str, dict[str, ParamRange]]
+    trials: int = 40
+    batch: int = 4
+    objectives: tuple[str, ...] = ("J_cl", "gas_s")
+    statistic: str = "mean"
+    sampler: str = "tpe"
+    seed: int = 0
+    output: str = ""
+    source: str = "<dict>"
+
+    def with_trials(self, trials: int) -> Tuning:
+        """The same tuning with another number of trials per controller."""
+        return dataclasses.replace(self, trials=chk.integer(trials, "trials", low=1))
+
+    def directions(self) -> list[str]:
+        """``"minimize"`` or ``"maximize"`` per objective."""
+        better = {c.name: c.better for c in metric_columns(self.campaign.labels)}
+        return ["maximize" if better.get(o) == "higher" else "minimize"
+                for o in self.objectives]
+
+
+def _parse_space(table: Any, spec: ControllerSpec, n: int) -> dict[str, ParamRange]:
+    where = f"tune.space.{spec.name}"
+    table = chk.table(table, where)
+    if not table:
+        raise SettingsError(where, "needs at least one setting to tune")
+    allowed = set(CONTROLLER_TYPES[spec.type].settings.keys())
+    if spec.type == "two-stage":
+        allowed.add(OFF_FRACTION)
+    out = {}
+    for key, value in table.items():
+        if key not in allowed:
+            raise SettingsError(f"{where}.{key}", f"not a setting of a {spec.type} "
+                                "controller; allowed: " + ", ".join(sorted(allowed)))
+        if key == OFF_FRACTION and "off" in table:
+            raise SettingsError(f"{where}.{key}", "give off or off_fraction, not both")
+        if key == OFF_FRACTION and "on" not in table:
+            raise SettingsError(f"{where}.{key}", "needs on in the same table")
+        try:
+            rng = ParamRange.from_dict(chk.table(value, f"{where}.{key}"),
+                                       integer=key == "N")
+        except TypeError as exc:
+            raise SettingsError(f"{where}.{key}", "needs low and high", value) from exc
+        except SettingsError as err:
+            raise err.within(f"{where}.{key}") from err
+        if key == OFF_FRACTION and not (rng.low >= 0 and rng.high < 1):
+            raise SettingsError(f"{where}.{key}", "must lie in [0, 1)", [rng.low, rng.high])
+        probe = _params_at(spec, key, rng, n, rng.low)
+        probe_hi = _params_at(spec, key, rng, n, rng.high)
+        for params in (probe, probe_hi):  # the controller's own checks, now
+            try:
+                spec.with_params(**params)
+            except SettingsError as err:
+                raise err.within(where) from err
+        out[key] = rng
+    return out
+
+
+def _params_at(spec: ControllerSpec, key: str, rng: ParamRange, n: int, value: float
+               ) -> dict[str, Any]:
+    v: Any = int(round(value)) if rng.integer else float(value)
+    if key == OFF_FRACTION:
+        on = float(spec.settings.on)  # type: ignore[attr-defined]
+        return {"off": v * on}
+    return {key: [v] * n if rng.per_axis else v}
+
+
+def tuning_from_dict(data: dict[str, Any], source: str = "<dict>",
+                     base_dir: Path | None = None) -> Tuning:
+    """Build a :class:`Tuning` from a parsed tuning file.
+
+    Parameters
+    ----------
+    data : dict
+    source : str
+    base_dir : Path, optional
+
+    Returns
+    -------
+    Tuning
+
+    Raises
+    ------
+    TuneFileError
+        Naming the file, the field and the value.
+    """
+    def fail(field_name: str, problem: str, value: Any = NO_VALUE) -> TuneFileError:
+        return TuneFileError(source, field_name, problem, value)
+
+    if not isinstance(data, dict):
+        raise fail("", "must be a table", data)
+    if "tune" not in data:
+        raise fail("tune", "is missing (the [tune] table)")
+    tune = data["tune"]
+    if not isinstance(tune, dict):
+        raise fail("tune", "must be a table", tune)
+    for key in tune:
+        if key not in TUNE_KEYS:
+            raise fail(f"tune.{key}", "unknown key; allowed: " + ", ".join(sorted(TUNE_KEYS)))
+    for key in ("controllers", "space"):
+        if key not in tune:
+            raise fail(f"tune.{key}", "is missing")
+    if "controllers" in data:
+        raise fail("controllers", "give the tuned controllers in tune.controllers")
+    base = {k: v for k, v in data.items() if k != "tune"}
+    base["controllers"] = tune["controllers"]
+    try:
+        campaign = campaign_from_dict(base, source, base_dir)
+    except FileError as err:
+        raise TuneFileError(source, err.field.replace("controllers", "tune.controllers", 1)
+                            if err.field.startswith("controllers") else err.field,
+                            err.problem, err.value) from err
+    with located(source, TuneFileError):
+        n = campaign.scenario.robot.n
+        space_table = chk.table(tune["space"], "tune.space")
+        names = [s.name for s in campaign.controllers]
+        for key in space_table:
+            if key not in names:
+                raise SettingsError(f"tune.space.{key}", "not one of tune.controllers: "
+                                    + ", ".join(names))
+        space = {}
+        for spec in campaign.controllers:
+            if spec.name not in space_table:
+                raise SettingsError(f"tune.space.{spec.name}", "is missing (what to tune)")
+            space[spec.name] = _parse_space(space_table[spec.name], spec, n)
+        objectives = tune.get("objectives", ["J_cl", "gas_s"])
+        known = [c.name for c in metric_columns(campaign.labels) if c.better] + [T_D_WORST]
+        if (not isinstance(objectives, list) or not objectives
+                or not all(isinstance(o, str) for o in objectives)):
+            raise SettingsError("tune.objectives", "must be a non-empty list of metric names",
+                                objectives)
+        for o in objectives:
+            if o not in known:
+                raise SettingsError("tune.objectives", "unknown metric; known: "
+                                    + ", ".join(known), o)
+        if len(set(objectives)) != len(objectives):
+            raise SettingsError("tune.objectives", "must be distinct", objectives)
+        output = tune.get("output", f"{campaign.scenario.name}-tuned")
+        if not isinstance(output, str) or not output or "/" in output:
+            raise SettingsError("tune.output", "must be a scenario name (no path)", output)
+        return Tuning(
+            campaign=campaign, space=space,
+            trials=chk.integer(tune.get("trials", 40), "tune.trials", low=1),
+            batch=chk.integer(tune.get("batch", 4), "tune.batch", low=1),
+            objectives=tuple(objectives),
+            statistic=chk.choice(tune.get("statistic", "mean"), "tune.statistic", STATISTICS),
+            sampler=chk.choice(tune.get("sampler", "tpe"), "tune.sampler", SAMPLERS),
+            seed=chk.integer(tune.get("seed", 0), "tune.seed", low=0),
+            output=output, source=source)
+
+
+def load_tuning(name_or_path: str | Path) -> Tuning:
+    """Load a tuning file by path (or shipped name in ``data/campaigns``).
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+
+    Returns
+    -------
+    Tuning
+    """
+    doc = read_toml(name_or_path, "campaigns", TuneFileError)
+    return tuning_from_dict(doc.data, doc.source, doc.base_dir)
+
+
+# -- evaluation --------------------------------------------------------------------------------
+def _suggest(trial: Any, space: dict[str, ParamRange], spec: ControllerSpec, n: int,
+             labels: tuple[str, ...]) -> dict[str, Any]:
+    params: dict[str, Any] = {}
+    values: dict[str, float] = {}
+    for key, rng in space.items():
+        names = [f"{key}_{lab}" for lab in labels] if rng.per_axis else [key]
+        got = []
+        for name in names:
+            if rng.integer:
+                got.append(trial.suggest_int(name, int(rng.low), int(rng.high), log=rng.log))
+            else:
+                got.append(trial.suggest_float(name, rng.low, rng.high, log=rng.log))
+        values[key] = got[0]
+        if key != OFF_FRACTION:
+            params[key] = got if rng.per_axis else got[0]
+    if OFF_FRACTION in space:
+        on = params.get("on", spec.settings.on)  # type: ignore[attr-defined]
+        params["off"] = float(values[OFF_FRACTION]) * float(on)
+    return params
+
+
+def _objective_values(tuning: Tuning, rows: list[dict[str, Any]]) -> list[float] | None:
+    if any(r["status"] != "ok" for r in rows):
+        return None
+    t_end = tuning.campaign.scenario.t_end
+    out = []
+    for o in tuning.objectives:
+        if o == T_D_WORST:
+            v = np.array([max(min(r[f"T_d_{lab}"], t_end) for lab in tuning.campaign.labels)
+                          for r in rows])
+        else:
+            v = np.array([float(r[o]) for r in rows])
+            v = np.where(np.isinf(v), t_end, v) if o.startswith("T_d_") else v
+        if tuning.statistic == "mean":
+            out.append(float(np.mean(v)))
+        elif tuning.statistic == "median":
+            out.append(quantile(v, 0.5))
+        else:
+            out.append(quantile(v, 0.9))
+    return out
+
+
+def _evaluate(handle: Any, tuning: Tuning, specs: list[ControllerSpec]
+              ) -> list[tuple[list[float] | None, list[dict[str, Any]]]]:
+    """Run every spec on every case (one batch), results in the order of ``specs``."""
+    from concurrent.futures import wait
+
+    inputs = [case_inputs(tuning.campaign, i) for i in range(tuning.campaign.cases)]
+    futs = [[handle.executor.submit(run_task, Task(tuning.campaign.scenario, inp, spec,
+                                                   tuning.campaign.timeout))
+             for inp in inputs] for spec in specs]
+    wait([f for group in futs for f in group])
+    out = []
+    for group in futs:
+        rows = []
+        for f in group:
+            try:
+                rows.append(f.result())
+            except Exception as exc:  # infrastructure: the trial fails
+                rows.append({"status": "failed", "error": f"{type(exc).__name__}: {exc}"})
+        out.append((_objective_values(tuning, rows), rows))
+    return out
+
+
+@dataclass
+class StudyResult:
+    """The tuning of one controller.
+
+    Attributes
+    ----------
+    controller : str
+    trials : list of dict
+        ``number``, ``params`` (settings), ``values`` (objectives, None if failed).
+    pareto : list of int
+        Trial numbers on the Pareto front.
+    chosen : int or None
+        The chosen trial.
+    baseline : list of float or None
+        The objectives of the scenario's own settings on the same cases.
+    """
+
+    controller: str
+    trials: list[dict[str, Any]] = field(default_factory=list)
+    pareto: list[int] = field(default_factory=list)
+    chosen: int | None = None
+    baseline: list[float] | None = None
+
+    @property
+    def chosen_params(self) -> dict[str, Any] | None:
+        """The settings of the chosen trial."""
+        if self.chosen is None:
+            return None
+        return next(t["params"] for t in self.trials if t["number"] == self.chosen)
+
+
+def choose(values: dict[int, list[float]], directions: list[str]) -> int | None:
+    """The Pareto-optimal trial closest to the ideal point (objectives scaled over the front).
+
+    Parameters
+    ----------
+    values : dict
+        Trial number -> objective values (of the Pareto front).
+    directions : list of str
+        ``"minimize"`` / ``"maximize"`` per objective.
+
+    Returns
+    -------
+    int or None
+        The trial number (the lowest one among equals).
+    """
+    if not values:
+        return None
+    nums = sorted(values)
+    V = np.array([values[k] for k in nums], float)
+    V = np.where(np.array(directions) == "maximize", -V, V)
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    d = np.linalg.norm((V - lo) / span, axis=1)
+    return nums[int(np.argmin(d))]
+
+
+def _pareto(values: dict[int, list[float]], directions: list[str]) -> list[int]:
+    sign = np.where(np.array(directions) == "maximize", -1.0, 1.0)
+    items = {k: np.asarray(v, float) * sign for k, v in values.items()}
+    front = []
+    for k, v in items.items():
+        dominated = any(np.all(w <= v) and np.any(w < v) for j, w in items.items() if j != k)
+        if not dominated:
+            front.append(k)
+    return sorted(front)
+
+
+def _study(handle: Any, tuning: Tuning, spec: ControllerSpec, quiet: bool) -> StudyResult:
+    from ._deps import require
+
+    optuna = require("optuna")
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = (optuna.samplers.TPESampler(seed=tuning.seed, multivariate=True,
+                                          constant_liar=True)
+               if tuning.sampler == "tpe" else optuna.samplers.NSGAIISampler(seed=tuning.seed))
+    study = optuna.create_study(directions=tuning.directions(), sampler=sampler,
+                                study_name=f"{tuning.campaign.name}-{spec.name}")
+    result = StudyResult(spec.name)
+    result.baseline = _evaluate(handle, tuning, [spec])[0][0]
+    n, labels = tuning.campaign.scenario.robot.n, tuning.campaign.labels
+    tqdm = require("tqdm").tqdm
+    bar = tqdm(total=tuning.trials, unit="trial", disable=quiet, desc=spec.name,
+               dynamic_ncols=True)
+    done = 0
+    while done < tuning.trials:
+        size = min(tuning.batch, tuning.trials - done)
+        asked, specs, params = [], [], []
+        for _ in range(size):
+            trial = study.ask()
+            p = _suggest(trial, tuning.space[spec.name], spec, n, labels)
+            asked.append(trial)
+            params.append(p)
+            specs.append(spec.with_params(**p))
+        for trial, p, (values, rows) in zip(asked, params, _evaluate(handle, tuning, specs),
+                                            strict=True):
+            if values is None or not all(math.isfinite(v) for v in values):
+                study.tell(trial, state=optuna.trial.TrialState.FAIL)
+                errors = [r.get("error", "") for r in rows if r["status"] != "ok"]
+                result.trials.append({"number": trial.number, "params": p, "values": None,
+                                      "error": errors[0] if errors else "non-finite"})
+            else:
+                study.tell(trial, values)
+                result.trials.append({"number": trial.number, "params": p,
+                                      "values": values})
+        done += size
+        bar.update(size)
+    bar.close()
+    ok = {t["number"]: t["values"] for t in result.trials if t["values"] is not None}
+    result.pareto = _pareto(ok, tuning.directions())
+    result.chosen = choose({k: ok[k] for k in result.pareto}, tuning.directions())
+    return result
+
+
+# -- outputs -----------------------------------------------------------------------------------
+def _toml_value(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, float):
+        return float(f"{v:.6g}")
+    if isinstance(v, list):
+        return [_toml_value(x) for x in v]
+    return v
+
+
+def write_tuned_scenario(tuning: Tuning, tuned: dict[str, dict[str, Any]], path: Path,
+                         header: str = "") -> Path:
+    """The base scenario's file with the tuned settings, as a new scenario file.
+
+    Parameters
+    ----------
+    tuning : Tuning
+    tuned : dict
+        Controller name -> changed settings.
+    path : Path
+        The ``.toml`` file to write.
+    header : str
+        Comment lines put at the top.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    CdprError
+        The written file does not load back as a scenario.
+    """
+    from ..scenario import ScenarioFileError, load_scenario
+    from ._deps import require
+
+    tomli_w = require("tomli_w")
+    campaign = tuning.campaign
+    ref = campaign.scenario_ref
+    base_dir = Path(campaign.source).parent if Path(campaign.source).exists() else None
+    ref_path = ref if base_dir is None or not (ref.endswith(".toml") or "/" in ref) \
+        else str(base_dir / ref)
+    doc = read_toml(ref_path, "scenarios", ScenarioFileError)
+    data = json.loads(json.dumps(doc.data))  # a deep copy
+    robot = data.get("robot")
+    if doc.base_dir is not None and isinstance(robot, str) and (
+            robot.endswith(".toml") or "/" in robot):
+        data["robot"] = str((doc.base_dir / robot).resolve())
+    data["name"] = tuning.output
+    data["description"] = (f"{campaign.scenario.name} with " + ", ".join(tuned)
+                           + f" tuned by cdpr-damping tune ({tuning.source})")
+    for table in data.get("controllers", []):
+        if table.get("name") in tuned:
+            for key, value in tuned[table["name"]].items():
+                table[key] = _toml_value(value)
+    text = tomli_w.dumps(data)
+    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + ("\n" if lines else "") + text)
+    try:
+        load_scenario(path)
+    except CdprError as exc:  # pragma: no cover - a bug, not a user error
+        raise CdprError(f"the tuned scenario {path} does not load: {exc}") from exc
+    return path
+
+
+def plot_pareto(tuning: Tuning, results: list[StudyResult], path: Path) -> Path:
+    """Trials, Pareto front, chosen point and the untuned baseline, a panel per controller.
+
+    Parameters
+    ----------
+    tuning : Tuning
+    results : list of StudyResult
+    path : Path
+
+    Returns
+    -------
+    Path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .plots import _colors
+
+    colors = _colors([r.controller for r in results])
+    ox, oy = (tuning.objectives + tuning.objectives)[:2] if len(tuning.objectives) == 1 \
+        else tuning.objectives[:2]
+    fig, axes = plt.subplots(1, len(results), figsize=(5.2 * len(results), 4.3),
+                             squeeze=False)
+    for ax, res in zip(axes.flat, results, strict=True):
+        ok = [t for t in res.trials if t["values"] is not None]
+        xs = [t["values"][0] for t in ok]
+        ys = [t["values"][min(1, len(t["values"]) - 1)] for t in ok]
+        ax.scatter(xs, ys, s=14, color="0.7", label=f"trials ({len(ok)})")
+        front = sorted((t for t in ok if t["number"] in res.pareto),
+                       key=lambda t: t["values"][0])
+        ax.plot([t["values"][0] for t in front],
+                [t["values"][min(1, len(t["values"]) - 1)] for t in front], "o-",
+                color=colors[res.controller], ms=4, label="Pareto front")
+        if res.chosen is not None:
+            c = next(t for t in ok if t["number"] == res.chosen)
+            ax.plot(c["values"][0], c["values"][min(1, len(c["values"]) - 1)], "*",
+                    color="k", ms=14, label=f"chosen (trial {res.chosen})")
+        if res.baseline is not None:
+            ax.plot(res.baseline[0], res.baseline[min(1, len(res.baseline) - 1)], "X",
+                    color="C3", ms=10, label="scenario's settings")
+        ax.set_xscale("log")
+        ax.set_xlabel(f"{tuning.statistic} {ox}")
+        ax.set_ylabel(f"{tuning.statistic} {oy}")
+        ax.set_title(f"{res.controller}: {tuning.campaign.cases} cases, "
+                     f"{tuning.campaign.scenario.t_end:g} s", fontsize=10)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _fmt_values(v: list[float] | None) -> str:
+    return "failed" if v is None else ", ".join(f"{x:.4g}" for x in v)
+
+
+@dataclass
+class TuningResult:
+    """What a tuning produced.
+
+    Attributes
+    ----------
+    tuning : Tuning
+    studies : list of StudyResult
+    written : list of Path
+    """
+
+    tuning: Tuning
+    studies: list[StudyResult]
+    written: list[Path] = field(default_factory=list)
+
+    def text(self) -> str:
+        """A summary: per controller, the baseline and the chosen trial's objectives."""
+        obj = ", ".join(self.tuning.objectives)
+        lines = [f"tuning {self.tuning.campaign.name}: {self.tuning.trials} trials per "
+                 f"controller on {self.tuning.campaign.cases} cases; objectives "
+                 f"({self.tuning.statistic}): {obj}"]
+        for s in self.studies:
+            chosen = next((t for t in s.trials if t["number"] == s.chosen), None)
+            values = chosen["values"] if chosen else None
+            lines.append(f"  {s.controller}: scenario's settings {_fmt_values(s.baseline)}; "
+                         f"chosen trial {s.chosen} {_fmt_values(values)}"
+                         f"; Pareto front of {len(s.pareto)}")
+            if chosen:
+                for k, v in chosen["params"].items():
+                    lines.append(f"      {k} = {json.dumps(_toml_value(v))}")
+        return "\n".join(lines)
+
+
+def run_tuning(tuning: Tuning, directory: Path, executor: str = "process",
+               workers: int | None = None, quiet: bool = False) -> TuningResult:
+    """Tune every controller of ``tuning``; write trials, the Pareto PNG and the scenario.
+
+    Parameters
+    ----------
+    tuning : Tuning
+    directory : Path
+        Output: ``trials.json``, ``pareto.png``, ``<output>.toml``.
+    executor : str
+        See :func:`~cdpr_damping.campaign.executors.open_executor`.
+    workers : int, optional
+    quiet : bool
+
+    Returns
+    -------
+    TuningResult
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    studies = []
+    with open_executor(executor, workers) as handle:
+        for spec in tuning.campaign.controllers:
+            studies.append(_study(handle, tuning, spec, quiet))
+    result = TuningResult(tuning, studies)
+    trials_path = directory / "trials.json"
+    trials_path.write_text(json.dumps(
+        {"source": tuning.source, "objectives": list(tuning.objectives),
+         "directions": tuning.directions(), "statistic": tuning.statistic,
+         "cases": tuning.campaign.cases, "seed": tuning.seed,
+         "campaign": tuning.campaign.to_dict(),
+         "studies": [dataclasses.asdict(s) for s in studies]}, indent=1, default=str) + "\n")
+    result.written.append(trials_path)
+    result.written.append(plot_pareto(tuning, studies, directory / "pareto.png"))
+    tuned = {s.controller: s.chosen_params for s in studies if s.chosen_params is not None}
+    if tuned:
+        header = (f"{tuning.output}: written by cdpr-damping tune from {tuning.source}.\n"
+                  f"Chosen (Pareto point nearest the ideal) on {tuning.campaign.cases} cases, "
+                  f"objectives {', '.join(tuning.objectives)} ({tuning.statistic}).")
+        result.written.append(write_tuned_scenario(tuning, tuned,
+                                                   directory / f"{tuning.output}.toml", header))
+    return result

@@ -1,0 +1,385 @@
+"""Campaigns: sampling, files, execution, resume, failures, statistics (fast checks)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pd = pytest.importorskip("pandas")
+pytest.importorskip("pyarrow")
+pytest.importorskip("tqdm")
+
+from cdpr_damping.campaign import (  # noqa: E402
+    CampaignDirError,
+    CampaignFileError,
+    campaign_from_dict,
+    campaign_store,
+    case_inputs,
+    load_campaign,
+    run_campaign,
+)
+from cdpr_damping.campaign.sampling import apply_inputs, linear_energy  # noqa: E402
+from cdpr_damping.campaign.spec import apply_budget  # noqa: E402
+from cdpr_damping.campaign.stats import describe, quantile, summarize, win_rate  # noqa: E402
+from cdpr_damping.campaign.worker import Task, run_task  # noqa: E402
+from cdpr_damping.controllers.mpc import MPCSettings  # noqa: E402
+from cdpr_damping.linear import linearize  # noqa: E402
+from cdpr_damping.scenario import load_scenario  # noqa: E402
+
+BOX = {"low": [-0.03, -0.03, -0.05], "high": [0.03, 0.03, 0.05]}
+#: Columns that depend on where and when a run executed, not on what it computed.
+RUN_COLUMNS = ["wall_s", "worker", "solve_time_median", "solve_time_max", "deadline_misses"]
+
+
+def small(**changes) -> dict:
+    data = {"scenario": "paper-table3", "controllers": ["PWM", "ST"], "cases": 6, "seed": 3,
+            "t_end": 1.0, "budget": "wall", "sample": {"dx0": BOX}}
+    data.update(changes)
+    return data
+
+
+def write(path: Path, data: dict) -> Path:
+    import tomli_w
+
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def table(campaign, out, fmt="parquet"):
+    return campaign_store(campaign, Path(out), fmt).read()
+
+
+def comparable(df):
+    return df.drop(columns=RUN_COLUMNS).reset_index(drop=True)
+
+
+# -- sampling ----------------------------------------------------------------------------------
+def test_case_inputs_are_a_pure_function_of_seed_and_index():
+    c = campaign_from_dict(small(cases=5))
+    big = c.with_cases(40)
+    a = [case_inputs(c, i) for i in range(5)]
+    b = [case_inputs(big, i) for i in reversed(range(5))][::-1]  # other count, other order
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x.dx0, y.dx0)
+    # the documented seed: SeedSequence(seed).spawn(cases)[i]
+    child = np.random.SeedSequence(3).spawn(5)[4]
+    from cdpr_damping.campaign.sampling import case_seed_sequence
+
+    assert np.array_equal(child.generate_state(4), case_seed_sequence(3, 4).generate_state(4))
+    dx = np.array([x.dx0 for x in a])
+    assert np.all(dx >= np.array(BOX["low"])) and np.all(dx <= np.array(BOX["high"]))
+    assert len({tuple(r) for r in dx}) == 5  # distinct cases
+    other = campaign_from_dict(small(cases=5, seed=4))
+    assert not np.array_equal(case_inputs(other, 0).dx0, a[0].dx0)
+
+
+def test_adding_a_sampled_quantity_keeps_the_other_draws():
+    c1 = campaign_from_dict(small())
+    c2 = campaign_from_dict(small(sample={"dx0": BOX, "xdot0": {"low": [-0.1] * 3,
+                                                                 "high": [0.1] * 3}}))
+    assert np.array_equal(case_inputs(c1, 2).dx0, case_inputs(c2, 2).dx0)
+    assert case_inputs(c1, 2).xdot0 is None and np.any(case_inputs(c2, 2).xdot0 != 0)
+
+
+@pytest.mark.parametrize("state", ["pose", "velocity", "both"])
+def test_energy_level_sampling_has_the_asked_energy(state):
+    c = campaign_from_dict(small(sample={"energy": {"level": 0.05, "state": state}}))
+    lm = linearize(c.scenario.robot)  # independent: the energy written out by hand
+    for i in range(4):
+        inp = case_inputs(c, i)
+        dx, xd = inp.dx0, inp.xdot0
+        e = 0.5 * dx @ lm.K_x @ dx + 0.5 * xd @ lm.M @ xd
+        assert e == pytest.approx(0.05, rel=1e-9)
+        assert inp.energy == pytest.approx(0.05, rel=1e-9)
+        assert (not np.any(dx)) == (state == "velocity")  # the other part is zero
+        assert (not np.any(xd)) == (state == "pose")
+    assert linear_energy(c.scenario, np.zeros(3), np.zeros(3)) == 0.0
+
+
+def test_apply_inputs_changes_only_the_sampled_fields():
+    c = campaign_from_dict(small())
+    inp = case_inputs(c, 1)
+    sc = apply_inputs(c.scenario, inp)
+    assert np.array_equal(sc.dx0, inp.dx0)
+    assert np.array_equal(sc.xdot0, c.scenario.xdot0) and sc.t_end == 1.0
+
+
+# -- files -------------------------------------------------------------------------------------
+BAD = [
+    ({"cases": 0}, "cases", "0"),
+    ({"cases": 2.5}, "cases", "2.5"),
+    ({"seed": -1}, "seed", "-1"),
+    ({"budget": "cpu"}, "budget", "cpu"),
+    ({"t_end": 1.0005}, "t_end", "1.0005"),
+    ({"timeout": 0}, "timeout", "0"),
+    ({"controllers": ["PWM", "LQR"]}, "controllers", "LQR"),
+    ({"controllers": []}, "controllers", "[]"),
+    ({"scenario": "no-such-scenario"}, "scenario", "no-such-scenario"),
+    ({"colour": "red"}, "colour", "unknown key"),
+    ({"sample": {"dx0": {"low": [0, 0], "high": [1, 1]}}}, "sample.dx0", "3 entries"),
+    ({"sample": {"dx0": {"low": [0, 0, 0], "high": [1, -1, 1]}}}, "sample.dx0.high[1]", "-1"),
+    ({"sample": {"dx0": {"lo": [0, 0, 0], "high": [1, 1, 1]}}}, "sample.dx0", "low"),
+    ({"sample": {"energy": {"level": -1.0}}}, "sample.energy.level", "-1"),
+    ({"sample": {"energy": {"level": 1.0, "state": "spin"}}}, "sample.energy.state", "spin"),
+    ({"sample": {"energy": {"level": 1.0}, "dx0": BOX}}, "sample.dx0", "energy"),
+    ({"sample": {"simulation": {"h": {"low": 0.0, "high": 0.001}}}}, "sample.simulation.h",
+     "0"),
+    ({"sample": {"simulation": {"colour": 1.0}}}, "sample.simulation.colour", "unknown"),
+    ({"sample": {"gravity": 1.0}}, "sample.gravity", "unknown key"),
+]
+
+
+@pytest.mark.parametrize(("change", "field", "shown"), BAD)
+def test_bad_campaign_files_name_the_file_field_and_value(tmp_path, change, field, shown):
+    path = write(tmp_path / "bad.toml", small(**change))
+    with pytest.raises(CampaignFileError) as info:
+        load_campaign(path)
+    text = str(info.value)
+    assert str(path) in text and f"'{field}'" in text and shown in text, text
+
+
+def test_cli_rejects_a_bad_file_with_one_error_line(tmp_path, capsys):
+    from cdpr_damping.cli import main
+
+    path = write(tmp_path / "bad.toml", small(cases=-3))
+    assert main(["campaign", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: campaign file") and "cases" in err[0]
+    assert not (tmp_path / "o").exists()  # nothing ran
+    for flags in (["--workers", "0"], ["--executor", "tcp://x"], ["--timeout", "-1"]):
+        with pytest.raises(SystemExit) as info:  # argparse: one error line, status 2
+            main(["campaign", str(path), "--out", str(tmp_path / "o"), *flags])
+        assert info.value.code == 2
+        assert capsys.readouterr().err.strip().splitlines()[-1].startswith(
+            "cdpr-damping campaign: error:")
+
+
+def test_relative_scenario_path_resolves_against_the_campaign_file(tmp_path):
+    sub = tmp_path / "scen"
+    sub.mkdir()
+    text = load_scenario("paper-table3").source  # shipped
+    assert "shipped" in text
+    from importlib import resources
+
+    src = (resources.files("cdpr_damping") / "data" / "scenarios" / "paper-table3.toml")
+    (sub / "mine.toml").write_text(src.read_text().replace('name = "paper-table3"',
+                                                           'name = "mine"'))
+    path = write(tmp_path / "c.toml", small(scenario="scen/mine.toml"))
+    assert load_campaign(path).scenario.name == "mine"
+
+
+def test_budget_work_moves_the_time_limit_to_the_work_limit():
+    spec = load_scenario("paper-table3").controller("MPC")
+    if "work_limit" not in MPCSettings.keys():
+        with pytest.raises(Exception, match="work_limit"):
+            apply_budget(spec, "work")
+        pytest.skip("MPCSettings.work_limit has not landed: budget = 'work' is refused")
+    moved = apply_budget(spec, "work")
+    assert moved.settings.time_limit is None
+    assert moved.settings.work_limit == spec.settings.time_limit
+    assert apply_budget(spec, "wall") is spec
+
+
+# -- execution ---------------------------------------------------------------------------------
+def test_process_pool_and_inline_give_the_same_rows_and_a_case_alone_too(tmp_path):
+    c = campaign_from_dict(small())
+    r1 = run_campaign(c, tmp_path / "pool", executor="process", workers=2, quiet=True)
+    r2 = run_campaign(c, tmp_path / "inline", executor="inline", quiet=True)
+    assert r1.ran == r2.ran == 12 and r1.failed == 0
+    a, b = table(c, tmp_path / "pool"), table(c, tmp_path / "inline")
+    assert len(a) == 12 and set(a["status"]) == {"ok"}
+    pd.testing.assert_frame_equal(comparable(a), comparable(b))
+    # one case re-run alone, outside any campaign, gives its row
+    row = run_task(Task(c.scenario, case_inputs(c, 4), c.scenario.controller("ST")))
+    stored = a[(a["case"] == 4) & (a["controller"] == "ST")].iloc[0]
+    for k in ("N_s", "T_d_y", "T_d_theta", "gas_s", "J_cl", "improvement_z", "dx0_y"):
+        assert row[k] == stored[k], k
+    assert stored["version"] and stored["git"]
+
+
+def test_dask_local_cluster_gives_the_same_rows(tmp_path):
+    pytest.importorskip("distributed")
+    c = campaign_from_dict(small(cases=3))
+    run_campaign(c, tmp_path / "dask", executor="dask", workers=2, quiet=True)
+    run_campaign(c, tmp_path / "inline", executor="inline", quiet=True)
+    pd.testing.assert_frame_equal(comparable(table(c, tmp_path / "dask")),
+                                  comparable(table(c, tmp_path / "inline")))
+
+
+def test_rerun_recomputes_nothing_and_more_cases_extend(tmp_path):
+    c = campaign_from_dict(small(cases=3))
+    run_campaign(c, tmp_path, executor="inline", quiet=True)
+    seen = []
+    again = run_campaign(c, tmp_path, executor="inline", quiet=True, on_row=seen.append)
+    assert again.ran == 0 and again.before == 6 and not seen
+    more = run_campaign(c.with_cases(4), tmp_path, executor="inline", quiet=True,
+                        on_row=seen.append)
+    assert more.ran == 2 and {r["case"] for r in seen} == {3}
+    assert json.loads((tmp_path / "campaign.json").read_text())["cases"] == 4
+
+
+def test_a_directory_of_another_campaign_is_refused(tmp_path):
+    c = campaign_from_dict(small(cases=2))
+    run_campaign(c, tmp_path, executor="inline", quiet=True)
+    with pytest.raises(CampaignDirError, match="seed"):
+        run_campaign(campaign_from_dict(small(cases=2, seed=9)), tmp_path, quiet=True)
+    with pytest.raises(CampaignDirError, match="--format parquet"):
+        run_campaign(c, tmp_path, fmt="csv", quiet=True)
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "x.txt").write_text("mine")
+    with pytest.raises(CampaignDirError, match="not empty"):
+        run_campaign(c, tmp_path / "other", quiet=True)
+
+
+def test_a_failing_run_is_recorded_and_the_campaign_goes_on(tmp_path, monkeypatch):
+    import cdpr_damping.experiment as experiment
+
+    real = experiment.run_controller
+
+    def flaky(scenario, spec, *args, **kwargs):
+        if spec.name == "ST" and abs(scenario.dx0[0] - case_inputs(c, 2).dx0[0]) < 1e-15:
+            raise RuntimeError("solver exploded")
+        return real(scenario, spec, *args, **kwargs)
+
+    c = campaign_from_dict(small(cases=4))
+    monkeypatch.setattr(experiment, "run_controller", flaky)
+    run = run_campaign(c, tmp_path, executor="inline", quiet=True)
+    assert run.ran == 8 and run.failed == 1 and run.unfinished == 0
+    df = table(c, tmp_path)
+    bad = df[df["status"] == "failed"]
+    assert list(bad["case"]) == [2] and list(bad["controller"]) == ["ST"]
+    assert "RuntimeError: solver exploded" in bad["error"].iloc[0]
+    assert math.isnan(bad["gas_s"].iloc[0]) and bad["dx0_y"].iloc[0] == case_inputs(c, 2).dx0[0]
+    s = summarize(c, df)
+    assert s["controllers"]["ST"]["failed"] == 1 and s["controllers"]["ST"]["ok"] == 3
+    # a failed row is a finished row: resuming does not retry it
+    monkeypatch.setattr(experiment, "run_controller", real)
+    assert run_campaign(c, tmp_path, executor="inline", quiet=True).ran == 0
+
+
+def test_a_run_over_the_timeout_is_recorded_as_failed(tmp_path):
+    c = campaign_from_dict(small(controllers=["PWM", "MPC"], cases=1, t_end=2.0,
+                                 timeout=0.25))
+    run = run_campaign(c, tmp_path, executor="inline", quiet=True)
+    df = table(c, tmp_path).set_index("controller")
+    assert run.failed == 1
+    assert df.loc["PWM", "status"] == "ok"  # ~0.05 s
+    assert df.loc["MPC", "status"] == "failed"  # ~1 s of solver time
+    assert df.loc["MPC", "error"].startswith("timeout")
+    assert 0.25 < df.loc["MPC", "wall_s"] < 1.0
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_resume_after_a_killed_campaign(tmp_path, fmt):
+    """Kill the driver and its workers part way; the re-run completes each row exactly once,
+    equal to an uninterrupted run."""
+    c_data = small(cases=24, t_end=10.0)
+    spec = write(tmp_path / "c.toml", c_data)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "cdpr_damping.cli", "campaign", str(spec), "--out", str(out),
+           "--workers", "2", "--quiet", "--no-plots", "--format", fmt]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    c = load_campaign(spec)
+    store = campaign_store(c, out, fmt)
+    keys = [(i, n) for i in range(24) for n in ("PWM", "ST")]
+    deadline = time.monotonic() + 120
+    try:
+        while len(store.done_keys(keys)) < 6:
+            assert proc.poll() is None, "the campaign ended before it could be killed"
+            assert time.monotonic() < deadline
+            store._csv_keys = None
+            time.sleep(0.02)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    store._csv_keys = None
+    partial = len(store.done_keys(keys))
+    assert 6 <= partial < 48
+    if fmt == "csv":  # a line cut in the middle by the kill
+        with open(out / "results.csv", "a") as fh:
+            fh.write("7,PWM,ok,,12")
+    seen = []
+    run = run_campaign(c, out, executor="process", workers=2, fmt=fmt, quiet=True,
+                       on_row=seen.append)
+    assert run.before == partial and run.ran == 48 - partial == len(seen)
+    resumed = table(c, out, fmt)
+    assert len(resumed) == 48 and not resumed.duplicated(["case", "controller"]).any()
+    run_campaign(c, tmp_path / "ref", executor="inline", fmt=fmt, quiet=True)
+    pd.testing.assert_frame_equal(comparable(resumed), comparable(table(c, tmp_path / "ref",
+                                                                        fmt)))
+
+
+# -- statistics --------------------------------------------------------------------------------
+def test_quantiles_and_worst_against_hand_computed_values():
+    v = [4.0, 1.0, 3.0, 2.0, math.inf]  # sorted: 1 2 3 4 inf
+    assert quantile(v, 0.5) == 3.0
+    assert quantile(v, 0.1) == pytest.approx(1.4)  # h = 0.4: 1 + 0.4 (2 - 1)
+    assert quantile(v, 0.75) == 4.0  # h = 3 exactly
+    assert quantile(v, 0.9) == math.inf  # h = 3.6: towards inf
+    assert quantile([2.0, 8.0], 0.25) == 3.5
+    finite = np.array([0.3, 7.0, 2.5, 1.0, 9.0, 4.0])
+    for q in (0.1, 0.37, 0.5, 0.9):
+        assert quantile(finite, q) == pytest.approx(np.quantile(finite, q))
+    d = describe([1.0, 2.0, math.nan, math.inf], "lower")
+    assert d["n"] == 3 and d["never"] == 1 and d["worst"] == math.inf and d["best"] == 1.0
+    assert d["median"] == 2.0 and d["mean"] == 1.5
+    up = describe([10.0, -5.0, 20.0], "higher")
+    assert up["worst"] == -5.0 and up["best"] == 20.0
+
+
+def test_win_rates_against_hand_counts():
+    a = [1.0, 2.0, 3.0, math.inf, 5.0, math.nan]
+    b = [2.0, 2.0, 1.0, math.inf, 9.0, 1.0]
+    w = win_rate(a, b, "lower")  # pairs 1-5: win, tie, loss, tie, win
+    assert w == {"n": 5, "win": 0.4, "tie": 0.4, "loss": pytest.approx(0.2)}
+    h = win_rate([10.0, 0.0], [5.0, 1.0], "higher")
+    assert h["win"] == 0.5 and h["loss"] == 0.5
+
+
+def test_summary_of_a_hand_made_table():
+    c = campaign_from_dict(small(controllers=["PWM", "MPC"], cases=3))
+    rows = []
+    for case, (pwm, mpc) in enumerate([(100, 10), (200, 300), (300, 30)]):
+        for name, ns in (("PWM", pwm), ("MPC", mpc)):
+            rows.append({"case": case, "controller": name, "status": "ok", "N_s": ns,
+                         "gas_s": ns / 100, "J_cl": 1.0, "T_d_y": 0.5, "T_d_z": 0.5,
+                         "T_d_theta": math.inf if name == "PWM" else 0.1,
+                         "improvement_y": 1.0, "improvement_z": 1.0,
+                         "improvement_theta": float(case)})
+    rows.append({"case": 5, "controller": "MPC", "status": "ok", "N_s": 0})  # beyond cases
+    s = summarize(c, pd.DataFrame(rows))
+    ns = s["controllers"]["MPC"]["metrics"]["N_s"]
+    assert ns["median"] == 30 and ns["worst"] == 300 and ns["n"] == 3
+    assert ns["p90"] == pytest.approx(30 + 0.8 * 270)
+    td = s["controllers"]["PWM"]["metrics"]["T_d_theta"]
+    assert td["median"] is None and td["never"] == 3  # inf in strict JSON
+    w = s["win_rates"]["MPC vs PWM"]
+    assert w["N_s"]["win"] == pytest.approx(2 / 3) and w["T_d_theta"]["win"] == 1.0
+    assert w["J_cl"]["tie"] == 1.0
+    json.dumps(s, allow_nan=False)  # strict JSON
+
+
+def test_cli_campaign_writes_table_summary_and_figures(tmp_path, capsys):
+    from cdpr_damping.cli import main
+
+    spec = write(tmp_path / "c.toml", small(cases=3))
+    out = tmp_path / "out"
+    assert main(["campaign", str(spec), "--out", str(out), "--executor", "inline",
+                 "--quiet", "--format", "csv"]) == 0
+    text = capsys.readouterr().out
+    assert "median [p10, p90] worst" in text and "T_d_theta" in text
+    assert (out / "results.csv").exists() and (out / "summary.json").exists()
+    for png in ("cdf.png", "gas_vs_J_cl.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["format"] == "csv" and meta["campaign"]["seed"] == 3
