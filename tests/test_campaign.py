@@ -48,9 +48,9 @@ def small(**changes) -> dict:
 
 
 def write(path: Path, data: dict) -> Path:
-    import tomli_w
+    from cdpr_damping.campaign._toml import dumps
 
-    path.write_text(tomli_w.dumps(data))
+    path.write_text(dumps(data))
     return path
 
 
@@ -383,3 +383,16 @@ def test_cli_campaign_writes_table_summary_and_figures(tmp_path, capsys):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     meta = json.loads((out / "campaign.json").read_text())
     assert meta["format"] == "csv" and meta["campaign"]["seed"] == 3
+
+
+def test_shipped_campaign_and_tuning_files_load():
+    from cdpr_damping.campaign.tune import load_tuning
+
+    if "work_limit" not in MPCSettings.keys():
+        pytest.skip("MPCSettings.work_limit has not landed: the shipped files use budget "
+                    "= 'work'")
+    c = load_campaign("paper-table3-mc")
+    assert c.cases == 200 and [s.name for s in c.controllers] == ["PWM", "ST", "MPC"]
+    assert c.controllers[2].settings.time_limit is None
+    t = load_tuning("paper-table3-tune")
+    assert t.output == "paper-table3-tuned" and set(t.space) == {"PWM", "ST"}

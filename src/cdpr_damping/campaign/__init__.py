@@ -10,7 +10,7 @@ stopped (:mod:`.runner`). :mod:`.stats` and :mod:`.plots` summarise a table; :mo
 tunes controller settings with Optuna over a small campaign.
 
 Command line: ``cdpr-damping campaign SPEC.toml --out DIR`` and ``cdpr-damping tune``.
-Extras: ``campaign`` (pandas, pyarrow, tqdm, tomli-w), ``dask`` (distributed), ``tune``
+Extras: ``campaign`` (pandas, pyarrow, tqdm), ``dask`` (distributed), ``tune``
 (optuna).
 """
 

@@ -10,7 +10,6 @@ EXTRAS: dict[str, str] = {
     "pandas": "campaign",
     "pyarrow": "campaign",
     "tqdm": "campaign",
-    "tomli_w": "campaign",
     "distributed": "dask",
     "dask": "dask",
     "optuna": "tune",
@@ -42,7 +41,7 @@ def require(module: str) -> ModuleType:
         return importlib.import_module(module)
     except ImportError as exc:
         extra = EXTRAS.get(module, "all")
-        package = {"tomli_w": "tomli-w"}.get(module, module)
+        package = module
         raise MissingExtraError(
             f"{module} is needed for this command but is not installed: "
             f'pip install "cdpr-damping[{extra}]"  (or: pip install {package})') from exc

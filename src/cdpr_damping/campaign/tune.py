@@ -182,24 +182,29 @@ def _parse_space(table: Any, spec: ControllerSpec, n: int) -> dict[str, ParamRan
             raise err.within(f"{where}.{key}") from err
         if key == OFF_FRACTION and not (rng.low >= 0 and rng.high < 1):
             raise SettingsError(f"{where}.{key}", "must lie in [0, 1)", [rng.low, rng.high])
-        probe = _params_at(spec, key, rng, n, rng.low)
-        probe_hi = _params_at(spec, key, rng, n, rng.high)
-        for params in (probe, probe_hi):  # the controller's own checks, now
-            try:
-                spec.with_params(**params)
-            except SettingsError as err:
-                raise err.within(where) from err
         out[key] = rng
+    for end in ("low", "high"):  # the controller's own checks at the corners of the space
+        values = {k: [getattr(r, end)] * (n if r.per_axis else 1) for k, r in out.items()}
+        try:
+            spec.with_params(**_settings(spec, out, values))
+        except SettingsError as err:
+            raise SettingsError(f"{where}.{err.field}", f"at the {end} ends of the ranges: "
+                                f"{err.problem}", err.value) from err
     return out
 
 
-def _params_at(spec: ControllerSpec, key: str, rng: ParamRange, n: int, value: float
-               ) -> dict[str, Any]:
-    v: Any = int(round(value)) if rng.integer else float(value)
-    if key == OFF_FRACTION:
-        on = float(spec.settings.on)  # type: ignore[attr-defined]
-        return {"off": v * on}
-    return {key: [v] * n if rng.per_axis else v}
+def _settings(spec: ControllerSpec, space: dict[str, ParamRange],
+              values: dict[str, list[float]]) -> dict[str, Any]:
+    """Settings changes from sampled values (one per axis where ``per_axis``)."""
+    params: dict[str, Any] = {}
+    for key, rng in space.items():
+        got = [int(round(v)) if rng.integer else float(v) for v in values[key]]
+        if key != OFF_FRACTION:
+            params[key] = got if rng.per_axis else got[0]
+    if OFF_FRACTION in space:
+        on = params.get("on", spec.settings.on)  # type: ignore[attr-defined]
+        params["off"] = float(values[OFF_FRACTION][0]) * float(on)
+    return params
 
 
 def tuning_from_dict(data: dict[str, Any], source: str = "<dict>",
@@ -302,25 +307,16 @@ def load_tuning(name_or_path: str | Path) -> Tuning:
 
 
 # -- evaluation --------------------------------------------------------------------------------
-def _suggest(trial: Any, space: dict[str, ParamRange], spec: ControllerSpec, n: int,
+def _suggest(trial: Any, space: dict[str, ParamRange], spec: ControllerSpec,
              labels: tuple[str, ...]) -> dict[str, Any]:
-    params: dict[str, Any] = {}
-    values: dict[str, float] = {}
+    values: dict[str, list[float]] = {}
     for key, rng in space.items():
         names = [f"{key}_{lab}" for lab in labels] if rng.per_axis else [key]
-        got = []
-        for name in names:
-            if rng.integer:
-                got.append(trial.suggest_int(name, int(rng.low), int(rng.high), log=rng.log))
-            else:
-                got.append(trial.suggest_float(name, rng.low, rng.high, log=rng.log))
-        values[key] = got[0]
-        if key != OFF_FRACTION:
-            params[key] = got if rng.per_axis else got[0]
-    if OFF_FRACTION in space:
-        on = params.get("on", spec.settings.on)  # type: ignore[attr-defined]
-        params["off"] = float(values[OFF_FRACTION]) * float(on)
-    return params
+        values[key] = [trial.suggest_int(name, int(rng.low), int(rng.high), log=rng.log)
+                       if rng.integer else trial.suggest_float(name, rng.low, rng.high,
+                                                               log=rng.log)
+                       for name in names]
+    return _settings(spec, space, values)
 
 
 def _objective_values(tuning: Tuning, rows: list[dict[str, Any]]) -> list[float] | None:
@@ -446,7 +442,7 @@ def _study(handle: Any, tuning: Tuning, spec: ControllerSpec, quiet: bool) -> St
                                 study_name=f"{tuning.campaign.name}-{spec.name}")
     result = StudyResult(spec.name)
     result.baseline = _evaluate(handle, tuning, [spec])[0][0]
-    n, labels = tuning.campaign.scenario.robot.n, tuning.campaign.labels
+    labels = tuning.campaign.labels
     tqdm = require("tqdm").tqdm
     bar = tqdm(total=tuning.trials, unit="trial", disable=quiet, desc=spec.name,
                dynamic_ncols=True)
@@ -456,7 +452,7 @@ def _study(handle: Any, tuning: Tuning, spec: ControllerSpec, quiet: bool) -> St
         asked, specs, params = [], [], []
         for _ in range(size):
             trial = study.ask()
-            p = _suggest(trial, tuning.space[spec.name], spec, n, labels)
+            p = _suggest(trial, tuning.space[spec.name], spec, labels)
             asked.append(trial)
             params.append(p)
             specs.append(spec.with_params(**p))
@@ -515,9 +511,7 @@ def write_tuned_scenario(tuning: Tuning, tuned: dict[str, dict[str, Any]], path:
         The written file does not load back as a scenario.
     """
     from ..scenario import ScenarioFileError, load_scenario
-    from ._deps import require
-
-    tomli_w = require("tomli_w")
+    from ._toml import dumps
     campaign = tuning.campaign
     ref = campaign.scenario_ref
     base_dir = Path(campaign.source).parent if Path(campaign.source).exists() else None
@@ -536,7 +530,7 @@ def write_tuned_scenario(tuning: Tuning, tuned: dict[str, dict[str, Any]], path:
         if table.get("name") in tuned:
             for key, value in tuned[table["name"]].items():
                 table[key] = _toml_value(value)
-    text = tomli_w.dumps(data)
+    text = dumps(data)
     lines = [f"# {line}" if line else "#" for line in header.splitlines()]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + ("\n" if lines else "") + text)
@@ -581,7 +575,8 @@ def plot_pareto(tuning: Tuning, results: list[StudyResult], path: Path) -> Path:
                        key=lambda t: t["values"][0])
         ax.plot([t["values"][0] for t in front],
                 [t["values"][min(1, len(t["values"]) - 1)] for t in front], "o-",
-                color=colors[res.controller], ms=4, label="Pareto front")
+                color=colors[res.controller], ms=4, label="Pareto front",
+                drawstyle="steps-post")
         if res.chosen is not None:
             c = next(t for t in ok if t["number"] == res.chosen)
             ax.plot(c["values"][0], c["values"][min(1, len(c["values"]) - 1)], "*",
@@ -589,7 +584,8 @@ def plot_pareto(tuning: Tuning, results: list[StudyResult], path: Path) -> Path:
         if res.baseline is not None:
             ax.plot(res.baseline[0], res.baseline[min(1, len(res.baseline) - 1)], "X",
                     color="C3", ms=10, label="scenario's settings")
-        ax.set_xscale("log")
+        if xs and min(xs) > 0 and max(xs) / min(xs) > 20:
+            ax.set_xscale("log")
         ax.set_xlabel(f"{tuning.statistic} {ox}")
         ax.set_ylabel(f"{tuning.statistic} {oy}")
         ax.set_title(f"{res.controller}: {tuning.campaign.cases} cases, "

@@ -1,0 +1,88 @@
+"""Tuning: a tiny Optuna budget writes a scenario that loads, reproducibly; bad files refused."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("optuna")
+pytest.importorskip("pandas")
+
+from cdpr_damping.campaign._toml import dumps  # noqa: E402
+from cdpr_damping.campaign.tune import (  # noqa: E402
+    TuneFileError,
+    choose,
+    load_tuning,
+    run_tuning,
+)
+from cdpr_damping.scenario import load_scenario  # noqa: E402
+
+SPACE = {"PWM": {"K_f": {"low": 5.0, "high": 2000.0, "log": True, "per_axis": True},
+                 "dead_zone": {"low": 0.0, "high": 0.5}},
+         "ST": {"K_f": {"low": 5.0, "high": 2000.0, "log": True},
+                "on": {"low": 0.05, "high": 1.5},
+                "off_fraction": {"low": 0.0, "high": 0.95}}}
+
+
+def tuning_file(tmp_path, **tune):
+    data = {"scenario": "paper-table3", "cases": 2, "seed": 7, "t_end": 1.0, "budget": "wall",
+            "sample": {"dx0": {"low": [-0.03, -0.03, -0.05], "high": [0.03, 0.03, 0.05]}},
+            "tune": {"controllers": ["PWM", "ST"], "trials": 3, "batch": 2, "seed": 3,
+                     "output": "tiny-tuned", "space": SPACE, **tune}}
+    path = tmp_path / "tune.toml"
+    path.write_text(dumps(data))
+    return path
+
+
+def test_tiny_tuning_writes_a_scenario_that_loads_and_is_reproducible(tmp_path):
+    path = tuning_file(tmp_path)
+    first = run_tuning(load_tuning(path), tmp_path / "a", executor="inline", quiet=True)
+    again = run_tuning(load_tuning(path), tmp_path / "b", executor="inline", quiet=True)
+    scen = load_scenario(tmp_path / "a" / "tiny-tuned.toml")
+    assert scen.name == "tiny-tuned" and scen.t_end == 10.0  # the base scenario's duration
+    pwm = first.studies[0]
+    assert len(pwm.trials) == 3 and pwm.chosen in pwm.pareto
+    chosen = pwm.chosen_params
+    assert np.allclose(np.diag(scen.controller("PWM").settings.K_f), chosen["K_f"],
+                       rtol=1e-5)
+    st = scen.controller("ST").settings
+    assert st.off < st.on  # off_fraction keeps the hysteresis band
+    assert scen.controller("MPC").params == load_scenario("paper-table3").controller(
+        "MPC").params  # untouched
+    a = json.loads((tmp_path / "a" / "trials.json").read_text())["studies"]
+    b = json.loads((tmp_path / "b" / "trials.json").read_text())["studies"]
+    assert a == b  # seeded sampler, batches told in order: the same tuning
+    assert (tmp_path / "a" / "pareto.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "a" / "tiny-tuned.toml").read_text() == \
+        (tmp_path / "b" / "tiny-tuned.toml").read_text()
+    assert again.studies[1].chosen == first.studies[1].chosen
+
+
+@pytest.mark.parametrize(("tune", "field"), [
+    ({"trials": 0}, "tune.trials"),
+    ({"objectives": ["speed"]}, "tune.objectives"),
+    ({"statistic": "max"}, "tune.statistic"),
+    ({"controllers": ["PWM", "LQR"]}, "tune.controllers"),
+    ({"space": {"PWM": {"K_f": {"low": 5.0, "high": 1.0}}, "ST": SPACE["ST"]}},
+     "tune.space.PWM.K_f.high"),
+    ({"space": {"PWM": {"Q": {"low": 1.0, "high": 2.0}}, "ST": SPACE["ST"]}},
+     "tune.space.PWM.Q"),
+    ({"space": {"PWM": {"K_f": {"low": -1.0, "high": 2.0}}, "ST": SPACE["ST"]}},
+     "tune.space.PWM.K_f"),
+    ({"space": {"PWM": SPACE["PWM"]}}, "tune.space.ST"),
+    ({"colour": 1}, "tune.colour"),
+])
+def test_bad_tuning_files_name_the_field(tmp_path, tune, field):
+    path = tuning_file(tmp_path, **tune)
+    with pytest.raises(TuneFileError) as info:
+        load_tuning(path)
+    assert str(path) in str(info.value) and f"'{field}" in str(info.value), str(info.value)
+
+
+def test_choose_takes_the_pareto_point_nearest_the_ideal():
+    front = {3: [1.0, 10.0], 5: [2.0, 2.0], 8: [10.0, 1.0]}
+    assert choose(front, ["minimize", "minimize"]) == 5
+    assert choose({1: [1.0, -5.0], 2: [2.0, -9.0]}, ["minimize", "maximize"]) in (1, 2)
+    assert choose({}, ["minimize"]) is None
