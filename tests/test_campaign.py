@@ -396,3 +396,27 @@ def test_shipped_campaign_and_tuning_files_load():
     assert c.controllers[2].settings.time_limit is None
     t = load_tuning("paper-table3-tune")
     assert t.output == "paper-table3-tuned" and set(t.space) == {"PWM", "ST"}
+
+
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_finite = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@settings(max_examples=40, deadline=None)
+@given(low=st.lists(_finite, min_size=3, max_size=3),
+       width=st.lists(st.floats(-0.5, 0.5, allow_nan=False), min_size=3, max_size=3))
+def test_any_box_is_sampled_inside_or_refused_naming_the_component(low, width):
+    high = [lo + w for lo, w in zip(low, width, strict=True)]
+    data = small(cases=3, sample={"xdot0": {"low": low, "high": high}})
+    bad = [j for j in range(3) if high[j] < low[j]]
+    if bad:
+        with pytest.raises(CampaignFileError, match=rf"'sample\.xdot0\.high\[{bad[0]}\]'"):
+            campaign_from_dict(data, "h.toml")
+        return
+    c = campaign_from_dict(data, "h.toml")
+    for i in range(3):
+        x = case_inputs(c, i).xdot0
+        assert np.all(x >= np.array(low)) and np.all(x <= np.array(high))
