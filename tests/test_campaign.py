@@ -420,3 +420,60 @@ def test_any_box_is_sampled_inside_or_refused_naming_the_component(low, width):
     for i in range(3):
         x = case_inputs(c, i).xdot0
         assert np.all(x >= np.array(low)) and np.all(x <= np.array(high))
+
+
+# -- the real-robot sections: plant changes, kicks, noise seeds ----------------------------------
+def test_plant_changes_are_drawn_checked_and_applied(tmp_path):
+    sample = {"dx0": BOX, "plant": {"mass": {"low": 0.9, "high": 1.1}, "anchor_error": 0.002}}
+    c = campaign_from_dict(small(sample=sample))
+    masses = [case_inputs(c, i).sections["plant"]["mass"] for i in range(6)]
+    assert all(0.9 <= m <= 1.1 for m in masses) and len(set(masses)) == 6
+    sc = apply_inputs(c.scenario, case_inputs(c, 2))
+    assert sc.plant.mass == masses[2] and sc.plant.anchor_error == 0.002
+    cols = case_inputs(c, 2).columns(c.labels)
+    assert cols["plant_mass"] == masses[2] and cols["plant_anchor_error"] == 0.002
+    for bad, field in (({"mass": {"low": -1.0, "high": 1.0}}, "sample.plant.mass"),
+                       ({"colour": 1.0}, "sample.plant.colour"),
+                       ({"seed": 3}, "sample.plant.seed")):
+        path = write(tmp_path / "bad.toml", small(sample={"plant": bad}))
+        with pytest.raises(CampaignFileError, match=rf"'{field}'"):
+            load_campaign(path)
+
+
+def test_a_sampled_kick_acts_at_its_time():
+    from cdpr_damping.experiment import run_open_loop
+
+    kick = {"t": {"low": 0.3, "high": 0.6}, "duration": 0.05,
+            "wrench": {"low": [-5.0, -5.0, -0.5], "high": [5.0, 5.0, 0.5]}}
+    c = campaign_from_dict(small(sample={"kick": kick}))
+    inp = case_inputs(c, 1)
+    assert 0.3 <= inp.kick["t"] <= 0.6 and inp.kick["duration"] == 0.05
+    kicked = apply_inputs(c.scenario, inp)
+    (k,) = kicked.kicks
+    assert k.t == inp.kick["t"] and np.array_equal(k.wrench, inp.kick["wrench"])
+    a, b = run_open_loop(c.scenario), run_open_loop(kicked)
+    before = a.t < k.t - 1e-9
+    assert np.array_equal(a.dx[before], b.dx[before])  # nothing happens before the kick
+    assert np.abs(a.dx[-1] - b.dx[-1]).max() > 1e-4  # and it shows after
+    for bad, field in (({**kick, "t": 2.0}, "sample.kick.t"),
+                       ({**kick, "duration": 0.0}, "sample.kick.duration"),
+                       ({**kick, "wrench": [1.0, 2.0]}, "sample.kick.wrench")):
+        with pytest.raises(CampaignFileError, match=rf"'{field}'"):
+            campaign_from_dict(small(sample={"kick": bad}), "k.toml")
+
+
+def test_noise_seeds_are_drawn_per_case_and_make_runs_repeatable():
+    sample = {"dx0": BOX, "seeds": True, "sensor": {"pose_noise": 0.0005},
+              "valves": {"thrust_scatter": 0.1}}
+    c = campaign_from_dict(small(sample=sample, cases=3))
+    assert set(c.seeded_sections) >= {"plant", "sensor", "valves"}
+    seeds = [case_inputs(c, i).seeds for i in range(3)]
+    assert seeds[0] != seeds[1] and case_inputs(c, 1).seeds == seeds[1]
+    spec = c.scenario.controller("PWM")
+    row_a = run_task(Task(c.scenario, case_inputs(c, 1), spec))
+    row_b = run_task(Task(c.scenario, case_inputs(c, 1), spec))
+    row_c = run_task(Task(c.scenario, case_inputs(c, 2), spec))
+    assert row_a["status"] == "ok", row_a["error"]
+    assert row_a["seed_sensor"] == seeds[1]["sensor"]
+    assert row_a["J_cl"] == row_b["J_cl"] and row_a["N_s"] == row_b["N_s"]
+    assert row_a["J_cl"] != row_c["J_cl"]

@@ -190,6 +190,8 @@ def vector(value: Any, field: str, size: int | None = None, *, scalar: bool = Fa
     ndarray
         Read-only float array, shape ``(size,)`` (or ``()`` for an accepted scalar).
     """
+    if scalar and isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value.item()  # a scalar this function returned (re-checked by replace())
     if scalar and _is_number(value):
         v = number(value, field, low=low, low_open=low_open, high=high)
         return _frozen(np.asarray(v))

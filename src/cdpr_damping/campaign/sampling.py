@@ -241,14 +241,11 @@ def case_inputs(campaign: Campaign, case: int) -> CaseInputs:
                       sections=sections, seeds=seeds)
 
 
-def _kick(scenario: Scenario, kick: dict[str, Any]) -> Any:
-    """A kick object of the scenario's kick type (the type of ``scenario.kicks`` entries)."""
-    from .. import scenario as scenario_module
+def _kick(kick: dict[str, Any]) -> Any:
+    """The :class:`~cdpr_damping.disturbances.Kick` of a case."""
+    from ..disturbances import Kick
 
-    kick_type = getattr(scenario_module, "Kick", None)
-    if kick_type is None:  # pragma: no cover - depends on the package version
-        raise NotImplementedError("this version of cdpr-damping has no kicks")
-    return kick_type(t=kick["t"], duration=kick["duration"], wrench=kick["wrench"].tolist())
+    return Kick(t=kick["t"], duration=kick["duration"], wrench=kick["wrench"].tolist())
 
 
 def apply_inputs(scenario: Scenario, inputs: CaseInputs) -> Scenario:
@@ -269,7 +266,7 @@ def apply_inputs(scenario: Scenario, inputs: CaseInputs) -> Scenario:
     if inputs.xdot0 is not None:
         changes["xdot0"] = inputs.xdot0
     if inputs.kick is not None:
-        changes["kicks"] = (*scenario.kicks, _kick(scenario, inputs.kick))  # type: ignore[attr-defined]
+        changes["kicks"] = (*scenario.kicks, _kick(inputs.kick))  # after the scenario's own
     sections: dict[str, dict[str, Any]] = {}
     for name, fields in inputs.sections.items():
         sections.setdefault(name, {}).update(
