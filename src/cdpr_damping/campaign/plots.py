@@ -127,6 +127,9 @@ def plot_gas_vs_cost(campaign: Campaign, df: Any, path: str | Path) -> Path:
                    alpha=0.6, color=colors[name], label=f"{name} ({len(rows)} runs)",
                    edgecolors="none")
     ax.set_xscale("log")
+    gas = ok["gas_s"].astype(float)
+    if len(gas) and gas.min() > 0 and gas.max() / gas.min() > 20:
+        ax.set_yscale("log")
     ax.set_xlabel("closed-loop cost J_cl (eq. 32 under the MPC weights)")
     ax.set_ylabel("gas [thruster-s]")
     ax.grid(True, alpha=0.3)

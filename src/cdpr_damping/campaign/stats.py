@@ -239,6 +239,9 @@ def format_summary(summary: dict[str, Any]) -> str:
     for n in names:
         for m in metrics:
             d = ctrls[n]["metrics"][m]
+            if not d["n"]:
+                cells[n, m] = "-"
+                continue
             text = (f"{_num(d['median'])} [{_num(d['p10'])}, {_num(d['p90'])}] "
                     f"{_num(d['worst'])}")
             if d.get("never"):
