@@ -8,7 +8,7 @@ Dask cluster's start. The MPC dominates (about 5 s of CPU per 10 s run); on a ma
 with other work the numbers drop accordingly.
 
 Usage: ``python benchmarks/campaign.py [--cases 6] [--t-end 10] [--workers 1 2]
-[--executors process dask] [--budget wall|work]``
+[--executors process dask] [--budget wall|work] [--controllers PWM ST MPC]``
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from pathlib import Path
 from cdpr_damping.campaign import campaign_from_dict, run_campaign
 
 
-def campaign(cases: int, t_end: float, budget: str):
+def campaign(cases: int, t_end: float, budget: str, controllers: list[str]):
     return campaign_from_dict({
-        "name": "bench", "scenario": "paper-table3", "controllers": ["PWM", "ST", "MPC"],
+        "name": "bench", "scenario": "paper-table3", "controllers": controllers,
         "cases": cases, "seed": 11, "t_end": t_end, "budget": budget,
         "sample": {"dx0": {"low": [-0.03, -0.03, -0.05], "high": [0.03, 0.03, 0.05]}}})
 
@@ -36,11 +36,12 @@ def main() -> None:
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     p.add_argument("--executors", nargs="+", default=["process", "dask"])
     p.add_argument("--budget", choices=("wall", "work"), default="wall")
+    p.add_argument("--controllers", nargs="+", default=["PWM", "ST", "MPC"])
     args = p.parse_args()
-    c = campaign(args.cases, args.t_end, args.budget)
+    c = campaign(args.cases, args.t_end, args.budget, args.controllers)
     load = os.getloadavg()[0]
-    print(f"{args.cases} cases x 3 controllers ({len(c.controllers) * args.cases} runs of "
-          f"{args.t_end:g} s), budget {args.budget}; {os.cpu_count()} cores, load average "
+    print(f"{args.cases} cases x {', '.join(args.controllers)} "
+          f"({len(c.controllers) * args.cases} runs of {args.t_end:g} s), budget {args.budget}; {os.cpu_count()} cores, load average "
           f"{load:.2f} before the first run")
     rows = []
     for executor in args.executors:
