@@ -41,8 +41,8 @@ def main() -> None:
     c = campaign(args.cases, args.t_end, args.budget, args.controllers)
     load = os.getloadavg()[0]
     print(f"{args.cases} cases x {', '.join(args.controllers)} "
-          f"({len(c.controllers) * args.cases} runs of {args.t_end:g} s), budget {args.budget}; {os.cpu_count()} cores, load average "
-          f"{load:.2f} before the first run")
+          f"({len(c.controllers) * args.cases} runs of {args.t_end:g} s), budget "
+          f"{args.budget}; {os.cpu_count()} cores, load average {load:.2f} before the first run")
     rows = []
     for executor in args.executors:
         for workers in args.workers:
