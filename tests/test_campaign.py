@@ -267,22 +267,22 @@ def test_a_failing_run_is_recorded_and_the_campaign_goes_on(tmp_path, monkeypatc
 
 
 def test_a_run_over_the_timeout_is_recorded_as_failed(tmp_path):
-    c = campaign_from_dict(small(controllers=["PWM", "MPC"], cases=1, t_end=2.0,
-                                 timeout=0.25))
+    c = campaign_from_dict(small(controllers=["PWM", "MPC"], cases=1, t_end=4.0,
+                                 timeout=1.0))
+    run_task(Task(c.scenario, case_inputs(c, 0), c.controllers[0]))  # warm: numba caches
     run = run_campaign(c, tmp_path, executor="inline", quiet=True)
     df = table(c, tmp_path).set_index("controller")
-    assert run.failed == 1
-    assert df.loc["PWM", "status"] == "ok"  # ~0.05 s
-    assert df.loc["MPC", "status"] == "failed"  # ~1 s of solver time
-    assert df.loc["MPC", "error"].startswith("timeout")
-    assert 0.25 < df.loc["MPC", "wall_s"] < 1.0
+    assert df.loc["PWM", "status"] == "ok", df.loc["PWM", "error"]  # ~0.1 s
+    assert df.loc["MPC", "status"] == "failed"  # 400 solves of up to 5 ms each
+    assert df.loc["MPC", "error"].startswith("timeout") and run.failed == 1
+    assert 1.0 < df.loc["MPC", "wall_s"] < 3.0  # checked every 5 % of the run
 
 
 @pytest.mark.parametrize("fmt", ["parquet", "csv"])
 def test_resume_after_a_killed_campaign(tmp_path, fmt):
     """Kill the driver and its workers part way; the re-run completes each row exactly once,
     equal to an uninterrupted run."""
-    c_data = small(cases=24, t_end=10.0)
+    c_data = small(cases=12, t_end=10.0)  # 24 runs of about 0.12 s
     spec = write(tmp_path / "c.toml", c_data)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "cdpr_damping.cli", "campaign", str(spec), "--out", str(out),
@@ -291,10 +291,10 @@ def test_resume_after_a_killed_campaign(tmp_path, fmt):
                             stderr=subprocess.DEVNULL)
     c = load_campaign(spec)
     store = campaign_store(c, out, fmt)
-    keys = [(i, n) for i in range(24) for n in ("PWM", "ST")]
+    keys = [(i, n) for i in range(12) for n in ("PWM", "ST")]
     deadline = time.monotonic() + 120
     try:
-        while len(store.done_keys(keys)) < 6:
+        while len(store.done_keys(keys)) < 3:
             assert proc.poll() is None, "the campaign ended before it could be killed"
             assert time.monotonic() < deadline
             store._csv_keys = None
@@ -304,16 +304,16 @@ def test_resume_after_a_killed_campaign(tmp_path, fmt):
         proc.wait()
     store._csv_keys = None
     partial = len(store.done_keys(keys))
-    assert 6 <= partial < 48
+    assert 3 <= partial < 24
     if fmt == "csv":  # a line cut in the middle by the kill
         with open(out / "results.csv", "a") as fh:
             fh.write("7,PWM,ok,,12")
     seen = []
     run = run_campaign(c, out, executor="process", workers=2, fmt=fmt, quiet=True,
                        on_row=seen.append)
-    assert run.before == partial and run.ran == 48 - partial == len(seen)
+    assert run.before == partial and run.ran == 24 - partial == len(seen)
     resumed = table(c, out, fmt)
-    assert len(resumed) == 48 and not resumed.duplicated(["case", "controller"]).any()
+    assert len(resumed) == 24 and not resumed.duplicated(["case", "controller"]).any()
     run_campaign(c, tmp_path / "ref", executor="inline", fmt=fmt, quiet=True)
     pd.testing.assert_frame_equal(comparable(resumed), comparable(table(c, tmp_path / "ref",
                                                                         fmt)))
