@@ -206,13 +206,30 @@ def test_process_pool_and_inline_give_the_same_rows_and_a_case_alone_too(tmp_pat
     assert stored["version"] and stored["git"]
 
 
-def test_dask_local_cluster_gives_the_same_rows(tmp_path):
-    pytest.importorskip("distributed")
+def test_dask_local_cluster_and_a_joined_cluster_give_the_same_rows(tmp_path):
+    distributed = pytest.importorskip("distributed")
     c = campaign_from_dict(small(cases=3))
     run_campaign(c, tmp_path / "dask", executor="dask", workers=2, quiet=True)
     run_campaign(c, tmp_path / "inline", executor="inline", quiet=True)
-    pd.testing.assert_frame_equal(comparable(table(c, tmp_path / "dask")),
-                                  comparable(table(c, tmp_path / "inline")))
+    ref = comparable(table(c, tmp_path / "inline"))
+    pd.testing.assert_frame_equal(comparable(table(c, tmp_path / "dask")), ref)
+    # an existing cluster joined by address (here on the loopback), as --executor tcp://...
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None,
+                                  host="127.0.0.1") as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        run = run_campaign(c, tmp_path / "tcp", executor=address, quiet=True)
+        assert "Dask cluster at " + address in run.executor
+    pd.testing.assert_frame_equal(comparable(table(c, tmp_path / "tcp")), ref)
+
+
+def test_an_unreachable_scheduler_is_an_error_before_any_run(tmp_path):
+    pytest.importorskip("distributed")
+    from cdpr_damping.campaign.executors import ExecutorError, open_executor
+
+    with pytest.raises(ExecutorError, match="cannot reach the Dask scheduler at tcp://"):
+        with open_executor("dask://127.0.0.1:9", connect_timeout=1.0):
+            pass
 
 
 def test_rerun_recomputes_nothing_and_more_cases_extend(tmp_path):
@@ -278,10 +295,11 @@ def test_a_run_over_the_timeout_is_recorded_as_failed(tmp_path):
     assert 1.0 < df.loc["MPC", "wall_s"] < 3.0  # checked every 5 % of the run
 
 
-@pytest.mark.parametrize("fmt", ["parquet", "csv"])
-def test_resume_after_a_killed_campaign(tmp_path, fmt):
-    """Kill the driver and its workers part way; the re-run completes each row exactly once,
-    equal to an uninterrupted run."""
+@pytest.mark.parametrize(("fmt", "sig"), [("parquet", signal.SIGKILL), ("csv", signal.SIGKILL),
+                                          ("parquet", signal.SIGINT)])
+def test_resume_after_a_killed_campaign(tmp_path, fmt, sig):
+    """Kill (or Ctrl-C) the driver and its workers part way; the re-run completes each row
+    exactly once, equal to an uninterrupted run."""
     c_data = small(cases=12, t_end=10.0)  # 24 runs of about 0.12 s
     spec = write(tmp_path / "c.toml", c_data)
     out = tmp_path / "out"
@@ -300,12 +318,13 @@ def test_resume_after_a_killed_campaign(tmp_path, fmt):
             store._csv_keys = None
             time.sleep(0.02)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+        os.killpg(proc.pid, sig)  # the whole group, as a terminal's Ctrl-C does
+        code = proc.wait(timeout=60)
+    assert code == (130 if sig == signal.SIGINT else -signal.SIGKILL)
     store._csv_keys = None
     partial = len(store.done_keys(keys))
     assert 3 <= partial < 24
-    if fmt == "csv":  # a line cut in the middle by the kill
+    if fmt == "csv":  # a line cut in the middle by a kill
         with open(out / "results.csv", "a") as fh:
             fh.write("7,PWM,ok,,12")
     seen = []
