@@ -290,14 +290,18 @@ class SampleSpec:
         return out
 
 
+def _sections(scenario: Scenario) -> dict[str, Settings]:
+    """The scenario's settings sections present in it (``tank`` only when it has one)."""
+    from ..scenario import SECTIONS
+
+    names = [*SECTIONS, "tank"]
+    return {k: getattr(scenario, k) for k in names
+            if isinstance(getattr(scenario, k, None), Settings)}
+
+
 def _seeded_sections(scenario: Scenario) -> list[str]:
     """Names of the scenario's settings sections that have a ``seed`` field."""
-    out = []
-    for name in getattr(scenario, "__dataclass_fields__", {}):
-        value = getattr(scenario, name)
-        if isinstance(value, Settings) and "seed" in value.keys():
-            out.append(name)
-    return out
+    return [k for k, v in _sections(scenario).items() if "seed" in v.keys()]
 
 
 def _work_budget_supported() -> bool:
@@ -439,13 +443,11 @@ def _parse_sample(data: Any, scenario: Scenario) -> SampleSpec:
     for key, value in table.items():
         if key in SAMPLE_KEYS:
             continue
-        section = getattr(scenario, key, None) if key in getattr(
-            scenario, "__dataclass_fields__", {}) else None
-        if not isinstance(section, Settings):
-            have = [k for k in getattr(scenario, "__dataclass_fields__", {})
-                    if isinstance(getattr(scenario, k), Settings)]
+        present = _sections(scenario)
+        section = present.get(key)
+        if section is None:
             raise SettingsError(f"sample.{key}", "unknown key; allowed: "
-                                + ", ".join(sorted([*SAMPLE_KEYS, *have]))
+                                + ", ".join(sorted([*SAMPLE_KEYS, *present]))
                                 + f" (the settings sections of scenario {scenario.name!r})")
         fields = chk.table(value, f"sample.{key}")
         parsed: dict[str, Range | Box] = {}
