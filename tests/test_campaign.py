@@ -415,6 +415,18 @@ def test_shipped_campaign_and_tuning_files_load():
     assert c.controllers[2].settings.time_limit is None
     t = load_tuning("paper-table3-tune")
     assert t.output == "paper-table3-tuned" and set(t.space) == {"PWM", "ST"}
+    real = load_campaign("real-robot-mc")
+    assert real.sample.kick is not None and set(real.seeded_sections) >= {"sensor", "valves"}
+
+
+def test_the_shipped_tuned_scenario_is_paper_table3_with_other_two_stage_gains():
+    base, tuned = load_scenario("paper-table3"), load_scenario("paper-table3-tuned")
+    assert np.array_equal(base.dx0, tuned.dx0) and base.t_end == tuned.t_end
+    assert tuned.controller("MPC").params == base.controller("MPC").params
+    for name in ("PWM", "ST"):
+        assert tuned.controller(name).settings.modulation == \
+            base.controller(name).settings.modulation
+        assert np.all(np.diag(tuned.controller(name).settings.K_f) < 100.0)
 
 
 hypothesis = pytest.importorskip("hypothesis")
