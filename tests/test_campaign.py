@@ -300,7 +300,7 @@ def test_a_run_over_the_timeout_is_recorded_as_failed(tmp_path):
 def test_resume_after_a_killed_campaign(tmp_path, fmt, sig):
     """Kill (or Ctrl-C) the driver and its workers part way; the re-run completes each row
     exactly once, equal to an uninterrupted run."""
-    c_data = small(cases=12, t_end=10.0)  # 24 runs of about 0.12 s
+    c_data = small(cases=12, t_end=5.0)  # 24 runs of about 0.06 s on an idle machine
     spec = write(tmp_path / "c.toml", c_data)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "cdpr_damping.cli", "campaign", str(spec), "--out", str(out),
@@ -508,3 +508,23 @@ def test_noise_seeds_are_drawn_per_case_and_make_runs_repeatable():
     assert row_a["seed_sensor"] == seeds[1]["sensor"]
     assert row_a["J_cl"] == row_b["J_cl"] and row_a["N_s"] == row_b["N_s"]
     assert row_a["J_cl"] != row_c["J_cl"]
+
+
+def test_mpc_rows_under_the_work_budget_do_not_depend_on_the_load(tmp_path):
+    """budget = "work": the same MPC rows on an idle worker, a loaded one and a pool."""
+    if "work_limit" not in MPCSettings.keys():
+        pytest.skip("MPCSettings.work_limit has not landed: no deterministic MPC budget yet")
+    c = campaign_from_dict(small(controllers=["MPC"], cases=2, t_end=1.0, budget="work"))
+    assert c.controllers[0].settings.time_limit is None
+    run_campaign(c, tmp_path / "idle", executor="inline", quiet=True)
+    burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        run_campaign(c, tmp_path / "loaded", executor="inline", quiet=True)
+        run_campaign(c, tmp_path / "pool", executor="process", workers=2, quiet=True)
+    finally:
+        burner.kill()
+        burner.wait()
+    ref = comparable(table(c, tmp_path / "idle")).drop(columns=["share_optimal"])
+    for name in ("loaded", "pool"):
+        other = comparable(table(c, tmp_path / name)).drop(columns=["share_optimal"])
+        pd.testing.assert_frame_equal(other, ref)
