@@ -524,7 +524,6 @@ def test_mpc_rows_under_the_work_budget_do_not_depend_on_the_load(tmp_path):
     finally:
         burner.kill()
         burner.wait()
-    ref = comparable(table(c, tmp_path / "idle")).drop(columns=["share_optimal"])
-    for name in ("loaded", "pool"):
-        other = comparable(table(c, tmp_path / name)).drop(columns=["share_optimal"])
-        pd.testing.assert_frame_equal(other, ref)
+    ref = comparable(table(c, tmp_path / "idle"))
+    for name in ("loaded", "pool"):  # plans, statuses, metrics: all equal
+        pd.testing.assert_frame_equal(comparable(table(c, tmp_path / name)), ref)
