@@ -527,3 +527,23 @@ def test_mpc_rows_under_the_work_budget_do_not_depend_on_the_load(tmp_path):
     ref = comparable(table(c, tmp_path / "idle"))
     for name in ("loaded", "pool"):  # plans, statuses, metrics: all equal
         pd.testing.assert_frame_equal(comparable(table(c, tmp_path / name)), ref)
+
+
+def test_a_missing_extra_is_one_error_line_with_the_install_hint(tmp_path, monkeypatch, capsys):
+    import importlib
+
+    from cdpr_damping.campaign import _deps
+    from cdpr_damping.cli import main
+
+    real = importlib.import_module
+
+    def no_tqdm(name, *a, **k):
+        if name == "tqdm":
+            raise ImportError("No module named 'tqdm'")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(_deps.importlib, "import_module", no_tqdm)
+    spec = write(tmp_path / "c.toml", small(cases=1))
+    assert main(["campaign", str(spec), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: tqdm is needed") and 'cdpr-damping[campaign]' in err[-1]

@@ -41,8 +41,7 @@ def _write_json(path: Path, data: dict) -> Path:
     return path
 
 
-def finish_campaign(campaign, out: Path, fmt: str, plots: bool = True,
-                    quiet: bool = False) -> dict:
+def finish_campaign(campaign, out: Path, fmt: str, plots: bool = True) -> dict:
     """Statistics, ``summary.json`` and figures of a campaign directory; prints the table.
 
     Parameters
@@ -52,8 +51,6 @@ def finish_campaign(campaign, out: Path, fmt: str, plots: bool = True,
     fmt : {"parquet", "csv"}
     plots : bool
         Write the PNG figures.
-    quiet : bool
-        Print only the table.
 
     Returns
     -------
@@ -104,7 +101,7 @@ def cmd_campaign(args) -> int:
         print(f"error: interrupted; {done} of {run.total} runs are saved, re-run the same "
               "command to resume", file=sys.stderr)
         return 130
-    finish_campaign(campaign, out, args.format, plots=not args.no_plots, quiet=args.quiet)
+    finish_campaign(campaign, out, args.format, plots=not args.no_plots)
     if run.unfinished:
         print(f"error: {run.unfinished} runs did not finish (see the notes above); re-run the "
               "same command to run them", file=sys.stderr)
