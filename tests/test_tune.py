@@ -86,3 +86,24 @@ def test_choose_takes_the_pareto_point_nearest_the_ideal():
     assert choose(front, ["minimize", "minimize"]) == 5
     assert choose({1: [1.0, -5.0], 2: [2.0, -9.0]}, ["minimize", "maximize"]) in (1, 2)
     assert choose({}, ["minimize"]) is None
+
+
+def test_the_mpc_weights_horizon_and_switch_penalty_can_be_tuned(tmp_path):
+    data = {"scenario": "paper-table3", "cases": 1, "seed": 1, "t_end": 0.2, "budget": "wall",
+            "tune": {"controllers": ["MPC"], "trials": 2, "batch": 2, "seed": 1,
+                     "objectives": ["J_cl", "N_s"], "statistic": "median",
+                     "space": {"MPC": {
+                         "Q": {"low": 1e6, "high": 1e8, "log": True, "per_axis": True},
+                         "r": {"low": 0.01, "high": 1.0, "log": True},
+                         "switch_penalty": {"low": 0.0, "high": 1.0},
+                         "N": {"low": 5, "high": 12}}}}}
+    path = tmp_path / "mpc.toml"
+    path.write_text(dumps(data))
+    result = run_tuning(load_tuning(path), tmp_path / "out", executor="inline", quiet=True)
+    (study,) = result.studies
+    for trial in study.trials:
+        p = trial["params"]
+        assert isinstance(p["N"], int) and 5 <= p["N"] <= 12 and len(p["Q"]) == 3
+        assert trial["values"] is not None
+    mpc = load_scenario(tmp_path / "out" / "paper-table3-tuned.toml").controller("MPC")
+    assert mpc.settings.N == study.chosen_params["N"]
