@@ -48,6 +48,7 @@ def plot_cdfs(campaign: Campaign, df: Any, path: str | Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     names = [s.name for s in campaign.controllers]
     colors = _colors(names)
@@ -79,6 +80,7 @@ def plot_cdfs(campaign: Campaign, df: Any, path: str | Path) -> Path:
         values = np.concatenate(spans) if spans else np.zeros(0)
         if logx and values.size and values.min() > 0 and values.max() / values.min() > 20:
             ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         else:
             ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
         ax.set_xlabel(label)
@@ -116,6 +118,7 @@ def plot_gas_vs_cost(campaign: Campaign, df: Any, path: str | Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     names = [s.name for s in campaign.controllers]
     colors = _colors(names)
@@ -127,6 +130,7 @@ def plot_gas_vs_cost(campaign: Campaign, df: Any, path: str | Path) -> Path:
                    alpha=0.6, color=colors[name], label=f"{name} ({len(rows)} runs)",
                    edgecolors="none")
     ax.set_xscale("log")
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # no crowded minor labels
     gas = ok["gas_s"].astype(float)
     if len(gas) and gas.min() > 0 and gas.max() / gas.min() > 20:
         ax.set_yscale("log")
