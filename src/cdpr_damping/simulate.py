@@ -39,7 +39,7 @@ from . import _kernels
 from . import settings as chk
 from .controllers.base import ActuatorInfo, Controller, ValveCommand
 from .disturbances import Kick, external_wrench, next_kick_event
-from .errors import SettingsError
+from .errors import ModelError, SettingsError
 from .linear import LinearModel, linearize
 from .robot import Robot
 from .runlog import RunLog
@@ -271,6 +271,9 @@ class Simulator:
                 np.ascontiguousarray(T), ext, self.dt_out, self._k_next, self._out, self._acc)
             bank.finish(self.t, t_next, form)
             self.t = t_next
+            if not np.all(np.isfinite(self._s)):
+                raise ModelError(f"the simulation of {self.robot.name} diverged at t = "
+                                 f"{self.t:.4f} s (state {self._s.tolist()})")
         self.t = t1
 
     def make_step(self, command: ValveCommand, Ts: float) -> None:
@@ -468,7 +471,8 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
     extra = {"estimator": estimator.to_dict(), "sensor": sensor.to_dict(),
              "x_e_nominal": robot.x_e.tolist(),
              "frames": int(est.processed), "rejected": int(est.rejected),
-             "fdi": {**fdi.to_dict(), "detections": [d.to_dict() for d in detections]},
+             "fdi": {**fdi.to_dict(), "detect": monitor is not None,
+                     "detections": [d.to_dict() for d in detections]},
              "faults": [f.to_dict() for f in faults]}
     if plant is not None and not isinstance(plant, Robot):
         extra["plant"] = plant.to_dict()
@@ -483,4 +487,7 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
         log.diagnostics["tank_mass"] = np.array(tank_mass)
     if health_log:
         log.health = np.array(health_log)
+    from .validity import run_warnings
+
+    log.meta["warnings"] = run_warnings(log, robot, getattr(ctrl, "time_limit", None))
     return log

@@ -50,6 +50,11 @@ R_REF = 0.1
 TERMINALS: tuple[str, ...] = ("paper", "free-response")
 #: Largest condensed problem the MPC builds (bytes of its dense matrices, about 2 GiB).
 MAX_PROBLEM_BYTES = 2 * 1024**3
+#: Most binaries for which the 5 ms deadline has been measured to give good plans (the
+#: spatial robot's 8 valves x 40 steps); beyond it a warning says the deadline cannot hold.
+MAX_REALTIME_BINARIES = 320
+#: Largest weight accepted in Q and r (beyond it the cost loses every digit of precision).
+MAX_WEIGHT = 1e15
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,7 +73,12 @@ class MPCSettings(Settings):
     solver : str
         Backend of :mod:`cdpr_damping.solvers` (default ``"bnb"``).
     time_limit : float or None
-        Per-step solver deadline in s; ``None`` or 0: solve to optimality. Default 5 ms.
+        Per-step solver deadline in s (wall clock); ``None`` or 0: none. Default 5 ms.
+    work_limit : float or None
+        Per-step deterministic work budget of the solver, in nominal seconds (the work it
+        does in that time on the calibration machine, see
+        :mod:`cdpr_damping.solvers`): the same plan on a loaded or an idle machine. ``None``
+        or 0: none (default). With both limits, whichever comes first stops the solve.
     switch_penalty : float
         ``w_s`` of the optional switching penalty, >= 0 (default 0, as in the paper).
     cable_damping : bool
@@ -85,6 +95,7 @@ class MPCSettings(Settings):
     N: int = 40
     solver: str = "bnb"
     time_limit: float | None = 5e-3
+    work_limit: float | None = None
     switch_penalty: float = 0.0
     cable_damping: bool = False
     terminal: str = "paper"
@@ -94,15 +105,23 @@ class MPCSettings(Settings):
         Q = chk.matrix(self.Q, "Q", definite="psd", symmetric=True)
         if not np.any(Q):
             raise SettingsError("Q", "must not be zero (the MPC would never act)", Q.tolist())
+        if np.abs(Q).max() > MAX_WEIGHT:
+            raise SettingsError("Q", f"entries must not exceed {MAX_WEIGHT:g} (the cost would "
+                                "lose every digit of precision)", np.abs(Q).max())
         tl = self.time_limit
         if tl is not None:
             tl = chk.number(tl, "time_limit", low=0.0) or None  # 0: no limit
-        if self.solver not in known_solvers:
+        wl = self.work_limit
+        if wl is not None:
+            wl = chk.number(wl, "work_limit", low=0.0) or None
+        if not isinstance(self.solver, str) or self.solver not in known_solvers:
             raise SettingsError("solver", "unknown MIQP solver; known solvers: "
                                 + ", ".join(known_solvers), self.solver)
         opts = chk.table(self.solver_options, "solver_options")
-        for name, value in (("Q", Q), ("r", chk.number(self.r, "r", low=0.0, low_open=True)),
+        for name, value in (("Q", Q), ("r", chk.number(self.r, "r", low=0.0, low_open=True,
+                                                       high=MAX_WEIGHT)),
                             ("N", chk.integer(self.N, "N", low=1)), ("time_limit", tl),
+                            ("work_limit", wl),
                             ("switch_penalty", chk.number(self.switch_penalty,
                                                           "switch_penalty", low=0.0)),
                             ("cable_damping", chk.boolean(self.cable_damping,
@@ -138,8 +157,15 @@ class MPCSettings(Settings):
         if np.shape(self.Q) != (n, n):
             raise SettingsError("Q", f"must be {n} numbers or a {n}x{n} matrix for this robot",
                                 np.asarray(self.Q).tolist())
-        if robot.n_a == 0:
-            raise SettingsError("", f"robot {robot.name!r} has no thrusters: nothing to plan")
+        from .base import require_thrusters
+
+        try:
+            require_thrusters(robot)
+        except SettingsError as err:
+            if robot.n_a == 0:
+                raise
+            # the MPC plans with whatever the valves can do; say what they cannot
+            warnings.warn(f"MPC: {err.problem}", UserWarning, stacklevel=2)
         nb = self.N * robot.n_a
         nx = 2 * n
         size = 8 * (nb * nb + 2 * (self.N + 1) * nx * nb + 2 * nb * nx)
@@ -147,6 +173,12 @@ class MPCSettings(Settings):
             raise SettingsError("N", f"a horizon of {self.N} steps makes {nb} binaries and "
                                 f"{size / 1024**3:.1f} GiB of dense matrices (limit "
                                 f"{MAX_PROBLEM_BYTES / 1024**3:.0f} GiB)", self.N)
+        if nb > MAX_REALTIME_BINARIES and self.time_limit is not None:
+            warnings.warn(f"MPC horizon N = {self.N} makes {nb} binaries: the solver will not "
+                          f"come near the optimum within its {1e3 * self.time_limit:g} ms "
+                          f"deadline (measured up to {MAX_REALTIME_BINARIES} binaries, see "
+                          "benchmarks/miqp.py); expect a weak plan or a missed deadline",
+                          UserWarning, stacklevel=2)
 
     @property
     def weight_matrix(self) -> np.ndarray:
@@ -448,6 +480,7 @@ class MPCController:
     cable_damping = property(lambda self: self.settings.cable_damping, doc="Damped model.")
     terminal = property(lambda self: self.settings.terminal, doc="Terminal weight kind.")
     solver_options = property(lambda self: self.settings.solver_options, doc="Backend options.")
+    work_limit = property(lambda self: self.settings.work_limit, doc="Work budget per step.")
 
     # -- set-up -----------------------------------------------------------------------------
     def reset(self, robot: Robot, model: LinearModel | None, Ts: float) -> None:
@@ -516,8 +549,11 @@ class MPCController:
             self.problem = None
             self.solver = None
         else:
-            self.problem = condense(Ad, Bs_free, Q, self.r, self.N, P=P,
-                                    w_s=self.switch_penalty, B_const=B_const)
+            from threadpoolctl import threadpool_limits
+
+            with threadpool_limits(1):  # the same H (to the last bit) on every machine
+                self.problem = condense(Ad, Bs_free, Q, self.r, self.N, P=P,
+                                        w_s=self.switch_penalty, B_const=B_const)
             opts = {"block_size": self.n_plan, **self.solver_options}
             self.solver = make_solver(self.solver_name, self.problem.H, **opts)
         self._plan = np.zeros(self.N * self.n_plan)
@@ -548,7 +584,8 @@ class MPCController:
             self.problems.append({"state": np.array(state, dtype=float), "f": f,
                                   "warm_start": warm})
         try:
-            sol = self.solver.solve(f, time_limit=self.time_limit, warm_start=warm)
+            sol = self.solver.solve(f, time_limit=self.time_limit, warm_start=warm,
+                                    work_limit=self.settings.work_limit)
         except Exception as exc:  # never crash the control loop: fall back to the warm start
             self.n_errors += 1
             if self.n_errors == 1:

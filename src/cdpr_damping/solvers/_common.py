@@ -29,10 +29,12 @@ __all__ = [
     "STATUS_CODES",
     "Solution",
     "SolverNotInstalledError",
+    "cheap_plan",
     "objective",
     "optimality_tolerance",
     "validate_H",
     "validate_f",
+    "validate_time_limit",
     "validate_warm_start",
 ]
 
@@ -43,10 +45,12 @@ DEFAULT_RTOL: float = 1e-6
 #: times :data:`DEFAULT_RTOL`).
 DEFAULT_ATOL: float = 1e-6
 
-#: The statuses a :class:`Solution` can carry.
-STATUSES: tuple[str, ...] = ("optimal", "time_limit", "node_limit", "error")
+#: The statuses a :class:`Solution` can carry. New statuses are appended, so that the codes
+#: of :data:`STATUS_CODES` never move.
+STATUSES: tuple[str, ...] = ("optimal", "time_limit", "node_limit", "error", "work_limit")
 #: Numeric code of each status, as logged per step in a run's diagnostics (key ``"status"``):
-#: ``optimal`` 0, ``time_limit`` 1, ``node_limit`` 2, ``error`` 3. Only 0 counts as certified.
+#: ``optimal`` 0, ``time_limit`` 1, ``node_limit`` 2, ``error`` 3, ``work_limit`` 4. Only 0
+#: counts as certified.
 STATUS_CODES: dict[str, int] = {name: code for code, name in enumerate(STATUSES)}
 
 
@@ -91,9 +95,10 @@ class Solution:
         A proven lower bound on the optimal ``J`` (cost units); ``-inf`` when the solver
         proved nothing.
     status : str
-        ``"optimal"`` (certified within the solver's tolerance), ``"time_limit"``,
-        ``"node_limit"`` or ``"error"`` (the plan is then only a fallback, e.g. the warm start
-        or zeros).
+        One of :data:`STATUSES`: ``"optimal"`` (certified within the solver's tolerance),
+        ``"time_limit"`` (stopped by the wall-clock limit), ``"work_limit"`` (stopped by the
+        deterministic work budget), ``"node_limit"``, or ``"error"`` (the plan is then only a
+        fallback, e.g. the warm start or zeros).
     solve_time : float
         Wall-clock time of the solve, s.
     nodes : int
@@ -132,8 +137,63 @@ class Solution:
 
 
 def objective(H: NDArray[np.float64], f: NDArray[np.float64], x: NDArray[np.float64]) -> float:
-    """Return ``1/2 x'Hx + f'x`` (cost units)."""
-    return float(0.5 * x @ (H @ x) + f @ x)
+    """Return ``1/2 x'Hx + f'x`` (cost units) for a 0/1 plan ``x``.
+
+    Sums the entries of ``H`` and ``f`` selected by ``x`` (no BLAS call: this runs on the
+    timed path of every solve, where a multi-threaded BLAS could oversubscribe the CPU).
+    """
+    idx = np.flatnonzero(x >= 0.5)
+    if idx.size == 0:
+        return 0.0
+    return float(0.5 * H[np.ix_(idx, idx)].sum() + f[idx].sum())
+
+
+def cheap_plan(
+    H: NDArray[np.float64],
+    f: NDArray[np.float64],
+    warm_start: NDArray[np.float64] | None,
+    deadline: float,
+    reason: str,
+) -> Solution:
+    """The best plan that costs no setup: zeros or the warm start, improved by 1-flip descent.
+
+    Used when a time limit cannot cover a backend's setup (e.g. the eigen-decomposition of a
+    large ``H``). Each move flips the variable that lowers ``J`` most (``(1 - 2 x_i) g_i +
+    H_ii / 2`` with ``g = Hx + f``), at most ``2n`` moves, stopping at ``deadline``
+    (``time.perf_counter()`` s); numpy only, no BLAS.
+
+    Returns
+    -------
+    Solution
+        Status ``"time_limit"``, bound ``-inf``, ``info["reason"] = reason``; the fields
+        ``objective``, ``solve_time`` and ``solver`` are filled in by the caller.
+    """
+    n = H.shape[0]
+    diag = np.diag(H).copy()
+    best_x, best_v = np.zeros(n), 0.0
+    starts = [np.zeros(n)] + ([warm_start] if warm_start is not None else [])
+    moves = 0
+    for x0 in starts:
+        x = np.where(x0 >= 0.5, 1.0, 0.0)
+        idx = np.flatnonzero(x)
+        g = f + H[:, idx].sum(axis=1)
+        v = objective(H, f, x)
+        for _ in range(2 * n):
+            if time.perf_counter() > deadline:
+                break
+            delta = (1.0 - 2.0 * x) * g + 0.5 * diag
+            i = int(np.argmin(delta))
+            if not delta[i] < -1e-12 * max(1.0, abs(v)):
+                break
+            g += (1.0 - 2.0 * x[i]) * H[:, i]
+            x[i] = 1.0 - x[i]
+            v += float(delta[i])
+            moves += 1
+        if v < best_v:
+            best_x, best_v = x, v
+    return Solution(x=best_x, objective=best_v, bound=-np.inf, status="time_limit",
+                    solve_time=0.0, nodes=0, solver="",
+                    info={"reason": reason, "cheap_plan_moves": moves})
 
 
 def validate_H(H: ArrayLike, *, sym_tol: float = 1e-9) -> NDArray[np.float64]:
@@ -195,15 +255,25 @@ def validate_warm_start(x0: ArrayLike | None, n: int) -> NDArray[np.float64] | N
     return (x0 >= 0.5).astype(np.float64)
 
 
-def validate_time_limit(time_limit: float | None) -> float | None:
-    """Check a time limit (s): ``None`` (no limit) or a positive finite number."""
+def validate_time_limit(time_limit: float | None, name: str = "time_limit") -> float | None:
+    """Check a time limit (s): ``None`` or ``inf`` (no limit) or a positive finite number.
+
+    Raises
+    ------
+    ValueError
+        On a non-numeric, non-positive or nan value (the message names ``name``).
+    """
     if time_limit is None:
         return None
-    t = float(time_limit)
+    try:
+        t = float(time_limit)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number of seconds, "
+                         f"got {time_limit!r}") from None
     if not np.isfinite(t) or t <= 0.0:
         if t == float("inf"):
             return None
-        raise ValueError(f"time_limit must be a positive number of seconds, got {time_limit!r}")
+        raise ValueError(f"{name} must be a positive number of seconds, got {time_limit!r}")
     return t
 
 
@@ -227,15 +297,89 @@ class MIQPSolver:
     #: Structure hints every backend accepts and may ignore.
     HINTS: frozenset[str] = frozenset({"block_size", "threads"})
 
-    def __init__(self, H: ArrayLike, **options: Any) -> None:
-        unknown = sorted(set(options) - self.HINTS)
-        if unknown:  # a misspelt option must not be silently ignored
-            import inspect
+    #: Model of the construction time (s) for a Hessian of order ``n``:
+    #: ``rate * n ** SETUP_POWER``, the rate being the smallest of the last constructions
+    #: timed by :func:`~cdpr_damping.solvers.make_solver` (:attr:`SETUP_RATE` before any):
+    #: the cost of the computation itself, which a loaded machine only stretches, as it
+    #: stretches the search.
+    SETUP_POWER: float = 2.0
+    SETUP_RATE: float = 1e-8
 
-            own = [p for p in inspect.signature(type(self).__init__).parameters
-                   if p not in ("self", "H", "options")]
+    @classmethod
+    def setup_estimate(cls, n: int, options: dict[str, Any]) -> float:
+        """Predicted construction time for order ``n``, s (no cache counted).
+
+        Parameters
+        ----------
+        n : int
+            Order of H.
+        options : dict
+            Backend options.
+
+        Returns
+        -------
+        float
+        """
+        obs = cls.__dict__.get("_setup_rates")
+        rate = float(min(obs)) if obs else cls.SETUP_RATE
+        return rate * float(n) ** cls.SETUP_POWER
+
+    @classmethod
+    def record_setup(cls, n: int, seconds: float) -> None:
+        """Add a measured construction to the setup-time model (the last 9 are kept).
+
+        Parameters
+        ----------
+        n : int
+            Order of H.
+        seconds : float
+            Measured construction time, s.
+        """
+        if n > 0 and seconds > 0.0:
+            if "_setup_rates" not in cls.__dict__:
+                cls._setup_rates = []
+            cls._setup_rates.append(seconds / float(n) ** cls.SETUP_POWER)
+            del cls._setup_rates[:-9]
+
+    @classmethod
+    def setup_blocker(cls, n: int, options: dict[str, Any]) -> str | None:
+        """Why the backend cannot be set up right now within a time limit, if anything
+        besides its setup time forbids it (e.g. kernels not compiled yet).
+
+        Parameters
+        ----------
+        n : int
+            Order of H.
+        options : dict
+            Backend options.
+
+        Returns
+        -------
+        str or None
+            The reason, or ``None``.
+        """
+        return None
+
+    @classmethod
+    def accepted_options(cls) -> frozenset[str]:
+        """Names of the options the backend accepts (its constructor's keywords and
+        :attr:`HINTS`).
+
+        Returns
+        -------
+        frozenset of str
+        """
+        import inspect
+
+        own = [p for p in inspect.signature(cls.__init__).parameters
+               if p not in ("self", "H", "options")]
+        return frozenset(own) | cls.HINTS
+
+    def __init__(self, H: ArrayLike, **options: Any) -> None:
+        unknown = sorted(set(options) - self.accepted_options())
+        if unknown:  # a misspelt option must not be silently ignored
             raise ValueError(f"solver {self.name!r}: unknown option(s) {', '.join(unknown)}; "
-                             f"accepted: {', '.join(sorted(set(own) | self.HINTS))}")
+                             f"accepted: {', '.join(sorted(self.accepted_options()))}")
         self.H = validate_H(H)
         self.n = self.H.shape[0]
         self.options = dict(options)
@@ -245,6 +389,7 @@ class MIQPSolver:
         f: ArrayLike,
         time_limit: float | None = None,
         warm_start: ArrayLike | None = None,
+        work_limit: float | None = None,
     ) -> Solution:
         """Minimise ``1/2 x'Hx + f'x`` over binary ``x``.
 
@@ -256,6 +401,11 @@ class MIQPSolver:
             Wall-clock budget, s. ``None``: no limit.
         warm_start : array_like, shape (n,), optional
             A candidate plan (rounded to binary) used as first incumbent / MIP start.
+        work_limit : float, optional
+            Deterministic work budget, nominal s (``None``: none): the solver stops after the
+            work it does in that time on the calibration machine, whatever the load, so that
+            the plan is the same on every run. How each backend maps it is documented on the
+            backend (``bnb``: counted work; ``gurobi``: its ``WorkLimit``).
 
         Returns
         -------
@@ -264,8 +414,9 @@ class MIQPSolver:
         t0 = time.perf_counter()
         f = validate_f(f, self.n)
         tl = validate_time_limit(time_limit)
+        wl = validate_time_limit(work_limit, "work_limit")
         ws = validate_warm_start(warm_start, self.n)
-        sol = self._solve(f, tl, ws, t0)
+        sol = self._solve(f, tl, ws, t0, wl)
         x = np.where(np.asarray(sol.x, dtype=np.float64) >= 0.5, 1.0, 0.0)
         sol.x = x
         sol.objective = objective(self.H, f, x)
@@ -280,6 +431,7 @@ class MIQPSolver:
         time_limit: float | None,
         warm_start: NDArray[np.float64] | None,
         t0: float,
+        work_limit: float | None = None,
     ) -> Solution:
         raise NotImplementedError
 
