@@ -107,6 +107,7 @@ nav:
           - api/scenario.md
           - api/experiment.md
           - api/sweep.md
+          - api/campaign.md
           - api/realtime.md
           - api/metrics.md
           - api/validity.md

@@ -75,6 +75,11 @@ def finish_campaign(campaign, out: Path, fmt: str, plots: bool = True) -> dict:
 def cmd_campaign(args) -> int:
     """Run (or resume) a campaign, then write its statistics and figures.
 
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``campaign`` arguments.
+
     Returns
     -------
     int
@@ -111,6 +116,11 @@ def cmd_campaign(args) -> int:
 
 def cmd_tune(args) -> int:
     """Tune controllers of a scenario with Optuna over a small campaign.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``tune`` arguments.
 
     Returns
     -------

@@ -73,6 +73,15 @@ class InlineExecutor(Executor):
     def submit(self, fn, /, *args, **kwargs) -> Future:  # type: ignore[override]
         """Run ``fn(*args, **kwargs)`` now.
 
+        Parameters
+        ----------
+        fn : callable
+            The call.
+        *args
+            Its positional arguments.
+        **kwargs
+            Its keyword arguments.
+
         Returns
         -------
         concurrent.futures.Future

@@ -146,11 +146,26 @@ class Tuning:
     source: str = "<dict>"
 
     def with_trials(self, trials: int) -> Tuning:
-        """The same tuning with another number of trials per controller."""
+        """The same tuning with another number of trials per controller.
+
+        Parameters
+        ----------
+        trials : int
+            Trials per controller, >= 1.
+
+        Returns
+        -------
+        Tuning
+        """
         return dataclasses.replace(self, trials=chk.integer(trials, "trials", low=1))
 
     def directions(self) -> list[str]:
-        """``"minimize"`` or ``"maximize"`` per objective."""
+        """``"minimize"`` or ``"maximize"`` per objective (from the metric's direction).
+
+        Returns
+        -------
+        list of str
+        """
         better = {c.name: c.better for c in metric_columns(self.campaign.labels)}
         return ["maximize" if better.get(o) == "higher" else "minimize"
                 for o in self.objectives]
@@ -619,7 +634,12 @@ class TuningResult:
     written: list[Path] = field(default_factory=list)
 
     def text(self) -> str:
-        """A summary: per controller, the baseline and the chosen trial's objectives."""
+        """A summary: per controller, the baseline and the chosen trial's objectives.
+
+        Returns
+        -------
+        str
+        """
         obj = ", ".join(self.tuning.objectives)
         lines = [f"tuning {self.tuning.campaign.name}: {self.tuning.trials} trials per "
                  f"controller on {self.tuning.campaign.cases} cases; objectives "
