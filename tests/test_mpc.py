@@ -89,7 +89,7 @@ class RecordingSolver:
         self.n, self.status, self.fail = n, status, fail
         self.warm = []
 
-    def solve(self, f, time_limit=None, warm_start=None):
+    def solve(self, f, time_limit=None, warm_start=None, work_limit=None):
         self.warm.append(np.array(warm_start))
         if self.fail:
             raise RuntimeError("backend crashed")
