@@ -9,6 +9,10 @@ process pool on one machine, or a distributed engine's executor (Dask's
 
     cases = [Case("paper-table3", "MPC", dx0=d) for d in disturbances]
     results = run_cases(cases, max_workers=2)
+
+For Monte Carlo at scale (sampled cases, paired controllers, resumable result tables,
+statistics, Dask clusters, tuning) use :mod:`cdpr_damping.campaign` and ``cdpr-damping
+campaign``; this module stays as the small in-memory helper the tutorials use.
 """
 
 from __future__ import annotations
