@@ -14,8 +14,9 @@ class and public method defined in the package check with :mod:`numpydoc.validat
 * it has a ``Returns`` section when it returns something (``RT01``; ``Yields`` for a
   generator, ``YD01``).
 
-A class is checked against its constructor. A dataclass may document its fields under
-``Attributes`` instead of ``Parameters`` (a record a user receives more than builds); then
+A class is checked against its constructor. A dataclass (or a NamedTuple) may document its
+fields under ``Attributes`` instead of ``Parameters`` (a record a user receives more than
+builds); then
 every constructor argument must be there, and every name there must be an attribute of the
 class. Properties are attributes, not callables, and are not checked.
 
@@ -166,8 +167,9 @@ def _attributes_rule(cls: type, validator) -> list[tuple[str, str]]:
     missing = set(validator.signature_parameters) - documented - attributes
     if missing:
         errs.append(("PR01", f"Parameters {missing} not documented (Parameters or Attributes)"))
-    unknown = {a for a in attributes if not hasattr(cls, a)
-               and a not in {f.name for f in dataclasses.fields(cls)}}
+    fields = ({f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls)
+              else set(getattr(cls, "_fields", ())))
+    unknown = {a for a in attributes if not hasattr(cls, a) and a not in fields}
     if unknown:
         errs.append(("PR02", f"Attributes {unknown} are not attributes of the class"))
     return errs
@@ -185,7 +187,8 @@ def violations(name: str, obj: object) -> list[tuple[str, str]]:
     if inspect.isclass(obj):
         if not _own_constructor(obj):
             errs = [e for e in errs if not e[0].startswith("PR")]
-        elif dataclasses.is_dataclass(obj) and "Attributes" in validator.section_titles:
+        elif ((dataclasses.is_dataclass(obj) or hasattr(obj, "_fields"))  # or a NamedTuple
+              and "Attributes" in validator.section_titles):
             errs = [e for e in errs if e[0] not in ("PR01", "PR03")]
             errs += _attributes_rule(obj, validator)
     return errs

@@ -69,16 +69,16 @@ class FaultDetectionSettings(Settings):
         A larger loss is a failed valve (stuck closed); a smaller one a degraded valve.
     min_extra : float
         Smallest extra thrust (fraction of T_max while commanded closed) declared stuck open.
+    bias_time : float
+        Time constant of the running mean removed from the exact-state residual, s: a robot
+        as built differs from the model by a nearly constant force (its rest-pose offset),
+        which must not read as a stuck-open valve.
     margin : float
         Isolation margin: the best hypothesis must beat the best one on another valve by
         this much in the test statistic (chi-square units) before it is declared.
     windows : int
         Number of staggered test windows (their starts are ``window / windows`` apart, so
         that one of them starts soon after any fault onset).
-    bias_time : float
-        Time constant of the running mean removed from the exact-state residual, s: a robot
-        as built differs from the model by a nearly constant force (its rest-pose offset),
-        which must not read as a stuck-open valve.
     holdoff : float
         With a Kalman filter, no test during the first ``holdoff`` seconds of a run nor before
         its covariance has first converged (its innovations are not white before); with any

@@ -39,7 +39,7 @@ class BnBOptions(NamedTuple):
     ``None`` means "automatic" and is resolved per ``H`` by the solver; the resolved tuple
     (no ``None`` left) is what the kernels receive.
 
-    Parameters
+    Attributes
     ----------
     block_size : int or None
         Variables per time step (thrusters, ``n_a``), variables ordered time-step-major. Used
