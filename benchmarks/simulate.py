@@ -1,7 +1,7 @@
 """Speed and accuracy of the open-loop simulation, ours against MuJoCo as a yardstick.
 
 For every shipped robot: a ``--t-end`` s open-loop run from the reference deviation (planar:
-SPEC.md's (30 mm, -20 mm, 50 mrad); spatial: 20 mm and 20 mrad on every coordinate), sampled
+the reference (30 mm, -20 mm, 50 mrad); spatial: 20 mm and 20 mrad on every coordinate), sampled
 every 10 ms from Python as a controller would be.
 
 * ours: :func:`cdpr_damping.simulate.simulate` (RK4, 1 ms step, numba kernels), timed end to end

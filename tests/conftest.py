@@ -7,7 +7,7 @@ import pytest
 
 from cdpr_damping import load_robot
 
-#: Reference initial deviation of the paper-table3 scenario (SPEC.md): m, m, rad.
+#: Reference initial deviation of the paper-table3 scenario (docs/reference.md): m, m, rad.
 DX0_PLANAR = np.array([0.030, -0.020, 0.050])
 
 

@@ -22,7 +22,7 @@ from cdpr_damping.simulate import simulate  # noqa: E402
 
 pytestmark = pytest.mark.mujoco
 
-#: Reference initial deviation (SPEC.md, paper-table3): m, m, rad.
+#: Reference initial deviation (docs/reference.md, paper-table3): m, m, rad.
 DX0_PLANAR = np.array([0.030, -0.020, 0.050])
 #: Spatial deviation of similar size: 20 mm on each position axis, 20 mrad on each angle.
 DX0_SPATIAL = np.full(6, 0.020)

@@ -37,7 +37,7 @@ def test_unknown_robot_name_lists_shipped():
 
 
 def test_reference_tensions(planar):
-    # SPEC.md: tau_e = (8.422, 9.661, 17.088) N to 3 decimals
+    # docs/reference.md: tau_e = (8.422, 9.661, 17.088) N to 3 decimals
     np.testing.assert_allclose(planar.tau_e, [8.422, 9.661, 17.088], atol=5e-4)
 
 

@@ -9,7 +9,7 @@ CSV table (:mod:`.columns`, :mod:`.store`), so an interrupted campaign resumes w
 stopped (:mod:`.runner`). :mod:`.stats` and :mod:`.plots` summarise a table; :mod:`.tune`
 tunes controller settings with Optuna over a small campaign.
 
-Command line: ``cdpr-damping campaign SPEC.toml --out DIR`` and ``cdpr-damping tune``.
+Command line: ``cdpr-damping campaign CAMPAIGN.toml --out DIR`` and ``cdpr-damping tune``.
 Extras: ``campaign`` (pandas, pyarrow, tqdm), ``dask`` (distributed), ``tune``
 (optuna).
 """

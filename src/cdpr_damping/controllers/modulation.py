@@ -3,7 +3,7 @@
 A modulator turns the allocated thrust vector ``t`` (N, ``0 <= t_i <= T_max_i``) into the
 :class:`~cdpr_damping.controllers.base.ValveCommand` of the coming sampling period ``Ts``. It is
 called once per period (the controller's sampling period is also the PWM carrier period, as in
-``shared/SPEC.md``: 100 Hz).
+docs/reference.md: 100 Hz).
 
 * :class:`PWM`: duty cycle ``d_i = t_i / T_max_i``; valve i is open on ``[0, d_i Ts)``. The
   closing edge is sent to the simulator as an exact instant inside the period, so the mean thrust
