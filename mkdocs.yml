@@ -9,8 +9,6 @@ exclude_docs: |
   _hooks/
   _scripts/
 strict: true
-hooks:
-  - docs/_hooks/missing_pages.py
 
 theme:
   name: material

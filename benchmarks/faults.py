@@ -25,7 +25,9 @@ from cdpr_damping.valves import FAULT_KINDS, FaultSettings
 
 
 def run(sc, kind, valve, t_fault, reconfigure):
-    fault = FaultSettings(valve=valve, kind=kind, t=t_fault, factor=0.5, seed=valve)
+    # degraded: 40 % of the thrust left; intermittent: half of the openings missed
+    fault = FaultSettings(valve=valve, kind=kind, t=t_fault,
+                          factor=0.4 if kind == "degraded" else 0.5, seed=valve)
     fdi = FaultDetectionSettings(detect=reconfigure, reconfigure=reconfigure)
     return compare(sc.replace(faults=(fault,), fdi=fdi)).metrics[1:]
 

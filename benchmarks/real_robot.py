@@ -98,10 +98,33 @@ def estimator_cost(sc, controller="PWM"):
         return out
 
     KalmanFilter.estimate = timed
+    try:  # the filter alone (its fault detector, which it calls per frame, is timed apart)
+        compare(sc.replace(fdi=FaultDetectionSettings(detect=False)), only=[controller])
+    finally:
+        KalmanFilter.estimate = original
+    return {name: (float(np.median(a)), float(np.percentile(a, 99)), float(np.max(a)))
+            for name, a in (("wall", np.array(times)), ("cpu", np.array(cpu)))}
+
+
+def fdi_cost(sc, controller="PWM"):
+    """Wall and CPU time of the fault detector's test per Kalman frame, s."""
+    from cdpr_damping.fdi import FaultDetector
+
+    times, cpu = [], []
+    original = FaultDetector.step
+
+    def timed(self, *args, **kwargs):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        out = original(self, *args, **kwargs)
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
+        return out
+
+    FaultDetector.step = timed
     try:
         compare(sc, only=[controller])
     finally:
-        KalmanFilter.estimate = original
+        FaultDetector.step = original
     return {name: (float(np.median(a)), float(np.percentile(a, 99)), float(np.max(a)))
             for name, a in (("wall", np.array(times)), ("cpu", np.array(cpu)))}
 
@@ -153,6 +176,9 @@ def main() -> None:
     for name, (med, p99, mx) in estimator_cost(sc).items():
         print(f"Kalman filter per step ({name} time): median {1e3 * med:.3f} ms, p99 "
               f"{1e3 * p99:.3f} ms, max {1e3 * mx:.3f} ms (goal <= 1 ms)")
+    for name, (med, p99, mx) in fdi_cost(sc).items():
+        print(f"fault detector per frame ({name} time): median {1e3 * med:.3f} ms, p99 "
+              f"{1e3 * p99:.3f} ms, max {1e3 * mx:.3f} ms")
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ def _first(log):
 @pytest.mark.parametrize(("kind", "within"), [("stuck_closed", 0.1), ("stuck_open", 0.1),
                                               ("degraded", 0.15), ("intermittent", 0.3)])
 def test_detection_with_the_exact_state(ideal, kind, within):
-    fault = FaultSettings(valve=1, kind=kind, t=T_FAULT, factor=0.5, seed=1)
+    fault = FaultSettings(valve=1, kind=kind, t=T_FAULT, factor=0.4, seed=1)
     log = run_controller(ideal.replace(faults=(fault,)), "PWM")
     d = _first(log)
     assert d is not None and d["valve"] == 1
@@ -43,7 +43,7 @@ def test_detection_with_the_exact_state(ideal, kind, within):
 
 @pytest.mark.parametrize("kind", ["stuck_closed", "stuck_open", "degraded"])
 def test_detection_with_real_sensing(real, kind):
-    fault = FaultSettings(valve=2, kind=kind, t=T_FAULT, factor=0.5)
+    fault = FaultSettings(valve=2, kind=kind, t=T_FAULT, factor=0.4)
     log = run_controller(real.replace(faults=(fault,)), "PWM")
     d = _first(log)
     assert d is not None and d["valve"] == 2

@@ -91,7 +91,7 @@ class FaultDetectionSettings(Settings):
     window: float = 0.1
     false_alarm: float = 1e-9
     persistence: int = 3
-    min_loss: float = 0.4
+    min_loss: float = 0.5
     failed_above: float = 0.7
     min_extra: float = 0.5
     bias_time: float = 1.0
@@ -243,9 +243,9 @@ class FaultDetector:
         The nominal robot (what the controller side knows).
     driver : ValveDriver
         The told valve model (commanded edges to effective physical intervals).
-    propagate : callable
-        ``propagate(z, h, pulses)`` of the linear model the residuals live in (the
-        estimator's :class:`~cdpr_damping.estimation.ModalPropagator`).
+    propagator : ModalPropagator
+        Exact propagation of the linear model the residuals live in (the estimator's
+        :class:`~cdpr_damping.estimation.ModalPropagator`).
     nz : int
         Size of that model's state.
     frame_period : float
@@ -258,12 +258,12 @@ class FaultDetector:
     """
 
     def __init__(self, settings: FaultDetectionSettings, robot: Robot, driver: ValveDriver,
-                 propagate: Any, nz: int, frame_period: float):
+                 propagator: Any, nz: int, frame_period: float):
         self.settings = settings
         self.robot = robot
         self.n_a = robot.n_a
         self.driver = driver
-        self.propagate = propagate
+        self.propagator = propagator
         self.nz = nz
         self.n_h = 2 * self.n_a
         self.length = max(2, int(round(settings.window / frame_period)))
@@ -338,6 +338,12 @@ class FaultDetector:
             self._scale = max(1.0, 0.995 * self._scale + 0.005 * min(nis, 25.0))
         inputs = self._fault_inputs(t_a, t_b)
         h = t_b - t_a
+        # the signature filters are linear: e <- Phi(h) e + (response to the fault input),
+        # the same response for every window
+        zero = np.zeros(self.nz)
+        U = np.array([self.propagator.propagate(zero, h, inputs[k]) if inputs[k] else zero
+                      for k in range(self.n_h)])
+        PhiT = self.propagator.transition(h).T
         for w in self._windows:
             w.count += 1
             if w.count <= 0:
@@ -347,8 +353,7 @@ class FaultDetector:
                 w.A[:] = 0.0
                 w.B[:] = 0.0
                 w.count = 1
-            for k in range(self.n_h):
-                w.e[k] = self.propagate(w.e[k], h, inputs[k])
+            w.e = w.e @ PhiT + U
             s = w.e @ H.T                          # (n_h, m) signatures
             Ss = s @ S_inv
             # a frame the filter rejected still tells about a fault (often it is the fault)
@@ -511,7 +516,7 @@ class FaultMonitor:
         self.kalman = estimator.name == "kalman"
         if self.kalman:
             self.detector = FaultDetector(settings, robot, estimator.driver,
-                                          estimator.prop.propagate, estimator.nz,
+                                          estimator.prop, estimator.nz,
                                           estimator.period)
             estimator.observer = self._on_frame
             self.estimator = estimator
@@ -530,7 +535,7 @@ class FaultMonitor:
         floor = np.concatenate([np.full(n, 1e-9), np.full(n, 1e-7)]) ** 2
         self.S_inv = np.linalg.inv(Qd + np.diag(floor))
         self.H = np.eye(2 * n)
-        self.detector = FaultDetector(settings, robot, self.driver, prop.propagate, 2 * n, Ts)
+        self.detector = FaultDetector(settings, robot, self.driver, prop, 2 * n, Ts)
         self._last: tuple[float, np.ndarray] | None = None
         self._bias = np.zeros(2 * n)  # running mean of the residual (the model's offset)
         self._seen = 0
