@@ -106,3 +106,35 @@ def test_readme_main_job_into_new_directory(short_scenario, tmp_path, monkeypatc
                  "out/table3.json", "--quiet"]) == 0
     assert (tmp_path / "out" / "table3.json").exists()
     assert (tmp_path / "out" / "fig4_deviations.png").exists()
+
+
+def test_compare_work_limit_is_deterministic(short_scenario, tmp_path, capsys):
+    outs = []
+    for k in range(2):
+        js = tmp_path / f"m{k}.json"
+        assert main(["compare", "--scenario", str(short_scenario), "--only", "mpc",
+                     "--work-limit", "0.002", "--json", str(js), "--quiet"]) == 0
+        capsys.readouterr()
+        rows = json.loads(js.read_text())["metrics"]
+        outs.append([(r["N_s"], r["cost"]) for r in rows])
+    assert outs[0] == outs[1]
+
+
+def test_bad_flags_are_refused(capsys):
+    for argv in (["compare", "--time-limit", "nan"], ["compare", "--time-limit", "-1"],
+                 ["compare", "--only", "FOO"], ["realtime", "--deadline", "-1"],
+                 ["compare", "--reference", "bnb:0"], ["robot", "show", "."]):
+        with pytest.raises(SystemExit) if argv[1] in ("--time-limit", "--deadline") else \
+                _no_raise():
+            code = main(argv)
+            assert code == 2, argv
+        err = capsys.readouterr().err
+        assert "error" in err and "Traceback" not in err, argv
+
+
+class _no_raise:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False

@@ -253,6 +253,10 @@ def _mpc_changes(args) -> dict:
         changes["solver"] = args.solver
     if args.time_limit is not None:
         changes["time_limit"] = args.time_limit or None  # 0: no limit
+    if getattr(args, "work_limit", None) is not None:
+        changes["work_limit"] = args.work_limit or None
+        if args.time_limit is None:  # a work budget alone: the same plan on any load
+            changes["time_limit"] = None
     return changes
 
 
@@ -393,6 +397,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--solver", help="MIQP backend of the MPC rows (default: the scenario's)")
     c.add_argument("--time-limit", type=_nonnegative,
                    help="MPC solver deadline per step, s (0: none; default: the scenario's)")
+    c.add_argument("--work-limit", type=_nonnegative, metavar="SECONDS",
+                   help="MPC solver work budget per step, nominal s (deterministic: the same "
+                        "plans on any machine load; replaces the deadline unless --time-limit "
+                        "is also given)")
     c.add_argument("--reference", metavar="SOLVER[:SECONDS]|LOG.npz",
                    help="add the MPC row solved by another backend, e.g. gurobi:0.5 (about "
                         "8 min for paper-table3), or a saved run log of such a row")

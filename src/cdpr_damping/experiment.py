@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -183,6 +184,10 @@ def reference_plan(scenario: Scenario, reference: str) -> list[ControllerSpec] |
     except ValueError as exc:
         raise SettingsError("reference", "must be SOLVER[:SECONDS] or a .npz log",
                             reference) from exc
+    if not (math.isfinite(limit) and limit > 0):
+        raise SettingsError("reference", "the reference solver's time per step must be a "
+                            "finite number of seconds > 0 (a reference solved to optimality "
+                            "can take hours)", reference)
     mpcs = [s for s in scenario.controllers if s.type == "mpc"]
     if not mpcs:
         raise SettingsError("reference", f"scenario {scenario.name} has no MPC to re-solve")
