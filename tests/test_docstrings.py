@@ -56,17 +56,6 @@ OPTIONAL_MODULES: dict[str, str] = {}
 # GL08 no docstring; PR01 arguments not documented; PR02 documented arguments that do not
 # exist; PR03 documented out of order; PR04 no type; RT01 no Returns section.
 KNOWN: dict[str, set[str]] = {
-    # controllers/base.py: the protocol's and the open loop's methods have no docstring;
-    # ValveCommand documents its fields in prose, its constructors neither arguments nor
-    # return value.
-    "cdpr_damping.controllers.base.Controller.reset": {"GL08"},
-    "cdpr_damping.controllers.base.Controller.step": {"GL08"},
-    "cdpr_damping.controllers.base.OpenLoop.reset": {"GL08"},
-    "cdpr_damping.controllers.base.OpenLoop.step": {"GL08"},
-    "cdpr_damping.controllers.base.ValveCommand": {"PR01"},  # open_at, close_at, info
-    "cdpr_damping.controllers.base.ValveCommand.from_duty": {"PR01", "RT01"},  # duty, Ts, info
-    "cdpr_damping.controllers.base.ValveCommand.from_states": {"PR01", "RT01"},  # u, Ts, info
-    "cdpr_damping.controllers.base.ValveCommand.states_at": {"PR01", "RT01"},  # tau
     # controllers/modulation.py
     "cdpr_damping.controllers.modulation.Modulator.reset": {"PR01"},  # n_a, T_max, Ts
     "cdpr_damping.controllers.modulation.SchmittTrigger.reset": {"PR01"},  # n_a, T_max, Ts

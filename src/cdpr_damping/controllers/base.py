@@ -57,8 +57,15 @@ class ValveCommand:
     ``open_at = 0``, ``close_at = Ts * u`` (see :meth:`from_states`); PWM with duty ``d`` is
     ``[0, d Ts)``.
 
-    ``info`` carries per-step diagnostics (numbers only) that the simulator logs, such as
-    solver statistics.
+    Attributes
+    ----------
+    open_at : ndarray, shape (n_a,)
+        Opening instant of each valve, s after the start of the period.
+    close_at : ndarray, shape (n_a,)
+        Closing instant of each valve, s after the start of the period.
+    info : dict of str to float, optional
+        Per-step diagnostics (numbers only) that the simulator logs, such as solver
+        statistics; empty by default.
     """
 
     open_at: np.ndarray
@@ -68,19 +75,60 @@ class ValveCommand:
     @classmethod
     def from_states(cls, u: np.ndarray, Ts: float, info: dict[str, float] | None = None
                     ) -> ValveCommand:
-        """Valves held at ``u`` (0/1 per thruster) for the whole period."""
+        """Valves held at ``u`` (0/1 per thruster) for the whole period.
+
+        Parameters
+        ----------
+        u : ndarray, shape (n_a,)
+            Valve states, 1 open, 0 closed (an entry above 0.5 counts as open).
+        Ts : float
+            Length of the period, s.
+        info : dict of str to float, optional
+            Per-step diagnostics logged by the simulator (default none).
+
+        Returns
+        -------
+        ValveCommand
+            ``open_at = 0`` and ``close_at = Ts`` for the open valves, ``0`` for the closed.
+        """
         u = np.asarray(u)
         return cls(np.zeros(u.shape[0]), np.where(u > 0.5, Ts, 0.0), info or {})
 
     @classmethod
     def from_duty(cls, duty: np.ndarray, Ts: float, info: dict[str, float] | None = None
                   ) -> ValveCommand:
-        """PWM: each valve open for the first ``duty * Ts`` of the period (duty in [0, 1])."""
+        """PWM: each valve open for the first ``duty * Ts`` of the period.
+
+        Parameters
+        ----------
+        duty : ndarray, shape (n_a,)
+            Duty cycle of each valve, clipped to [0, 1].
+        Ts : float
+            Length of the period, s.
+        info : dict of str to float, optional
+            Per-step diagnostics logged by the simulator (default none).
+
+        Returns
+        -------
+        ValveCommand
+            ``open_at = 0`` and ``close_at = duty * Ts``.
+        """
         duty = np.clip(np.asarray(duty, dtype=float), 0.0, 1.0)
         return cls(np.zeros(duty.shape[0]), duty * Ts, info or {})
 
     def states_at(self, tau: float) -> np.ndarray:
-        """Valve states (0/1, int8) at time ``tau`` s after the start of the period."""
+        """Valve states at time ``tau`` after the start of the period.
+
+        Parameters
+        ----------
+        tau : float
+            Time since the start of the period, s.
+
+        Returns
+        -------
+        ndarray of int8, shape (n_a,)
+            1 where ``open_at <= tau < close_at`` (valve open), else 0.
+        """
         return ((self.open_at <= tau) & (tau < self.close_at)).astype(np.int8)
 
 
@@ -140,9 +188,37 @@ class Controller(Protocol):
 
     name: str
 
-    def reset(self, robot: Robot, model: LinearModel, Ts: float) -> None: ...
+    def reset(self, robot: Robot, model: LinearModel, Ts: float) -> None:
+        """Prepare for a run: called once before the first ``step``.
 
-    def step(self, t: float, state: np.ndarray) -> ValveCommand: ...
+        Parameters
+        ----------
+        robot : Robot
+            The robot the controller is told about (nominal).
+        model : LinearModel
+            Its continuous linear model about the rest pose.
+        Ts : float
+            Sampling period, s.
+        """
+        ...
+
+    def step(self, t: float, state: np.ndarray) -> ValveCommand:
+        """Valve command for the period that starts at ``t``.
+
+        Parameters
+        ----------
+        t : float
+            Sample time ``k Ts``, s.
+        state : ndarray, shape (2 n,)
+            Estimated ``[dx, xdot]`` (m and rad, m/s and rad/s) at the instant the command
+            takes effect.
+
+        Returns
+        -------
+        ValveCommand
+            When each valve opens and closes inside the coming period.
+        """
+        ...
 
 
 class OpenLoop:
@@ -155,8 +231,33 @@ class OpenLoop:
         self._Ts = 0.0
 
     def reset(self, robot: Robot, model: LinearModel, Ts: float) -> None:
+        """Store the number of valves and the sampling period.
+
+        Parameters
+        ----------
+        robot : Robot
+            The robot (only its number of thrusters ``n_a`` is used).
+        model : LinearModel
+            Its linearization (unused).
+        Ts : float
+            Sampling period, s.
+        """
         self._n_a = robot.n_a
         self._Ts = Ts
 
     def step(self, t: float, state: np.ndarray) -> ValveCommand:
+        """Every valve closed for the whole period.
+
+        Parameters
+        ----------
+        t : float
+            Sample time, s (unused).
+        state : ndarray, shape (2 n,)
+            ``[dx, xdot]``, SI (unused).
+
+        Returns
+        -------
+        ValveCommand
+            All valves closed.
+        """
         return ValveCommand.from_states(np.zeros(self._n_a), self._Ts)
