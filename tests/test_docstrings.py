@@ -56,10 +56,6 @@ OPTIONAL_MODULES: dict[str, str] = {}
 # GL08 no docstring; PR01 arguments not documented; PR02 documented arguments that do not
 # exist; PR03 documented out of order; PR04 no type; RT01 no Returns section.
 KNOWN: dict[str, set[str]] = {
-    # controllers/modulation.py
-    "cdpr_damping.controllers.modulation.Modulator.reset": {"PR01"},  # n_a, T_max, Ts
-    "cdpr_damping.controllers.modulation.SchmittTrigger.reset": {"PR01"},  # n_a, T_max, Ts
-    "cdpr_damping.controllers.modulation.SchmittTrigger.update": {"PR01", "RT01"},  # t_thrust
     # controllers/mpc.py: H, F, G, S_prev, Qx, P, R, N, n_a, w_s, F_past, f_const
     "cdpr_damping.controllers.mpc.CondensedMPC": {"PR01"},
     # controllers/two_stage.py

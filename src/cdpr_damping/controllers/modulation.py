@@ -56,8 +56,17 @@ class Modulator(Protocol):
     modulator."""
 
     def reset(self, n_a: int, T_max: np.ndarray | float, Ts: float) -> None:
-        """Prepare for ``n_a`` thrusters of thrust ``T_max`` (N) sampled every ``Ts`` s and
-        clear any internal state."""
+        """Set the sizes and clear any internal state.
+
+        Parameters
+        ----------
+        n_a : int
+            Number of valves.
+        T_max : float or ndarray, shape (n_a,)
+            Thrust of each open valve, N.
+        Ts : float
+            Sampling (carrier) period, s.
+        """
         ...
 
     def __call__(self, t_thrust: np.ndarray) -> ValveCommand:
@@ -191,13 +200,35 @@ class SchmittTrigger(_Base):
 
     def reset(self, n_a: int | None = None, T_max: np.ndarray | float | None = None,
               Ts: float | None = None) -> None:
-        """Close every valve (clear the hysteresis state); arguments left ``None`` keep their
-        previous value."""
+        """Close every valve (clear the hysteresis state) and set the sizes.
+
+        Arguments left ``None`` keep their previous value.
+
+        Parameters
+        ----------
+        n_a : int, optional
+            Number of valves.
+        T_max : float or ndarray, optional
+            Thrust of each open valve, N.
+        Ts : float, optional
+            Period, s.
+        """
         self._configure(n_a, T_max, Ts)
         self.state = np.zeros(self.n_a, dtype=np.int8)
 
     def update(self, t_thrust: np.ndarray) -> np.ndarray:
-        """Advance the trigger by one sample; returns the valve states (0/1, int8)."""
+        """Advance the trigger by one sample.
+
+        Parameters
+        ----------
+        t_thrust : ndarray, shape (n_a,)
+            Thrusts, N.
+
+        Returns
+        -------
+        ndarray of int8, shape (n_a,)
+            The valve states after the sample, 1 open, 0 closed (a copy).
+        """
         t = self._check(t_thrust)
         self.state = np.where(t > self.on, 1, np.where(t < self.off, 0, self.state)
                               ).astype(np.int8)
