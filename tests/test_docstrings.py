@@ -56,8 +56,6 @@ OPTIONAL_MODULES: dict[str, str] = {}
 # GL08 no docstring; PR01 arguments not documented; PR02 documented arguments that do not
 # exist; PR03 documented out of order; PR04 no type; RT01 no Returns section.
 KNOWN: dict[str, set[str]] = {
-    # controllers/mpc.py: H, F, G, S_prev, Qx, P, R, N, n_a, w_s, F_past, f_const
-    "cdpr_damping.controllers.mpc.CondensedMPC": {"PR01"},
     # controllers/two_stage.py
     "cdpr_damping.controllers.two_stage.TwoStageController.thrusts": {"PR01", "RT01"},  # state
     # fdi.py: Health.vector returns an array but has no Returns section

@@ -291,9 +291,10 @@ def prediction_matrices(Ad: np.ndarray, Bd: np.ndarray | list[np.ndarray], N: in
 class CondensedMPC:
     """The condensed binary QP of one MPC problem (eq. 32 -> ``1/2 U'HU + f'U + c``).
 
-    ``f = F x0 + F_past U_past + S_prev u_prev + f_const``.
+    ``f = F x0 + F_past U_past + S_prev u_prev + f_const``. Made by :func:`condense`; every
+    argument is kept as the attribute of the same name.
 
-    Attributes
+    Parameters
     ----------
     H : ndarray, shape (N n_a, N n_a)
         Constant Hessian (cost units).
@@ -303,10 +304,23 @@ class CondensedMPC:
         Constant part ``x0' G x0`` of the cost (not seen by the solver).
     S_prev : ndarray, shape (N n_a, n_a)
         Linear term per unit of the previously applied move (switching penalty, else zero).
-    F_past : ndarray, shape (N n_a, p n_a)
-        Linear term per unit of the moves still acting through the input delay.
-    f_const : ndarray, shape (N n_a,)
-        Linear term of a known constant input (e.g. a valve stuck open).
+    Qx : ndarray, shape (nx, nx)
+        State weight of the stages ``k < N``, ``C' Q C`` (per m^2, per rad^2).
+    P : ndarray, shape (nx, nx)
+        Terminal state weight on ``x_N``.
+    R : ndarray, shape (n_a, n_a)
+        Input weight per step (``r I``).
+    N : int
+        Horizon, steps.
+    n_a : int
+        Number of valves (binaries per step).
+    w_s : float
+        Switching penalty weight (0: none).
+    F_past : ndarray, shape (N n_a, p n_a), optional
+        Linear term per unit of the moves still acting through the input delay (default:
+        none, ``p = 0``).
+    f_const : ndarray, shape (N n_a,), optional
+        Linear term of a known constant input, e.g. a valve stuck open (default zeros).
     """
 
     def __init__(self, H, F, G, S_prev, Qx, P, R, N, n_a, w_s, F_past=None, f_const=None):
