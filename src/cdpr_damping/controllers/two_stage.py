@@ -340,7 +340,32 @@ class TwoStageController:
                                       info.delay_close - info.delay_open)
 
     def thrusts(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, bool]:
-        """Stages 1-3 for the state ``[dx, xdot]``: returns ``(f, t, beta, in_dead_zone)``."""
+        """Stages 1-3 (feedback, dead zone, allocation) for the state ``[dx, xdot]``.
+
+        Parameters
+        ----------
+        state : ndarray, shape (2 n,)
+            Deviation from the equilibrium and rates (m, rad, m/s, rad/s).
+
+        Returns
+        -------
+        f : ndarray, shape (n,)
+            Desired generalised wrench ``-K_f xdot`` (eq. 14), N and N m.
+        t : ndarray, shape (n_a,)
+            Allocated thrusts, N, ``0 <= t <= T_max`` (:func:`allocate`); zero in the dead
+            zone and for the valves it may not use (:meth:`set_actuators`), whose wrench, for
+            those stuck open, is subtracted from ``f`` before allocating.
+        beta : float
+            Saturation scaling of the allocation (eq. 19): 1 in the dead zone, 0 when no
+            valve is usable.
+        in_dead_zone : bool
+            Whether the dead zone zeroed the thrusts.
+
+        Raises
+        ------
+        RuntimeError
+            Before :meth:`reset`.
+        """
         if self.robot is None:
             raise RuntimeError("call reset() before step()")
         robot = self.robot
