@@ -56,8 +56,6 @@ OPTIONAL_MODULES: dict[str, str] = {}
 # GL08 no docstring; PR01 arguments not documented; PR02 documented arguments that do not
 # exist; PR03 documented out of order; PR04 no type; RT01 no Returns section.
 KNOWN: dict[str, set[str]] = {
-    # fdi.py: Health.vector returns an array but has no Returns section
-    "cdpr_damping.fdi.Health.vector": {"RT01"},
     # mujoco_bridge.py: one-line docstrings without Parameters / Returns
     "cdpr_damping.mujoco_bridge.MujocoRobot.reset": {"PR01"},  # dx0, xdot0
     "cdpr_damping.mujoco_bridge.MujocoRobot.run": {"PR01", "RT01"},  # dx0, t_end, Ts, ...

@@ -153,7 +153,13 @@ class Health:
         return cls(np.ones(n_a), np.zeros(n_a, dtype=bool))
 
     def vector(self) -> np.ndarray:
-        """Log row: the thrust factor of each valve, -1 where stuck open."""
+        """The health as one row of the run log.
+
+        Returns
+        -------
+        ndarray, shape (n_a,)
+            The thrust factor of each valve (1 healthy, 0 failed), -1 where stuck open.
+        """
         return np.where(self.stuck_open, -1.0, self.factor)
 
     def actuator_info(self, base: ActuatorInfo, T_nominal: np.ndarray) -> ActuatorInfo:
