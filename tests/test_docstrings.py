@@ -56,16 +56,6 @@ OPTIONAL_MODULES: dict[str, str] = {}
 # GL08 no docstring; PR01 arguments not documented; PR02 documented arguments that do not
 # exist; PR03 documented out of order; PR04 no type; RT01 no Returns section.
 KNOWN: dict[str, set[str]] = {
-    # mujoco_bridge.py: one-line docstrings without Parameters / Returns
-    "cdpr_damping.mujoco_bridge.MujocoRobot.reset": {"PR01"},  # dx0, xdot0
-    "cdpr_damping.mujoco_bridge.MujocoRobot.run": {"PR01", "RT01"},  # dx0, t_end, Ts, ...
-    "cdpr_damping.mujoco_bridge.MujocoRobot.set_thrust": {"PR01"},  # thrust
-    "cdpr_damping.mujoco_bridge.MujocoRobot.step": {"PR01"},  # duration
-    "cdpr_damping.mujoco_bridge.MujocoRun": {"PR01"},  # t, x, xdot, tension
-    "cdpr_damping.mujoco_bridge.import_mujoco": {"RT01"},
-    "cdpr_damping.mujoco_bridge.mjcf": {"PR01", "RT01"},  # robot, timestep, integrator
-    "cdpr_damping.mujoco_bridge.planar_mjcf": {"PR01", "RT01"},  # robot, timestep, integrator
-    "cdpr_damping.mujoco_bridge.run_open_loop": {"PR01", "RT01"},  # robot, dx0, t_end, ...
     # realtime.py
     "cdpr_damping.realtime.RealtimeResult": {"PR01"},  # Ts, deadline, lateness, compute, ...
     "cdpr_damping.realtime.RealtimeResult.summary": {"GL08"},

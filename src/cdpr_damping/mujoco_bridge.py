@@ -40,7 +40,18 @@ _HINT = 'MuJoCo is not installed; install it with: pip install "cdpr-damping[muj
 
 
 def import_mujoco():
-    """Import and return the ``mujoco`` module, or raise ImportError with the install hint."""
+    """Import and return the ``mujoco`` module.
+
+    Returns
+    -------
+    module
+        The ``mujoco`` package.
+
+    Raises
+    ------
+    ImportError
+        With the install hint when MuJoCo is not installed.
+    """
     try:
         import mujoco
     except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -59,7 +70,23 @@ def _to3(v: np.ndarray, kind: str) -> np.ndarray:
 
 
 def mjcf(robot: Robot, timestep: float = 1e-3, integrator: str = "RK4") -> str:
-    """MJCF text of ``robot`` (planar or spatial); see the module docstring for the mapping."""
+    """MJCF text of ``robot`` (planar or spatial); see the module docstring for the mapping.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot to model.
+    timestep : float
+        MuJoCo step, s (default 1 ms).
+    integrator : str
+        MuJoCo integrator (``"Euler"``, ``"RK4"``, ``"implicit"`` or ``"implicitfast"``;
+        default ``"RK4"``, the scheme of our simulator).
+
+    Returns
+    -------
+    str
+        The MJCF (MuJoCo XML) model.
+    """
     kind = robot.kind
     inertia = np.asarray(robot.inertia_body, dtype=float)
     if kind == "planar":
@@ -133,7 +160,28 @@ def mjcf(robot: Robot, timestep: float = 1e-3, integrator: str = "RK4") -> str:
 
 
 def planar_mjcf(robot: Robot, timestep: float = 1e-3, integrator: str = "RK4") -> str:
-    """MJCF text of the planar ``robot`` (slide y, slide z, hinge about x)."""
+    """MJCF text of the planar ``robot`` (slide y, slide z, hinge about x).
+
+    Parameters
+    ----------
+    robot : Robot
+        A planar robot.
+    timestep : float
+        MuJoCo step, s (default 1 ms).
+    integrator : str
+        MuJoCo integrator (``"Euler"``, ``"RK4"``, ``"implicit"`` or ``"implicitfast"``;
+        default ``"RK4"``, the scheme of our simulator).
+
+    Returns
+    -------
+    str
+        The MJCF (MuJoCo XML) model, as :func:`mjcf`.
+
+    Raises
+    ------
+    ValueError
+        If ``robot`` is not planar.
+    """
     if robot.kind != "planar":
         raise ValueError(f"planar_mjcf needs a planar robot, {robot.name!r} is {robot.kind}")
     return mjcf(robot, timestep, integrator)
@@ -141,10 +189,20 @@ def planar_mjcf(robot: Robot, timestep: float = 1e-3, integrator: str = "RK4") -
 
 @dataclass
 class MujocoRun:
-    """Samples of a MuJoCo run: times (s), absolute pose (K, n), rates (K, n), tensions (K, n_c).
+    """Samples of a MuJoCo run, one row per sample ``k Ts``, ``k = 0 .. K``.
 
-    ``tension`` is the spring force plus the tendon damping force as MuJoCo applies it (it may
-    be negative on a slack cable, where eq. 13 would give zero).
+    Attributes
+    ----------
+    t : ndarray, shape (K + 1,)
+        Sample times, s.
+    x : ndarray, shape (K + 1, n)
+        Absolute pose (m, rad).
+    xdot : ndarray, shape (K + 1, n)
+        Pose rates (m/s, rad/s).
+    tension : ndarray, shape (K + 1, n_c)
+        Cable forces, N: the spring force plus the tendon damping force as MuJoCo applies it
+        (it may be negative on a slack cable, where eq. 13 would give zero); no rows, shape
+        (0, n_c), when the run did not record them.
     """
 
     t: np.ndarray
@@ -162,7 +220,8 @@ class MujocoRobot:
     timestep : float
         MuJoCo step in s (default 1 ms).
     integrator : str
-        MuJoCo integrator (default ``"RK4"``, the scheme of our simulator).
+        MuJoCo integrator (``"Euler"``, ``"RK4"``, ``"implicit"`` or ``"implicitfast"``;
+        default ``"RK4"``, the scheme of our simulator).
     """
 
     def __init__(self, robot: Robot, timestep: float = 1e-3, integrator: str = "RK4"):
@@ -178,7 +237,20 @@ class MujocoRobot:
         return self.robot.n
 
     def reset(self, dx0: np.ndarray, xdot0: np.ndarray | None = None) -> None:
-        """Start at pose ``x_e + dx0`` with rates ``xdot0`` (default 0), time 0."""
+        """Start at pose ``x_e + dx0`` with rates ``xdot0``, time 0, thrusts zero.
+
+        Parameters
+        ----------
+        dx0 : ndarray, shape (n,)
+            Initial deviation of the pose from the rest pose ``x_e`` (m, rad).
+        xdot0 : ndarray, shape (n,), optional
+            Initial pose rates (m/s, rad/s); default zero.
+
+        Raises
+        ------
+        ValueError
+            If ``dx0`` does not have shape (n,).
+        """
         n = self.n
         dx0 = np.asarray(dx0, dtype=float)
         if dx0.shape != (n,):
@@ -214,11 +286,21 @@ class MujocoRobot:
         return m.tendon_stiffness * stretch + m.tendon_damping * d.ten_velocity
 
     def set_thrust(self, thrust: np.ndarray) -> None:
-        """Set the thruster forces (N, one per thruster), held until changed.
+        """Set the thruster forces, held until changed.
 
         Each thruster is a MuJoCo ``motor`` on a site at its body-frame position, with the
         force direction as gear, so the force turns with the platform at every RK4 stage, as in
         our simulator.
+
+        Parameters
+        ----------
+        thrust : ndarray, shape (n_a,)
+            Force of each thruster, N.
+
+        Raises
+        ------
+        ValueError
+            If ``thrust`` does not have shape (n_a,).
         """
         thrust = np.asarray(thrust, dtype=float)
         if thrust.shape != (self.robot.n_a,):
@@ -226,7 +308,18 @@ class MujocoRobot:
         self.data.ctrl[:] = thrust
 
     def step(self, duration: float) -> None:
-        """Advance by ``duration`` s (a whole number of MuJoCo steps)."""
+        """Advance by ``duration`` (a whole number of MuJoCo steps).
+
+        Parameters
+        ----------
+        duration : float
+            Time to advance, s: a multiple of the MuJoCo timestep.
+
+        Raises
+        ------
+        ValueError
+            If ``duration`` is not a multiple of the timestep.
+        """
         nstep = int(round(duration / self.timestep))
         if abs(nstep * self.timestep - duration) > 1e-9 * max(1.0, duration):
             raise ValueError(f"duration {duration} is not a multiple of the step "
@@ -240,13 +333,42 @@ class MujocoRobot:
             ) -> MujocoRun:
         """Run to ``t_end`` from ``x_e + dx0``, sampled every ``Ts`` from Python.
 
-        ``thrust(t, x, xdot)``, if given, is called at every sample and returns the thrusts (N)
-        held over the coming period (zero-order hold, like a controller). ``valves(t, x, xdot)``
-        instead returns a :class:`~cdpr_damping.controllers.base.ValveCommand` for the period
-        (ideal valves, thrust ``T_max`` while open); MuJoCo can switch a valve only between two
-        of its steps, so each step takes the valve states at its midpoint: the edges are exact
-        only when they fall on the step grid (choose the timestep accordingly). Without either,
-        the run is the open loop. ``x`` is the absolute pose.
+        Without ``thrust`` or ``valves`` the run is the open loop. MuJoCo can switch a valve
+        only between two of its steps, so with ``valves`` each step takes the valve states at
+        its midpoint: the edges are exact only when they fall on the step grid (choose the
+        timestep accordingly).
+
+        Parameters
+        ----------
+        dx0 : ndarray, shape (n,)
+            Initial deviation of the pose from the rest pose ``x_e`` (m, rad).
+        t_end : float
+            Duration of the run, s: a multiple of ``Ts``.
+        Ts : float
+            Sampling period, s (default 10 ms): a multiple of the MuJoCo timestep.
+        xdot0 : ndarray, shape (n,), optional
+            Initial pose rates (m/s, rad/s); default zero.
+        record_tension : bool
+            Record the cable forces at every sample (default True).
+        thrust : callable, optional
+            ``thrust(t, x, xdot)``, called at every sample with the time (s), the absolute
+            pose (m, rad) and the rates (m/s, rad/s), returns the thrusts (N, shape (n_a,))
+            held over the coming period (zero-order hold, like a controller).
+        valves : callable, optional
+            ``valves(t, x, xdot)``, the same arguments, returns a
+            :class:`~cdpr_damping.controllers.base.ValveCommand` for the period (ideal
+            valves, thrust ``T_max`` while open). Not together with ``thrust``.
+
+        Returns
+        -------
+        MujocoRun
+            The samples at ``k Ts``, ``k = 0 .. t_end / Ts``.
+
+        Raises
+        ------
+        ValueError
+            If both ``thrust`` and ``valves`` are given, or ``t_end`` is not a multiple of
+            ``Ts``, or ``Ts`` not a multiple of the timestep.
         """
         if thrust is not None and valves is not None:
             raise ValueError("give thrust or valves, not both")
@@ -296,5 +418,27 @@ class MujocoRobot:
 
 def run_open_loop(robot: Robot, dx0: np.ndarray, t_end: float, Ts: float = 0.01,
                   timestep: float = 1e-3, integrator: str = "RK4") -> MujocoRun:
-    """One open-loop MuJoCo run of ``robot`` (see :meth:`MujocoRobot.run`)."""
+    """One open-loop MuJoCo run of ``robot`` (see :meth:`MujocoRobot.run`).
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot to run.
+    dx0 : ndarray, shape (n,)
+        Initial deviation of the pose from the rest pose ``x_e`` (m, rad); rates zero.
+    t_end : float
+        Duration of the run, s: a multiple of ``Ts``.
+    Ts : float
+        Sampling period, s (default 10 ms): a multiple of ``timestep``.
+    timestep : float
+        MuJoCo step, s (default 1 ms).
+    integrator : str
+        MuJoCo integrator (``"Euler"``, ``"RK4"``, ``"implicit"`` or ``"implicitfast"``;
+        default ``"RK4"``, the scheme of our simulator).
+
+    Returns
+    -------
+    MujocoRun
+        The samples at ``k Ts``, cable forces included.
+    """
     return MujocoRobot(robot, timestep, integrator).run(dx0, t_end, Ts)
