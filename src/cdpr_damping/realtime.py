@@ -28,7 +28,26 @@ __all__ = ["RealtimeResult", "run_realtime"]
 
 @dataclass
 class RealtimeResult:
-    """Timing of a paced run: per step, its lateness and compute time (s), and the misses."""
+    """Timing of a paced run: per step, its lateness and compute time, and the misses.
+
+    Attributes
+    ----------
+    log : RunLog
+        The run (its diagnostics include ``compute_time`` and ``lateness``).
+    Ts : float
+        Sampling period, s.
+    deadline : float
+        Compute budget per step, s.
+    compute : ndarray, shape (n_steps,)
+        Wall-clock time of each controller step, s.
+    lateness : ndarray, shape (n_steps,)
+        How late each step started after its tick ``k Ts``, s.
+    missed : list of tuple of (int, float, float)
+        The steps that missed their deadline (compute time above ``deadline``, or lateness
+        plus compute time above ``Ts``): ``(k, t, used)``, with the step's index ``k``
+        (0-based), its simulated time ``t`` (s) and ``used``, its lateness plus compute
+        time (s).
+    """
 
     log: RunLog
     Ts: float
@@ -38,6 +57,15 @@ class RealtimeResult:
     missed: list[tuple[int, float, float]]  # (step, t, compute + lateness)
 
     def summary(self) -> str:
+        """Human-readable report of the timing.
+
+        Returns
+        -------
+        str
+            Several lines: the compute time (median, 99th percentile, maximum) and the start
+            lateness (median, maximum) in ms, the number of missed deadlines, then the first
+            50 misses (step, time in s, time used in ms).
+        """
         c = self.compute * 1e3
         lines = [
             f"real-time run of {self.log.controller} on {self.log.robot}: "
