@@ -56,8 +56,6 @@ OPTIONAL_MODULES: dict[str, str] = {}
 # GL08 no docstring; PR01 arguments not documented; PR02 documented arguments that do not
 # exist; PR03 documented out of order; PR04 no type; RT01 no Returns section.
 KNOWN: dict[str, set[str]] = {
-    # simulate.py: xdot0 is documented before t_end and Ts, the signature has it after
-    "cdpr_damping.simulate.simulate": {"PR03"},
     # solvers: the backends' constructors take **options (the structure hints block_size,
     # threads passed on to MIQPSolver) and have no ``**options`` entry
     "cdpr_damping.solvers.daqp.DaqpSolver": {"PR01"},

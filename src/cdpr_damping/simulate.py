@@ -355,10 +355,14 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
         The nominal robot: what the controller and the estimator know.
     controller : Controller or None
         ``None`` runs the open loop (valves closed).
-    dx0, xdot0 : ndarray
-        Initial deviation from the plant's rest pose (m, rad) and rates (default zero).
-    t_end, Ts : float
-        Duration and controller period in s.
+    dx0 : ndarray, shape (n,)
+        Initial deviation from the plant's rest pose (m, rad).
+    t_end : float
+        Duration of the run, s (default 10 s).
+    Ts : float
+        Controller period, s (default 10 ms).
+    xdot0 : ndarray, shape (n,), optional
+        Initial pose rates (m/s, rad/s); default zero.
     model : LinearModel, optional
         Linear model handed to ``controller.reset`` (default: :func:`linearize` of ``robot``).
     simulation : SimulationSettings, optional
