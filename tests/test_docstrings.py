@@ -55,13 +55,7 @@ OPTIONAL_MODULES: dict[str, str] = {}
 # Key: the object's canonical name (module.qualname); value: the numpydoc codes it may fail.
 # GL08 no docstring; PR01 arguments not documented; PR02 documented arguments that do not
 # exist; PR03 documented out of order; PR04 no type; RT01 no Returns section.
-KNOWN: dict[str, set[str]] = {
-    # solvers: the backends' constructors take **options (the structure hints block_size,
-    # threads passed on to MIQPSolver) and have no ``**options`` entry
-    "cdpr_damping.solvers.daqp.DaqpSolver": {"PR01"},
-    "cdpr_damping.solvers.enumerate.EnumerateSolver": {"PR01"},
-    "cdpr_damping.solvers.gurobi.GurobiSolver": {"PR01"},
-}
+KNOWN: dict[str, set[str]] = {}
 
 
 def _package_modules() -> list[str]:

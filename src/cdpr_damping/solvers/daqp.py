@@ -45,8 +45,12 @@ class DaqpSolver(MIQPSolver):
         binary plan (``x_i^2 = x_i``).
     settings : dict, optional
         Extra DAQP settings passed as keywords to ``daqp.solve`` (e.g. ``iter_limit``).
-    block_size, threads : optional
+    block_size, threads : int, optional
         Accepted for interface compatibility; unused (DAQP is single threaded).
+    **options
+        Passed on to :class:`~cdpr_damping.solvers.MIQPSolver`, which raises ``ValueError``
+        for a name the backend does not accept (a misspelt option is never ignored); every
+        option of this backend is a named argument above, so any keyword here is an error.
 
     Notes
     -----

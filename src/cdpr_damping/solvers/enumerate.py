@@ -29,11 +29,16 @@ class EnumerateSolver(MIQPSolver):
         Symmetric Hessian, ``n <= 20``.
     chunk : int, optional
         Plans evaluated per vectorised chunk (default 65536).
+    **options
+        The structure hints ``block_size`` and ``threads``
+        (:attr:`~cdpr_damping.solvers.MIQPSolver.HINTS`), accepted for interface
+        compatibility and unused; :class:`~cdpr_damping.solvers.MIQPSolver` refuses any
+        other name.
 
     Raises
     ------
     ValueError
-        If ``n > 20``.
+        If ``n > 20``, or an option other than ``block_size`` and ``threads`` is given.
 
     Notes
     -----

@@ -54,6 +54,10 @@ class GurobiSolver(MIQPSolver):
         Further Gurobi parameters, set verbatim (e.g. ``{"MIPFocus": 1}``).
     block_size : int, optional
         Accepted for interface compatibility; unused.
+    **options
+        Passed on to :class:`~cdpr_damping.solvers.MIQPSolver`, which raises ``ValueError``
+        for a name the backend does not accept (a misspelt option is never ignored); every
+        option of this backend is a named argument above, so any keyword here is an error.
 
     Notes
     -----
