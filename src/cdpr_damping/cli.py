@@ -376,7 +376,8 @@ def build_parser() -> argparse.ArgumentParser:
     sc.set_defaults(func=cmd_scenario)
 
     s = sub.add_parser("simulate", help="open-loop run of the nonlinear model")
-    s.add_argument("--robot", default="planar-3c4t")
+    s.add_argument("--robot", default="planar-3c4t",
+                   help="shipped robot name or path to a .toml file (default: planar-3c4t)")
     s.add_argument("--t-end", type=_positive, default=10.0, help="duration, s")
     s.add_argument("--dx0", type=_finite, nargs="+", help="initial deviation (m, rad)")
     s.add_argument("--xdot0", type=_finite, nargs="+", help="initial rates (m/s, rad/s)")
@@ -408,9 +409,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_compare)
 
     rt = sub.add_parser("realtime", help="software-in-the-loop run paced to wall-clock time")
-    rt.add_argument("--scenario", default="paper-table3")
+    rt.add_argument("--scenario", default="paper-table3",
+                    help="shipped scenario name or path to a .toml file (default: paper-table3)")
     rt.add_argument("--controller", default="MPC", help="name of one of the scenario's")
-    rt.add_argument("--solver")
+    rt.add_argument("--solver", help="MIQP backend, for an MPC controller (default: the "
+                                     "scenario's)")
     rt.add_argument("--time-limit", type=_nonnegative,
                     help="solver deadline per step, s (0: none)")
     rt.add_argument("--deadline", type=_positive, help="step deadline, s (default: Ts)")
