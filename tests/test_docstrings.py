@@ -55,49 +55,7 @@ OPTIONAL_MODULES: dict[str, str] = {}
 # Key: the object's canonical name (module.qualname); value: the numpydoc codes it may fail.
 # GL08 no docstring; PR01 arguments not documented; PR02 documented arguments that do not
 # exist; PR03 documented out of order; PR04 no type; RT01 no Returns section.
-KNOWN: dict[str, set[str]] = {
-    # controllers/base.py: the protocol's and the open loop's methods have no docstring;
-    # ValveCommand documents its fields in prose, its constructors neither arguments nor
-    # return value.
-    "cdpr_damping.controllers.base.Controller.reset": {"GL08"},
-    "cdpr_damping.controllers.base.Controller.step": {"GL08"},
-    "cdpr_damping.controllers.base.OpenLoop.reset": {"GL08"},
-    "cdpr_damping.controllers.base.OpenLoop.step": {"GL08"},
-    "cdpr_damping.controllers.base.ValveCommand": {"PR01"},  # open_at, close_at, info
-    "cdpr_damping.controllers.base.ValveCommand.from_duty": {"PR01", "RT01"},  # duty, Ts, info
-    "cdpr_damping.controllers.base.ValveCommand.from_states": {"PR01", "RT01"},  # u, Ts, info
-    "cdpr_damping.controllers.base.ValveCommand.states_at": {"PR01", "RT01"},  # tau
-    # controllers/modulation.py
-    "cdpr_damping.controllers.modulation.Modulator.reset": {"PR01"},  # n_a, T_max, Ts
-    "cdpr_damping.controllers.modulation.SchmittTrigger.reset": {"PR01"},  # n_a, T_max, Ts
-    "cdpr_damping.controllers.modulation.SchmittTrigger.update": {"PR01", "RT01"},  # t_thrust
-    # controllers/mpc.py: H, F, G, S_prev, Qx, P, R, N, n_a, w_s, F_past, f_const
-    "cdpr_damping.controllers.mpc.CondensedMPC": {"PR01"},
-    # controllers/two_stage.py
-    "cdpr_damping.controllers.two_stage.TwoStageController.thrusts": {"PR01", "RT01"},  # state
-    # fdi.py: Health.vector returns an array but has no Returns section
-    "cdpr_damping.fdi.Health.vector": {"RT01"},
-    # mujoco_bridge.py: one-line docstrings without Parameters / Returns
-    "cdpr_damping.mujoco_bridge.MujocoRobot.reset": {"PR01"},  # dx0, xdot0
-    "cdpr_damping.mujoco_bridge.MujocoRobot.run": {"PR01", "RT01"},  # dx0, t_end, Ts, ...
-    "cdpr_damping.mujoco_bridge.MujocoRobot.set_thrust": {"PR01"},  # thrust
-    "cdpr_damping.mujoco_bridge.MujocoRobot.step": {"PR01"},  # duration
-    "cdpr_damping.mujoco_bridge.MujocoRun": {"PR01"},  # t, x, xdot, tension
-    "cdpr_damping.mujoco_bridge.import_mujoco": {"RT01"},
-    "cdpr_damping.mujoco_bridge.mjcf": {"PR01", "RT01"},  # robot, timestep, integrator
-    "cdpr_damping.mujoco_bridge.planar_mjcf": {"PR01", "RT01"},  # robot, timestep, integrator
-    "cdpr_damping.mujoco_bridge.run_open_loop": {"PR01", "RT01"},  # robot, dx0, t_end, ...
-    # realtime.py
-    "cdpr_damping.realtime.RealtimeResult": {"PR01"},  # Ts, deadline, lateness, compute, ...
-    "cdpr_damping.realtime.RealtimeResult.summary": {"GL08"},
-    # simulate.py: xdot0 is documented before t_end and Ts, the signature has it after
-    "cdpr_damping.simulate.simulate": {"PR03"},
-    # solvers: the backends' constructors take **options (the structure hints block_size,
-    # threads passed on to MIQPSolver) and have no ``**options`` entry
-    "cdpr_damping.solvers.daqp.DaqpSolver": {"PR01"},
-    "cdpr_damping.solvers.enumerate.EnumerateSolver": {"PR01"},
-    "cdpr_damping.solvers.gurobi.GurobiSolver": {"PR01"},
-}
+KNOWN: dict[str, set[str]] = {}
 
 
 def _package_modules() -> list[str]:
