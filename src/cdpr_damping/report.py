@@ -49,14 +49,14 @@ def axis_labels(n: int) -> list[str]:
     return [f"q{j + 1}" for j in range(n)]
 
 
-def controller_colors(logs: Sequence[RunLog]) -> dict[str, str]:
+def controller_colors(runs: Sequence[RunLog | str]) -> dict[str, str]:
     """One colour per controller, the same in every figure: the open loop grey, the others
     ``C0, C1, ...`` in order of first appearance.
 
     Parameters
     ----------
-    logs : sequence of RunLog
-        The runs, in the order of the table.
+    runs : sequence of RunLog or str
+        The runs (or their controller names), in the order of the table.
 
     Returns
     -------
@@ -64,10 +64,11 @@ def controller_colors(logs: Sequence[RunLog]) -> dict[str, str]:
         Controller name -> matplotlib colour.
     """
     colors: dict[str, str] = {}
-    for log in logs:
-        if log.controller not in colors:
-            colors[log.controller] = ("0.6" if log.controller == OPEN_LOOP
-                                      else f"C{sum(c != '0.6' for c in colors.values())}")
+    for run in runs:
+        name = run if isinstance(run, str) else run.controller
+        if name not in colors:
+            colors[name] = ("0.6" if name == OPEN_LOOP
+                            else f"C{sum(c != '0.6' for c in colors.values())}")
     return colors
 
 

@@ -75,12 +75,7 @@ class RobotFileError(FileError):
 
 
 def _keys(tbl: Any, allowed: set[str], where: str) -> dict[str, Any]:
-    tbl = chk.table(tbl, where)
-    for key in tbl:
-        if key not in allowed:
-            raise SettingsError(f"{where}.{key}" if where else key,
-                                f"unknown key; allowed: {', '.join(sorted(allowed))}")
-    return tbl
+    return chk.table_of(tbl, allowed, where)
 
 
 def _required(tbl: dict, key: str, where: str) -> Any:

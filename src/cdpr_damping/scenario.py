@@ -357,11 +357,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>",
     def fail(field_name: str, problem: str, value: Any = NO_VALUE) -> ScenarioFileError:
         return ScenarioFileError(source, field_name, problem, value)
 
-    if not isinstance(data, dict):
-        raise fail("", "must be a table", data)
-    for key in data:
-        if key not in SCENARIO_KEYS:
-            raise fail(key, "unknown key; allowed: " + ", ".join(sorted(SCENARIO_KEYS)))
+    with located(source, ScenarioFileError):
+        data = chk.table_of(data, SCENARIO_KEYS)
     robot_ref = data.get("robot")
     if not isinstance(robot_ref, str):
         raise fail("robot", "must be a robot name or a path", robot_ref)

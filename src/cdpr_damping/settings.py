@@ -31,6 +31,7 @@ __all__ = [
     "number",
     "sized",
     "table",
+    "table_of",
     "vector",
 ]
 
@@ -157,6 +158,34 @@ def table(value: Any, field: str) -> dict[str, Any]:
     if not isinstance(value, Mapping):
         raise SettingsError(field, "must be a table", value)
     return dict(value)
+
+
+def table_of(value: Any, allowed: Iterable[str], field: str = "", *,
+             what: str = "key") -> dict[str, Any]:
+    """A mapping whose keys are all in ``allowed`` (a TOML table of a known schema).
+
+    Parameters
+    ----------
+    value : object
+        The value to check.
+    allowed : iterable of str
+        The accepted keys (listed in the error).
+    field : str
+        Dotted path of the table, prefixed to the key in the error ("" at the top level).
+    what : str
+        What a key is called in the error ("key", "setting of a PWM controller", ...).
+
+    Returns
+    -------
+    dict
+    """
+    out = table(value, field)
+    allowed = sorted(allowed)
+    for key in out:
+        if key not in allowed:
+            raise SettingsError(f"{field}.{key}" if field else key,
+                                f"unknown {what}; allowed: " + ", ".join(allowed))
+    return out
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -345,11 +374,7 @@ class Settings:
         SettingsError
             Naming the unknown or invalid field.
         """
-        data = table({} if data is None else data, "")
-        allowed = cls.keys()
-        for key in data:
-            if key not in allowed:
-                raise SettingsError(key, "unknown key; allowed: " + ", ".join(sorted(allowed)))
+        data = table_of({} if data is None else data, cls.keys())
         return cls(**{**data, **extra})
 
     def to_dict(self) -> dict[str, Any]:

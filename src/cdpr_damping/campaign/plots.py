@@ -7,10 +7,11 @@ controller has the same colour here as in the Table 3 figures.
 from __future__ import annotations
 
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
+import matplotlib.ticker
 import numpy as np
+from matplotlib.figure import Figure  # no pyplot: no GUI backend, no global state
 
 from ..report import controller_colors
 from .spec import Campaign
@@ -18,12 +19,20 @@ from .spec import Campaign
 __all__ = ["plot_cdfs", "plot_gas_vs_cost", "plot_campaign"]
 
 
-def _colors(names: list[str]) -> dict[str, str]:
-    return controller_colors([SimpleNamespace(controller=n) for n in names])  # type: ignore[list-item]
+def _runs(campaign: Campaign, df: Any) -> tuple[list[str], dict[str, str], Any]:
+    """Controller names, their colours and the result rows that count (ok, within cases)."""
+    names = [s.name for s in campaign.controllers]
+    ok = df[(df["status"] == "ok") & (df["case"] < campaign.cases)]
+    return names, controller_colors(names), ok
 
 
-def _ok(df: Any, campaign: Campaign) -> Any:
-    return df[(df["status"] == "ok") & (df["case"] < campaign.cases)]
+def save_figure(fig: Figure, path: str | Path) -> Path:
+    """Lay out ``fig`` and write it to ``path`` (PNG, parent directories made); the path."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
 
 
 def plot_cdfs(campaign: Campaign, df: Any, path: str | Path) -> Path:
@@ -44,22 +53,15 @@ def plot_cdfs(campaign: Campaign, df: Any, path: str | Path) -> Path:
     -------
     Path
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker
-
-    names = [s.name for s in campaign.controllers]
-    colors = _colors(names)
-    ok = _ok(df, campaign)
+    names, colors, ok = _runs(campaign, df)
     panels = [(f"T_d_{lab}", f"damping time T_d of {lab} [s]", False)
               for lab in campaign.labels]
     panels += [("N_s", "valve switches N_s", True), ("gas_s", "gas [thruster-s]", True),
                ("J_cl", "closed-loop cost J_cl", True)]
     cols = 3
     rows = -(-len(panels) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False)
+    fig = Figure(figsize=(4.2 * cols, 3.3 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for ax, (col, label, logx) in zip(axes.flat, panels, strict=False):
         spans: list[np.ndarray] = []
         for name in names:
@@ -92,12 +94,7 @@ def plot_cdfs(campaign: Campaign, df: Any, path: str | Path) -> Path:
         ax.axis("off")
     fig.suptitle(f"campaign {campaign.name}: {campaign.cases} cases of "
                  f"{campaign.scenario.name}, {campaign.scenario.t_end:g} s (empirical CDFs)")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_gas_vs_cost(campaign: Campaign, df: Any, path: str | Path) -> Path:
@@ -114,16 +111,9 @@ def plot_gas_vs_cost(campaign: Campaign, df: Any, path: str | Path) -> Path:
     -------
     Path
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker
-
-    names = [s.name for s in campaign.controllers]
-    colors = _colors(names)
-    ok = _ok(df, campaign)
-    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    names, colors, ok = _runs(campaign, df)
+    fig = Figure(figsize=(6.4, 4.6))
+    ax = fig.subplots()
     for name in names:
         rows = ok[ok["controller"] == name]
         ax.scatter(rows["J_cl"].astype(float), rows["gas_s"].astype(float), s=12,
@@ -140,12 +130,7 @@ def plot_gas_vs_cost(campaign: Campaign, df: Any, path: str | Path) -> Path:
     ax.legend(fontsize=8)
     ax.set_title(f"campaign {campaign.name}: gas vs J_cl per run (lower left is better)",
                  fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_campaign(campaign: Campaign, df: Any, directory: str | Path) -> list[Path]:

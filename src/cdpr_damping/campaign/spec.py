@@ -449,13 +449,10 @@ def _parse_sample(data: Any, scenario: Scenario) -> SampleSpec:
             raise SettingsError(f"sample.{key}", "unknown key; allowed: "
                                 + ", ".join(sorted([*SAMPLE_KEYS, *present]))
                                 + f" (the settings sections of scenario {scenario.name!r})")
-        fields = chk.table(value, f"sample.{key}")
+        fields = chk.table_of(value, section.keys(), f"sample.{key}", what=f"field of {key}")
         parsed: dict[str, Range | Box] = {}
         for fname, fvalue in fields.items():
             where = f"sample.{key}.{fname}"
-            if fname not in section.keys():
-                raise SettingsError(where, f"unknown field of {key}; allowed: "
-                                    + ", ".join(sorted(section.keys())))
             if fname == "seed":
                 raise SettingsError(where, "seeds are drawn per case with sample.seeds = true")
             current = getattr(section, fname)
@@ -538,11 +535,8 @@ def campaign_from_dict(data: dict[str, Any], source: str = "<dict>",
     def fail(field_name: str, problem: str, value: Any = NO_VALUE) -> CampaignFileError:
         return CampaignFileError(source, field_name, problem, value)
 
-    if not isinstance(data, dict):
-        raise fail("", "must be a table", data)
-    for key in data:
-        if key not in CAMPAIGN_KEYS:
-            raise fail(key, "unknown key; allowed: " + ", ".join(sorted(CAMPAIGN_KEYS)))
+    with located(source, CampaignFileError):
+        data = chk.table_of(data, CAMPAIGN_KEYS)
     for key in ("scenario", "cases", "seed"):
         if key not in data:
             raise fail(key, "is missing")

@@ -173,17 +173,14 @@ class Tuning:
 
 def _parse_space(table: Any, spec: ControllerSpec, n: int) -> dict[str, ParamRange]:
     where = f"tune.space.{spec.name}"
-    table = chk.table(table, where)
-    if not table:
-        raise SettingsError(where, "needs at least one setting to tune")
     allowed = set(CONTROLLER_TYPES[spec.type].settings.keys())
     if spec.type == "two-stage":
         allowed.add(OFF_FRACTION)
+    table = chk.table_of(table, allowed, where, what=f"setting of a {spec.type} controller")
+    if not table:
+        raise SettingsError(where, "needs at least one setting to tune")
     out = {}
     for key, value in table.items():
-        if key not in allowed:
-            raise SettingsError(f"{where}.{key}", f"not a setting of a {spec.type} "
-                                "controller; allowed: " + ", ".join(sorted(allowed)))
         if key == OFF_FRACTION and "off" in table:
             raise SettingsError(f"{where}.{key}", "give off or off_fraction, not both")
         if key == OFF_FRACTION and "on" not in table:
@@ -248,12 +245,8 @@ def tuning_from_dict(data: dict[str, Any], source: str = "<dict>",
         raise fail("", "must be a table", data)
     if "tune" not in data:
         raise fail("tune", "is missing (the [tune] table)")
-    tune = data["tune"]
-    if not isinstance(tune, dict):
-        raise fail("tune", "must be a table", tune)
-    for key in tune:
-        if key not in TUNE_KEYS:
-            raise fail(f"tune.{key}", "unknown key; allowed: " + ", ".join(sorted(TUNE_KEYS)))
+    with located(source, TuneFileError):
+        tune = chk.table_of(data["tune"], TUNE_KEYS, "tune")
     for key in ("controllers", "space"):
         if key not in tune:
             raise fail(f"tune.{key}", "is missing")
@@ -569,18 +562,16 @@ def plot_pareto(tuning: Tuning, results: list[StudyResult], path: Path) -> Path:
     -------
     Path
     """
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..report import controller_colors
+    from .plots import save_figure
 
-    from .plots import _colors
-
-    colors = _colors([r.controller for r in results])
+    colors = controller_colors([r.controller for r in results])
     ox, oy = (tuning.objectives + tuning.objectives)[:2] if len(tuning.objectives) == 1 \
         else tuning.objectives[:2]
-    fig, axes = plt.subplots(1, len(results), figsize=(5.2 * len(results), 4.3),
-                             squeeze=False)
+    fig = Figure(figsize=(5.2 * len(results), 4.3))
+    axes = fig.subplots(1, len(results), squeeze=False)
     for ax, res in zip(axes.flat, results, strict=True):
         ok = [t for t in res.trials if t["values"] is not None]
         xs = [t["values"][0] for t in ok]
@@ -607,11 +598,7 @@ def plot_pareto(tuning: Tuning, results: list[StudyResult], path: Path) -> Path:
                      f"{tuning.campaign.scenario.t_end:g} s", fontsize=10)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _fmt_values(v: list[float] | None) -> str:

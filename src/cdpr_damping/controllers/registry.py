@@ -96,11 +96,7 @@ class ControllerSpec:
             raise SettingsError("name", "must be a non-empty string", name)
         fields = {k: v for k, v in data.items() if k not in ("name", "type")}
         kind = CONTROLLER_TYPES[ctype]
-        allowed = kind.settings.keys()
-        for key in fields:
-            if key not in allowed:
-                raise SettingsError(key, f"unknown key for a {ctype} controller; allowed: "
-                                    + ", ".join(sorted(allowed)))
+        chk.table_of(fields, kind.settings.keys(), what=f"key for a {ctype} controller")
         return cls(name, ctype, kind.settings.from_dict(fields))
 
     def build(self) -> Controller:
