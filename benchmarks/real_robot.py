@@ -84,11 +84,12 @@ def fmt(m, ref=None):
     return line
 
 
-def estimator_cost(sc, controller="PWM"):
-    """Wall and CPU time of KalmanFilter.estimate per step, s (timed in the loop): the CPU
-    time (``time.thread_time``) does not count the time another process held the core."""
+def method_cost(cls, method, sc, controller):
+    """Wall and CPU time per call of ``cls.method`` while ``controller`` runs ``sc``, s
+    (median, p99, max): the CPU time (``time.thread_time``) does not count the time another
+    process held the core."""
     times, cpu = [], []
-    original = KalmanFilter.estimate
+    original = getattr(cls, method)
 
     def timed(self, *args, **kwargs):
         t0, c0 = time.perf_counter(), time.thread_time()
@@ -97,36 +98,27 @@ def estimator_cost(sc, controller="PWM"):
         cpu.append(time.thread_time() - c0)
         return out
 
-    KalmanFilter.estimate = timed
-    try:  # the filter alone (its fault detector, which it calls per frame, is timed apart)
-        compare(sc.replace(fdi=FaultDetectionSettings(detect=False)), only=[controller])
-    finally:
-        KalmanFilter.estimate = original
-    return {name: (float(np.median(a)), float(np.percentile(a, 99)), float(np.max(a)))
-            for name, a in (("wall", np.array(times)), ("cpu", np.array(cpu)))}
-
-
-def fdi_cost(sc, controller="PWM"):
-    """Wall and CPU time of the fault detector's test per Kalman frame, s."""
-    from cdpr_damping.fdi import FaultDetector
-
-    times, cpu = [], []
-    original = FaultDetector.step
-
-    def timed(self, *args, **kwargs):
-        t0, c0 = time.perf_counter(), time.thread_time()
-        out = original(self, *args, **kwargs)
-        times.append(time.perf_counter() - t0)
-        cpu.append(time.thread_time() - c0)
-        return out
-
-    FaultDetector.step = timed
+    setattr(cls, method, timed)
     try:
         compare(sc, only=[controller])
     finally:
-        FaultDetector.step = original
+        setattr(cls, method, original)
     return {name: (float(np.median(a)), float(np.percentile(a, 99)), float(np.max(a)))
             for name, a in (("wall", np.array(times)), ("cpu", np.array(cpu)))}
+
+
+def estimator_cost(sc, controller="PWM"):
+    """Time of KalmanFilter.estimate per step, s: the filter alone (its fault detector, which
+    it calls per frame, is timed apart)."""
+    return method_cost(KalmanFilter, "estimate",
+                       sc.replace(fdi=FaultDetectionSettings(detect=False)), controller)
+
+
+def fdi_cost(sc, controller="PWM"):
+    """Time of the fault detector's test per Kalman frame, s."""
+    from cdpr_damping.fdi import FaultDetector
+
+    return method_cost(FaultDetector, "step", sc, controller)
 
 
 def main() -> None:

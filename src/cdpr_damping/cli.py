@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from ._argtypes import finite, nonnegative, positive
 
 __all__ = ["build_parser", "main"]
 
@@ -40,28 +41,6 @@ def _progress(label: str):
     return report
 
 
-# -- argument types (checked before anything runs) --------------------------------------------
-def _float(kind: str):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-        if kind == "positive" and not v > 0:
-            raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-        if kind == "nonnegative" and v < 0:
-            raise argparse.ArgumentTypeError(f"must be >= 0 (0: no limit), got {text!r}")
-        return v
-
-    parse.__name__ = f"{kind} number"
-    return parse
-
-
-_positive = _float("positive")
-_nonnegative = _float("nonnegative")
-_finite = _float("finite")
 
 
 # -- robot ------------------------------------------------------------------------------------
@@ -382,10 +361,10 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="open-loop run of the nonlinear model")
     s.add_argument("--robot", default="planar-3c4t",
                    help="shipped robot name or path to a .toml file (default: planar-3c4t)")
-    s.add_argument("--t-end", type=_positive, default=10.0, help="duration, s")
-    s.add_argument("--dx0", type=_finite, nargs="+", help="initial deviation (m, rad)")
-    s.add_argument("--xdot0", type=_finite, nargs="+", help="initial rates (m/s, rad/s)")
-    s.add_argument("--h", type=_positive, default=1e-3, help="largest RK4 step, s")
+    s.add_argument("--t-end", type=positive, default=10.0, help="duration, s")
+    s.add_argument("--dx0", type=finite, nargs="+", help="initial deviation (m, rad)")
+    s.add_argument("--xdot0", type=finite, nargs="+", help="initial rates (m/s, rad/s)")
+    s.add_argument("--h", type=positive, default=1e-3, help="largest RK4 step, s")
     s.add_argument("--out", help="save the run log: .npz (loadable), .csv or .mat (MATLAB)")
     s.add_argument("--plot", help="save a plot of the deviations (.png)")
     s.add_argument("--quiet", action="store_true")
@@ -396,9 +375,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", help="write all metrics to this JSON file")
     c.add_argument("--plots", help="directory for fig4_deviations.png and fig5_valves.png")
     c.add_argument("--solver", help="MIQP backend of the MPC rows (default: the scenario's)")
-    c.add_argument("--time-limit", type=_nonnegative,
+    c.add_argument("--time-limit", type=nonnegative,
                    help="MPC solver deadline per step, s (0: none; default: the scenario's)")
-    c.add_argument("--work-limit", type=_nonnegative, metavar="SECONDS",
+    c.add_argument("--work-limit", type=nonnegative, metavar="SECONDS",
                    help="MPC solver work budget per step, nominal s (deterministic: the same "
                         "plans on any machine load; replaces the deadline unless --time-limit "
                         "is also given)")
@@ -407,9 +386,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "8 min for paper-table3), or a saved run log of such a row")
     c.add_argument("--only", nargs="+", metavar="NAME",
                    help="run only these controllers (names as in the scenario)")
-    c.add_argument("--dx0", type=_finite, nargs="+", help="initial deviation (m, rad)")
-    c.add_argument("--xdot0", type=_finite, nargs="+", help="initial rates (m/s, rad/s)")
-    c.add_argument("--t-end", type=_positive, help="duration, s")
+    c.add_argument("--dx0", type=finite, nargs="+", help="initial deviation (m, rad)")
+    c.add_argument("--xdot0", type=finite, nargs="+", help="initial rates (m/s, rad/s)")
+    c.add_argument("--t-end", type=positive, help="duration, s")
     c.add_argument("--save-logs", help="directory to save every run log")
     c.add_argument("--log-format", choices=("npz", "csv", "mat"), default="npz",
                    help="format of --save-logs: npz (lossless, loadable; default), csv, mat")
@@ -422,10 +401,10 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--controller", default="MPC", help="name of one of the scenario's")
     rt.add_argument("--solver", help="MIQP backend, for an MPC controller (default: the "
                                      "scenario's)")
-    rt.add_argument("--time-limit", type=_nonnegative,
+    rt.add_argument("--time-limit", type=nonnegative,
                     help="solver deadline per step, s (0: none)")
-    rt.add_argument("--deadline", type=_positive, help="step deadline, s (default: Ts)")
-    rt.add_argument("--t-end", type=_positive, help="duration, s (default: the scenario's)")
+    rt.add_argument("--deadline", type=positive, help="step deadline, s (default: Ts)")
+    rt.add_argument("--t-end", type=positive, help="duration, s (default: the scenario's)")
     rt.add_argument("--out", help="save the run log (.npz, .csv or .mat)")
     rt.add_argument("--strict", action="store_true", help="exit 1 if a deadline was missed")
     rt.set_defaults(func=cmd_realtime)

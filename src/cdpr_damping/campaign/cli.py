@@ -12,17 +12,9 @@ import json
 import sys
 from pathlib import Path
 
+from .._argtypes import positive, positive_int
+
 __all__ = ["add_parsers", "cmd_campaign", "cmd_tune"]
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return v
 
 
 def _executor(text: str) -> str:
@@ -146,15 +138,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     ----------
     sub : argparse subparsers action
     """
-    from ..cli import _positive
-
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--out", required=True, help="output directory (resumable)")
     common.add_argument("--executor", type=_executor, default="process",
                         help="process (default: a local pool), dask (a local Dask cluster), "
                              "dask://HOST:PORT or tcp://HOST:PORT (an existing Dask "
                              "cluster), inline (this process)")
-    common.add_argument("--workers", type=_positive_int,
+    common.add_argument("--workers", type=positive_int,
                         help="local workers (default: all cores)")
     common.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -166,9 +156,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.add_argument("spec", help="campaign file (.toml) or shipped campaign name")
     c.add_argument("--format", choices=("parquet", "csv"), default="parquet",
                    help="result table: DIR/results.parquet (default) or DIR/results.csv")
-    c.add_argument("--timeout", type=_positive,
+    c.add_argument("--timeout", type=positive,
                    help="per-run wall-clock timeout, s (default: the file's, else none)")
-    c.add_argument("--cases", type=_positive_int,
+    c.add_argument("--cases", type=positive_int,
                    help="number of cases instead of the file's (case i is the same either "
                         "way: raise it to extend a campaign)")
     c.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
@@ -180,6 +170,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                                    "over a small campaign; writes the Pareto front, a PNG "
                                    "and a tuned scenario file.")
     t.add_argument("spec", help="tuning file (.toml) or shipped name")
-    t.add_argument("--trials", type=_positive_int, help="trials per controller "
+    t.add_argument("--trials", type=positive_int, help="trials per controller "
                    "(default: the file's)")
     t.set_defaults(func=cmd_tune)

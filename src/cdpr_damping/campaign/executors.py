@@ -136,9 +136,9 @@ def _ignore_sigint() -> None:
 
 def _probe() -> str:
     """Run on every Dask worker before a campaign: the package must import there."""
-    import cdpr_damping
+    from cdpr_damping import __version__  # imports the whole package on the worker
 
-    return cdpr_damping.__version__
+    return __version__
 
 
 def cpu_count() -> int:
