@@ -163,6 +163,27 @@ def test_cli_rejects_a_bad_file_with_one_error_line(tmp_path, capsys):
             "cdpr-damping campaign: error:")
 
 
+@pytest.mark.parametrize("command", ["campaign", "tune"])
+def test_cli_lists_the_shipped_files_and_needs_spec_and_out(command, tmp_path, capsys):
+    from cdpr_damping.cli import main
+    from cdpr_damping.tomlio import shipped_names
+
+    assert main([command, "--list"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [ln.split()[0] for ln in lines] == shipped_names("campaigns")
+    kinds = {ln.split()[0]: ln.split()[1] for ln in lines}
+    assert kinds["paper-table3-mc"] == "campaign" and kinds["paper-table3-tune"] == "tune"
+    for argv, missing in (([], "spec, --out"), (["paper-table3-mc"], "--out"),
+                          (["--out", str(tmp_path / "o")], "spec")):
+        with pytest.raises(SystemExit) as info:
+            main([command, *argv])
+        assert info.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err == (f"cdpr-damping {command}: error: the following arguments are "
+                       f"required: {missing} (or --list)")
+    assert not (tmp_path / "o").exists()
+
+
 def test_relative_scenario_path_resolves_against_the_campaign_file(tmp_path):
     sub = tmp_path / "scen"
     sub.mkdir()
@@ -257,7 +278,8 @@ def test_a_directory_of_another_campaign_is_refused(tmp_path):
         run_campaign(c, tmp_path / "other", quiet=True)
 
 
-def test_a_failing_run_is_recorded_and_the_campaign_goes_on(tmp_path, monkeypatch):
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_a_failing_run_is_recorded_and_the_campaign_goes_on(tmp_path, monkeypatch, fmt):
     import cdpr_damping.experiment as experiment
 
     real = experiment.run_controller
@@ -269,18 +291,27 @@ def test_a_failing_run_is_recorded_and_the_campaign_goes_on(tmp_path, monkeypatc
 
     c = campaign_from_dict(small(cases=4))
     monkeypatch.setattr(experiment, "run_controller", flaky)
-    run = run_campaign(c, tmp_path, executor="inline", quiet=True)
+    run = run_campaign(c, tmp_path, executor="inline", quiet=True, fmt=fmt)
     assert run.ran == 8 and run.failed == 1 and run.unfinished == 0
-    df = table(c, tmp_path)
+    df = table(c, tmp_path, fmt)
     bad = df[df["status"] == "failed"]
     assert list(bad["case"]) == [2] and list(bad["controller"]) == ["ST"]
     assert "RuntimeError: solver exploded" in bad["error"].iloc[0]
     assert math.isnan(bad["gas_s"].iloc[0]) and bad["dx0_y"].iloc[0] == case_inputs(c, 2).dx0[0]
     s = summarize(c, df)
     assert s["controllers"]["ST"]["failed"] == 1 and s["controllers"]["ST"]["ok"] == 3
-    # a failed row is a finished row: resuming does not retry it
+    # a failed row is a finished row: resuming does not retry it, unless asked to
     monkeypatch.setattr(experiment, "run_controller", real)
-    assert run_campaign(c, tmp_path, executor="inline", quiet=True).ran == 0
+    assert run_campaign(c, tmp_path, executor="inline", quiet=True, fmt=fmt).ran == 0
+    seen = []
+    again = run_campaign(c, tmp_path, executor="inline", quiet=True, fmt=fmt,
+                         retry_failed=True, on_row=seen.append)
+    assert again.ran == 1 and again.failed == 0 and again.before == 7
+    assert [(r["case"], r["controller"]) for r in seen] == [(2, "ST")]
+    df = table(c, tmp_path, fmt)
+    assert len(df) == 8 and set(df["status"]) == {"ok"}  # the new row replaced the old
+    assert run_campaign(c, tmp_path, executor="inline", quiet=True, fmt=fmt,
+                        retry_failed=True).ran == 0
 
 
 def test_a_run_over_the_timeout_is_recorded_as_failed(tmp_path):

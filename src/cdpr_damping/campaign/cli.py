@@ -28,6 +28,32 @@ def _executor(text: str) -> str:
     return text
 
 
+def list_shipped() -> int:
+    """Print the shipped campaign and tuning files, one per line: name, kind, description.
+
+    Returns
+    -------
+    int
+        0.
+    """
+    from ..tomlio import read_toml, shipped_names
+    from .spec import CampaignFileError
+
+    for name in shipped_names("campaigns"):
+        data = read_toml(name, "campaigns", CampaignFileError).data
+        kind = "tune" if "tune" in data else "campaign"
+        print(f"{name:<24s} {kind:<9s} {data.get('description', '')}")
+    return 0
+
+
+def _required(args) -> None:
+    """``spec`` and ``--out`` are required unless ``--list`` is given (argparse's error)."""
+    missing = [name for name, v in (("spec", args.spec), ("--out", args.out)) if v is None]
+    if missing:
+        args.parser.error("the following arguments are required: " + ", ".join(missing)
+                          + " (or --list)")
+
+
 def _write_json(path: Path, data: dict) -> Path:
     path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
     return path
@@ -81,12 +107,16 @@ def cmd_campaign(args) -> int:
     from .spec import load_campaign
     from .store import FORMATS
 
+    if args.list:
+        return list_shipped()
+    _required(args)
     campaign = load_campaign(args.spec)
     if args.cases is not None:
         campaign = campaign.with_cases(args.cases)
     out = Path(args.out)
     run = run_campaign(campaign, out, executor=args.executor, workers=args.workers,
-                       fmt=args.format, timeout=args.timeout, quiet=args.quiet)
+                       fmt=args.format, timeout=args.timeout, quiet=args.quiet,
+                       retry_failed=args.retry_failed)
     done = run.total - run.unfinished
     print(f"campaign {campaign.name}: {done} of {run.total} runs in {out / FORMATS[args.format]}"
           f" ({run.before} already there, {run.ran} run now in {run.wall_s:.1f} s"
@@ -120,6 +150,9 @@ def cmd_tune(args) -> int:
     """
     from .tune import load_tuning, run_tuning
 
+    if args.list:
+        return list_shipped()
+    _required(args)
     tuning = load_tuning(args.spec)
     if args.trials is not None:
         tuning = tuning.with_trials(args.trials)
@@ -139,7 +172,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     sub : argparse subparsers action
     """
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--out", required=True, help="output directory (resumable)")
     common.add_argument("--executor", type=_executor, default="process",
                         help="process (default: a local pool), dask (a local Dask cluster), "
                              "dask://HOST:PORT or tcp://HOST:PORT (an existing Dask "
@@ -147,13 +179,17 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     common.add_argument("--workers", type=positive_int,
                         help="local workers (default: all cores)")
     common.add_argument("--quiet", action="store_true", help="no progress bar")
+    common.add_argument("--list", action="store_true",
+                        help="list the shipped campaign and tuning files and exit")
 
     c = sub.add_parser("campaign", parents=[common],
                        help="Monte Carlo campaign: every controller on the same sampled cases",
                        description="Run (or resume) a campaign file into --out: one row per "
                                    "(case, controller), then summary.json, a text table and "
                                    "PNG figures.")
-    c.add_argument("spec", help="campaign file (.toml) or shipped campaign name")
+    c.add_argument("spec", nargs="?", help="campaign file (.toml) or shipped campaign name")
+    c.add_argument("--out",
+                   help="output directory (re-run the same command to resume)")
     c.add_argument("--format", choices=("parquet", "csv"), default="parquet",
                    help="result table: DIR/results.parquet (default) or DIR/results.csv")
     c.add_argument("--timeout", type=positive,
@@ -161,15 +197,21 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--cases", type=positive_int,
                    help="number of cases instead of the file's (case i is the same either "
                         "way: raise it to extend a campaign)")
+    c.add_argument("--retry-failed", action="store_true",
+                   help="run again the runs whose row says failed (default: they count as "
+                        "done)")
     c.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    c.set_defaults(func=cmd_campaign)
+    c.set_defaults(func=cmd_campaign, parser=c)
 
     t = sub.add_parser("tune", parents=[common],
                        help="tune controller settings with Optuna over a small campaign",
                        description="Multi-objective tuning (Optuna) of controller settings "
                                    "over a small campaign; writes the Pareto front, a PNG "
                                    "and a tuned scenario file.")
-    t.add_argument("spec", help="tuning file (.toml) or shipped name")
+    t.add_argument("spec", nargs="?", help="tuning file (.toml) or shipped name")
+    t.add_argument("--out",
+                   help="output directory (its trials.json, pareto.png and tuned scenario "
+                        "file are overwritten: a tuning starts over)")
     t.add_argument("--trials", type=positive_int, help="trials per controller "
                    "(default: the file's)")
-    t.set_defaults(func=cmd_tune)
+    t.set_defaults(func=cmd_tune, parser=t)

@@ -186,7 +186,8 @@ def _is_killed_worker(exc: BaseException) -> bool:
 def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "process",
                  workers: int | None = None, fmt: str = "parquet",
                  timeout: float | None = None, quiet: bool = False,
-                 on_row: Callable[[dict[str, Any]], None] | None = None) -> CampaignRun:
+                 on_row: Callable[[dict[str, Any]], None] | None = None,
+                 retry_failed: bool = False) -> CampaignRun:
     """Run (or resume) ``campaign`` into ``directory``.
 
     Parameters
@@ -207,6 +208,9 @@ def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "pro
         No progress bar.
     on_row : callable, optional
         Called with each row after it is written.
+    retry_failed : bool
+        Run again the runs whose row says ``status = "failed"`` (a timeout, an error); the
+        new row replaces the old one. Default false: a failed row counts as done.
 
     Returns
     -------
@@ -225,6 +229,10 @@ def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "pro
     store = campaign_store(campaign, directory, fmt)
     tasks = plan_tasks(campaign, timeout)
     done = store.done_keys(t.key for t in tasks)
+    if retry_failed and done:
+        rows = store.read()
+        failed = rows.loc[rows["status"] != "ok", ["case", "controller"]]
+        done -= {(int(c), str(n)) for c, n in failed.itertuples(index=False)}
     todo = [t for t in tasks if t.key not in done]
     report = CampaignRun(total=len(tasks), before=len(done))
     if not todo:

@@ -249,20 +249,20 @@ def format_summary(summary: dict[str, Any]) -> str:
             cells[n, m] = text
     width = max([len(t) for t in cells.values()] + [len(n) for n in names] + [10])
     mw = max([len(m) for m in metrics] + [6])
-    lines.append(f"{'metric':<{mw}}  " + "  ".join(f"{n:<{width}}" for n in names))
-    lines.append("-" * (mw + 2 + (width + 2) * len(names)))
+
+    def line(label: str, texts: list[str], w: int) -> str:
+        return (f"{label:<{mw}}  " + "  ".join(f"{t:<{w}}" for t in texts)).rstrip()
+
+    lines.append(line("metric", names, width))
+    lines.append("-" * (mw + 2 + (width + 2) * len(names) - 2))
     for m in metrics:
         if all(ctrls[n]["metrics"][m]["n"] == 0 for n in names):
             continue
-        lines.append(f"{m:<{mw}}  " + "  ".join(f"{cells[n, m]:<{width}}" for n in names))
+        lines.append(line(m, [cells[n, m] for n in names], width))
     if summary["win_rates"]:
         pairs = list(summary["win_rates"])
         keys = list(next(iter(summary["win_rates"].values())))
-        pw = max(len(p) for p in pairs)
-        lines += ["", "paired win rates: % of cases where the first is strictly better "
-                  "(ties, e.g. both never settle, in brackets)",
-                  f"{'metric':<{mw}}  " + "  ".join(f"{p:<{pw}}" for p in pairs),
-                  "-" * (mw + 2 + (pw + 2) * len(pairs))]
+        rows = {}
         for k in keys:
             row = []
             for p in pairs:
@@ -274,7 +274,12 @@ def format_summary(summary: dict[str, Any]) -> str:
                 if w["tie"]:
                     t += f" [{100 * w['tie']:.1f}]"
                 row.append(t)
-            lines.append(f"{k:<{mw}}  " + "  ".join(f"{c:<{pw}}" for c in row))
+            rows[k] = row
+        pw = max([len(p) for p in pairs] + [len(c) for row in rows.values() for c in row])
+        lines += ["", "paired win rates: % of cases where the first is strictly better "
+                  "(ties, e.g. both never settle, in brackets)",
+                  line("metric", pairs, pw), "-" * (mw + 2 + (pw + 2) * len(pairs) - 2)]
+        lines += [line(k, row, pw) for k, row in rows.items()]
         n_pairs = {p: v[keys[0]]["n"] for p, v in summary["win_rates"].items()}
         lines.append("paired cases: " + ", ".join(f"{p} {n}" for p, n in n_pairs.items()))
     return "\n".join(lines)
