@@ -169,3 +169,35 @@ def test_real_robot_scenario_kalman_runs_on_every_controller():
     for spec in sc.controllers:
         log = sc.simulate(spec.build())
         assert log.est.shape == (100, 6) and np.all(np.isfinite(log.est))
+
+
+@pytest.mark.parametrize("imu", [False, True])
+def test_learning_time_of_a_force_step(planar, imu):
+    """Second method: the filter itself (its update code) on noise-free frames of its own
+    linear model after a force step it does not know: 95 % of the step is learnt after
+    learning_time, not one period before."""
+    sensor = SensorSettings(pose_noise=[1e-4, 1e-4, 5e-4], rate=200.0, imu=imu)
+    kf = _filter(planar, sensor, process_noise=0.005, offset_noise=3e-4, gate=0.0)
+    t_learn = kf.learning_time()
+    assert 0.05 < t_learn < 5.0
+    Phi, _ = _van_loan(kf.Az, kf.GQG, kf.period)
+    o = kf.slices["offset"]
+    worst = np.zeros(int(round(t_learn / kf.period)) + 5)
+    for axis in range(o.stop - o.start):
+        kf.reset()
+        kf._started, kf._tv = True, False  # steady gain from the start
+        z = np.zeros(kf.nz)
+        z[o.start + axis] = 1.0  # the truth has a force step (1 N or 1 N m) on one axis
+        for k in range(len(worst)):
+            z = Phi @ z
+            t = (k + 1) * kf.period
+            y = kf.H @ z + kf.const
+            kf.estimate(0.0, t, None, [Measurement(t, y[:3] + planar.x_e, *_imu(y, imu))])
+            worst[k] = max(worst[k], np.max(np.abs((z - kf.z)[o])))
+        assert kf.rejected == 0
+    k = int(round(t_learn / kf.period)) - 1  # index of the frame at t_learn
+    assert worst[k] < 0.05 <= worst[k - 1]
+
+
+def _imu(y, imu):
+    return (y[3:4], y[4:6]) if imu else ()

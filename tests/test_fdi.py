@@ -51,6 +51,25 @@ def test_detection_with_real_sensing(real, kind):
     assert (d["kind"] == "stuck_open") == (kind == "stuck_open")
 
 
+@pytest.mark.parametrize("kind", ["stuck_closed", "stuck_open"])
+def test_a_fault_before_the_filter_has_learnt_the_offset_is_failed_kind_unknown(real, kind):
+    # the filter is tested from about 0.3 s on: a fault at 0.1 s has had its mean learnt as
+    # part of the rest-pose offset, and its kind cannot be told (module docstring)
+    fault = FaultSettings(valve=2, kind=kind, t=0.1)
+    log = run_controller(real.replace(faults=(fault,)), "PWM")
+    d = _first(log)
+    assert d is not None and d["valve"] == 2 and d["kind"] == "failed"
+    assert [x["valve"] for x in log.meta["fdi"]["detections"]].count(2) == 1
+    k = int(np.searchsorted(log.t, d["t"]))
+    assert np.all(log.health[k + 1:, 1] == 0.0)
+    assert np.all(log.cmd_close[k + 1:, 1] - log.cmd_open[k + 1:, 1] <= 0.0)  # not used again
+    # the same fault once the offset is learnt keeps its kind (test above); learn_time = 0
+    # trusts the kind from the first test on
+    log = run_controller(real.replace(faults=(fault,), fdi=FaultDetectionSettings(
+        learn_time=0.0)), "PWM")
+    assert _first(log)["kind"] != "failed"
+
+
 def test_no_false_alarm_in_fault_free_runs(ideal, real):
     rng = np.random.default_rng(0)
     for k in range(6):
@@ -102,3 +121,56 @@ def test_wrench_cone(planar, spatial):
     assert wrench_cone(Ws).spans
     # a finding, not a wish: the 8 valves of spatial-8c8t do not survive any single loss
     assert not any(wrench_cone(np.delete(Ws, i, axis=1)).spans for i in range(8))
+
+
+def test_learn_time_is_checked():
+    from cdpr_damping.errors import SettingsError
+
+    with pytest.raises(SettingsError, match="learn_time.*-1"):
+        FaultDetectionSettings(learn_time=-1)
+    assert FaultDetectionSettings(learn_time=None).learn_time is None
+
+
+def _detector(planar):
+    from cdpr_damping import linearize
+    from cdpr_damping.estimation import ExactEstimator
+    from cdpr_damping.fdi import FaultMonitor
+    from cdpr_damping.valves import ValveSettings
+
+    monitor = FaultMonitor(FaultDetectionSettings(), planar, linearize(planar),
+                           ValveSettings(), ExactEstimator(planar.x_e), np.full(3, 0.01), 0.01)
+    return monitor.detector
+
+
+def _set(det, stats):
+    """Every window holds the same statistics: hypothesis -> (size, g)."""
+    for w in det._windows:
+        w.count = det.min_count + 1
+        w.A[:] = 0.0
+        w.B[:] = 0.0
+        for k, (size, g) in stats.items():
+            w.B[k] = g / size**2  # g = A^2 / B and size = A / B
+            w.A[k] = size * w.B[k]
+
+
+def test_isolation_margin_counts_every_rival_of_positive_size(planar):
+    n_a = planar.n_a
+    loss_T1, extra_T1, extra_T3 = 0, n_a, n_a + 2
+    persistence = FaultDetectionSettings().persistence
+
+    def declared(stats):
+        det = _detector(planar)
+        _set(det, stats)
+        out = [det._decide(0.1 * j) for j in range(persistence)]
+        return out[-1]
+
+    d = declared({loss_T1: (1.0, 100.0)})
+    assert d is not None and (d.valve, d.kind, d.hypothesis) == (1, "stuck_closed", "loss")
+    # a rival that fits better with an implausibly large size (a fault that began before the
+    # windows): not isolated yet, on another valve or on the same one
+    assert declared({loss_T1: (1.0, 100.0), extra_T3: (2.0, 200.0)}) is None
+    assert declared({loss_T1: (1.0, 100.0), extra_T1: (2.0, 95.0)}) is None
+    # a negative size is impossible: no rival
+    assert declared({loss_T1: (1.0, 100.0), extra_T3: (-1.0, 200.0)}) is not None
+    # a rival of positive size beaten by the margin: declared
+    assert declared({loss_T1: (1.0, 100.0), extra_T3: (0.8, 80.0)}) is not None

@@ -477,6 +477,8 @@ class KalmanFilter:
         self.P0 = np.diag(p0)
         self.P = self.P0.copy()
         self._tv = True  # the covariance is propagated until it reaches the steady one
+        #: whether the covariance has reached the steady one at least once
+        self.converged = False
         self.resyncs = 0
         self.driver.reset()
         self.rejected = 0
@@ -566,8 +568,15 @@ class KalmanFilter:
                 if self.observer is not None:
                     self.observer(t_prev, frame.t, nu, S_inv, self.H, K, False)
                 return
-            # the filter lost track, not the sensor: take the frame with a fresh uncertainty
-            self.P = self.P0.copy()
+            # the filter lost track of the motion, not the sensor: take the frame with a fresh
+            # uncertainty of the pose and rates. Once the filter has converged, the slow states
+            # (rest-pose offset, IMU biases) keep theirs: losing the motion (a kick, a failed
+            # valve) says nothing new of them, and a fresh offset uncertainty would let the
+            # offset swallow a sudden force
+            P = self.P0.copy()
+            if self.converged:
+                P[self.nx:, self.nx:] = self.P[self.nx:, self.nx:]
+            self.P = P
             self._tv = True
             S = self.H @ self.P @ self.H.T + self.R
             K = np.linalg.solve(S, self.H @ self.P).T
@@ -579,9 +588,10 @@ class KalmanFilter:
         if self._tv:
             IKH = np.eye(self.nz) - K @ self.H
             self.P = IKH @ self.P @ IKH.T + K @ self.R @ K.T
-            if self.settings.gain == "steady" and np.abs(self.P - self.P_post).max() <= \
-                    1e-3 * np.abs(self.P_post).max():
-                self._tv = False  # converged: the steady gain from here on
+            if np.abs(self.P - self.P_post).max() <= 1e-3 * np.abs(self.P_post).max():
+                self.converged = True
+                if self.settings.gain == "steady":
+                    self._tv = False  # the steady gain from here on
 
     def estimate(self, t_now: float, t_target: float, true_state: np.ndarray,
                  frames: list[Measurement]) -> np.ndarray:
@@ -619,6 +629,39 @@ class KalmanFilter:
         out = z[: self.nx].copy()
         out[: self.n] -= self._rest_pose(z)
         return out
+
+    def learning_time(self, states: str = "offset", left: float = 0.05,
+                      horizon: float = 60.0) -> float:
+        """How long the steady filter takes to learn a step of the slow states ``states``, s.
+
+        The time after which less than ``left`` of a step in any one of them remains in its
+        estimation error (the error ``e`` evolves as ``e <- (I - K H) Phi e`` per sensor
+        period on noise-free frames). With ``"offset"``: how long a new constant force, the
+        robot's rest-pose offset or a failed valve, takes to be learnt.
+
+        Parameters
+        ----------
+        states : {"offset", "gyro_bias", "accel_bias"}
+            Which slow states (KeyError when the filter has none).
+        left : float
+            Fraction of the step left, in (0, 1).
+        horizon : float
+            Longest time looked at, s (``inf`` when not learnt by then).
+
+        Returns
+        -------
+        float
+        """
+        part = self.slices[states]
+        Phi, _ = _van_loan(self.Az, self.GQG, self.period)
+        E = (np.eye(self.nz) - self.K_steady @ self.H) @ Phi
+        e = np.zeros((self.nz, part.stop - part.start))
+        e[part] = np.eye(part.stop - part.start)  # one step per state, in its own units
+        for k in range(1, int(horizon / self.period) + 1):
+            e = E @ e
+            if np.max(np.abs(e[part])) < left:
+                return k * self.period
+        return math.inf
 
     def _rest_pose(self, z: np.ndarray) -> np.ndarray:
         if "offset" not in self.slices:

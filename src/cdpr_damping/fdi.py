@@ -19,6 +19,12 @@ by a slow running estimate of their normalised variance, which absorbs model err
 hypothesis that passes ``persistence`` times in a row with a plausible size is declared: the
 valve is isolated, classified (stuck closed / degraded with its remaining thrust / stuck
 open), and -- with ``reconfigure`` -- every controller and the filter are told.
+
+What cannot be told: a fault that began before the tests (a Kalman filter is tested only once
+it has converged or resynchronised, and not during ``holdoff``) while the filter was still learning the robot's rest-pose offset. The
+filter has then learnt the fault's mean thrust error as part of the offset, and what remains
+is the same for a valve stuck closed and one stuck open; such a valve is declared
+``"failed"`` and is no longer used (``learn_time``).
 """
 
 from __future__ import annotations
@@ -66,7 +72,7 @@ class FaultDetectionSettings(Settings):
     min_loss : float
         Smallest thrust loss (fraction of T_max) declared a fault.
     failed_above : float
-        A larger loss is a failed valve (stuck closed); a smaller one a degraded valve.
+        A larger loss is a stuck-closed valve (no longer used); a smaller one a degraded valve.
     min_extra : float
         Smallest extra thrust (fraction of T_max while commanded closed) declared stuck open.
     bias_time : float
@@ -74,16 +80,30 @@ class FaultDetectionSettings(Settings):
         as built differs from the model by a nearly constant force (its rest-pose offset),
         which must not read as a stuck-open valve.
     margin : float
-        Isolation margin: the best hypothesis must beat the best one on another valve by
-        this much in the test statistic (chi-square units) before it is declared.
+        Isolation margin: the best plausible hypothesis must beat every other one whose
+        estimated size is positive (whatever its magnitude; the other kind on the same valve
+        included) by this much in the test statistic (chi-square units) before it is declared.
     windows : int
         Number of staggered test windows (their starts are ``window / windows`` apart, so
         that one of them starts soon after any fault onset).
     holdoff : float
         With a Kalman filter, no test during the first ``holdoff`` seconds of a run nor before
-        its covariance has first converged (its innovations are not white before); with any
-        estimator, none for ``holdoff`` seconds after a declaration (the estimator settles on
-        its new valve model), s.
+        its covariance has first converged to the steady one or it has resynchronised after
+        losing track (its innovations are not white before); with any estimator, none for
+        ``holdoff`` seconds after a declaration (the estimator settles on its new valve
+        model), s.
+    learn_time : float or None
+        With a Kalman filter that learns the rest-pose offset: for this long after the tests
+        begin, a declared valve is ``"failed"`` (kind unknown) rather than stuck closed,
+        degraded or stuck open, s. Default (``None``): the time the filter takes to learn
+        95 % of a constant force (:meth:`KalmanFilter.learning_time
+        <cdpr_damping.estimation.KalmanFilter.learning_time>`). A fault that began
+        before the tests, while the filter was still learning the robot's offset, has had its
+        mean thrust error learnt as part of that offset; what is left, the thrust error's
+        variation with the commands, is the same for a valve that gives nothing when open
+        and one that gives thrust when closed. The valve is then not used again, which is safe
+        under both: a stuck-open valve's thrust is learnt as part of the offset. Not used with
+        the exact state nor with a filter without the offset state.
     """
 
     detect: bool = True
@@ -98,6 +118,7 @@ class FaultDetectionSettings(Settings):
     margin: float = 10.0
     windows: int = 4
     holdoff: float = 0.3
+    learn_time: float | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -109,6 +130,8 @@ class FaultDetectionSettings(Settings):
                                              low_open=True, high=0.1))
         set_(self, "persistence", chk.integer(self.persistence, "persistence", low=1))
         set_(self, "holdoff", chk.number(self.holdoff, "holdoff", low=0.0))
+        if self.learn_time is not None:
+            set_(self, "learn_time", chk.number(self.learn_time, "learn_time", low=0.0))
         set_(self, "margin", chk.number(self.margin, "margin", low=0.0))
         set_(self, "bias_time", chk.number(self.bias_time, "bias_time", low=0.0,
                                            low_open=True))
@@ -130,7 +153,8 @@ class Health:
     Attributes
     ----------
     factor : ndarray, shape (n_a,)
-        Remaining thrust of each valve relative to its T_max (0: failed).
+        Remaining thrust of each valve relative to its T_max (0: not usable, stuck closed or
+        failed).
     stuck_open : ndarray of bool, shape (n_a,)
         Valves stuck open.
     """
@@ -193,11 +217,17 @@ class Detection:
     valve : int
         Valve number, 1-based.
     kind : str
-        ``"stuck_closed"``, ``"degraded"`` or ``"stuck_open"``.
+        ``"stuck_closed"``, ``"degraded"``, ``"stuck_open"`` or ``"failed"`` (a valve found
+        before its kind could be told; see ``FaultDetectionSettings.learn_time``).
     size : float
-        Estimated thrust loss (loss kinds) or extra thrust (stuck open), fraction of T_max.
+        Estimated thrust loss (stuck closed, degraded) or extra thrust (stuck open), fraction
+        of T_max; for ``"failed"``, the size of the winning hypothesis, whose kind ``hypothesis``
+        gives.
     statistic : float
         The test statistic at the declaration.
+    hypothesis : str
+        The hypothesis that won: ``"loss"`` (thrust lost while commanded open) or ``"extra"``
+        (thrust while commanded closed).
     """
 
     t: float
@@ -205,6 +235,7 @@ class Detection:
     kind: str
     size: float
     statistic: float
+    hypothesis: str = "loss"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly record.
@@ -214,7 +245,7 @@ class Detection:
         dict
         """
         return {"t": self.t, "valve": self.valve, "kind": self.kind, "size": self.size,
-                "statistic": self.statistic}
+                "statistic": self.statistic, "hypothesis": self.hypothesis}
 
 
 def _complement(intervals: list[tuple[float, float]], t_a: float, t_b: float
@@ -285,6 +316,8 @@ class FaultDetector:
         self._scale = 1.0  # running normalised residual variance (>= 1)
         self._done = np.zeros(self.n_h, dtype=bool)
         self._quiet_until = -np.inf
+        #: declarations before this time are ``"failed"`` (kind unknown), s
+        self.kind_known_after = -np.inf
 
     def _stagger(self) -> None:
         m = len(self._windows)
@@ -369,8 +402,16 @@ class FaultDetector:
                 w.e[:] = 0.0                       # the state is the truth again
             elif accepted:
                 w.e = w.e - s @ gain.T
+        return self._decide(t_b)
+
+    def _decide(self, t_b: float) -> Detection | None:
+        """The tests of every window at ``t_b``: a declaration, or ``None``."""
         best, g_best, size_best = -1, 0.0, 0.0
-        g_all = np.zeros(self.n_h)  # best statistic of each hypothesis over the windows
+        # best statistic of each hypothesis over the windows, whatever the magnitude of its
+        # size (not its sign: a negative loss or extra thrust is impossible): a hypothesis
+        # that fits better, even with an implausibly large size (e.g. a fault that began
+        # before the windows did), means the data do not isolate the plausible one yet
+        g_all = np.zeros(self.n_h)
         for w in self._windows:
             if w.count < self.min_count:
                 continue
@@ -378,19 +419,21 @@ class FaultDetector:
                 size = np.where(w.B > 0, w.A / w.B, 0.0)
                 g = np.where(w.B > 0, w.A**2 / w.B, 0.0) / self._scale
             g[self._done] = 0.0
+            g_all = np.maximum(g_all, np.where(size > 0, g, 0.0))
             lo = np.concatenate([np.full(self.n_a, self.settings.min_loss),
                                  np.full(self.n_a, self.settings.min_extra)])
             plausible = (size >= lo) & (size <= MAX_SIZE)
             g = np.where(plausible, g, 0.0)
-            g_all = np.maximum(g_all, g)
             k = int(np.argmax(g))
             if g[k] > g_best:
                 best, g_best, size_best = k, float(g[k]), float(size[k])
         if best < 0 or g_best <= self.threshold:
             self._passes[:] = 0
             return None
-        valve = np.arange(self.n_h) % self.n_a
-        rival = float(np.max(g_all[valve != valve[best]], initial=0.0))
+        # every other hypothesis is a rival, the other kind on the same valve too: with a
+        # filter that learns a constant force, a loss while open and an extra thrust while
+        # closed differ by a constant and are told apart only by the command pattern
+        rival = float(np.max(np.delete(g_all, best), initial=0.0))
         if g_best - rival < self.settings.margin:  # not isolated yet
             self._passes[:] = 0
             return None
@@ -403,7 +446,11 @@ class FaultDetector:
     def _declare(self, t: float, k: int, size: float, g: float) -> Detection:
         i = k % self.n_a
         s = self.settings
-        if k < self.n_a:
+        if t < self.kind_known_after:
+            kind = "failed"
+            self.health.factor[i] = 0.0
+            self._done[[i, i + self.n_a]] = True
+        elif k < self.n_a:
             # the thrust left after this loss (on top of earlier ones); little left: failed
             remaining = self.health.factor[i] * max(0.0, 1.0 - size)
             kind = "stuck_closed" if remaining <= 1.0 - s.failed_above else "degraded"
@@ -414,7 +461,7 @@ class FaultDetector:
             kind = "stuck_open"
             self.health.stuck_open[i] = True
             self._done[[i, k]] = True
-        det = Detection(float(t), i + 1, kind, size, g)
+        det = Detection(float(t), i + 1, kind, size, g, "loss" if k < self.n_a else "extra")
         self.detections.append(det)
         self._stagger()  # the model now includes the fault: start again, after a pause in
         self._passes[:] = 0  # which the estimator settles with its new valve model
@@ -526,6 +573,8 @@ class FaultMonitor:
                                           estimator.period)
             estimator.observer = self._on_frame
             self.estimator = estimator
+            self._testing = False
+            self._t_seen: float | None = None
             return
         n = robot.n
         Minv = np.linalg.inv(model.M)
@@ -553,9 +602,21 @@ class FaultMonitor:
         return self.detector.health
 
     def _on_frame(self, t_prev, t, nu, S_inv, H, K, accepted) -> None:
-        if t <= t_prev or t < self.settings.holdoff or (self.estimator._tv
-                                                          and not self.estimator.resyncs):
-            return  # not before the filter has first converged
+        if t <= t_prev:
+            return
+        # the signature filters cover every interval, also those of lost frames (the filter
+        # then only predicted: no observer call)
+        t_prev, self._t_seen = (t_prev if self._t_seen is None else self._t_seen), t
+        if t < self.settings.holdoff or not (self.estimator.converged
+                                             or self.estimator.resyncs):
+            return  # not before the filter has first converged or resynchronised
+        if not self._testing:
+            self._testing = True
+            if "offset" in self.estimator.slices:
+                learn = self.settings.learn_time
+                if learn is None:
+                    learn = self.estimator.learning_time("offset")
+                self.detector.kind_known_after = t + learn
         if not accepted and self.estimator._in_a_row <= 1:
             nu = np.zeros_like(nu)  # an isolated rejected frame is an outlier: no evidence
         det = self.detector.step(t_prev, t, nu, S_inv, H, K, accepted)
