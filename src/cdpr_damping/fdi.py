@@ -21,10 +21,10 @@ valve is isolated, classified (stuck closed / degraded with its remaining thrust
 open), and -- with ``reconfigure`` -- every controller and the filter are told.
 
 What cannot be told: a fault that began before the tests (a Kalman filter is tested only once
-it has converged or resynchronised, and not during ``holdoff``) while the filter was still learning the robot's rest-pose offset. The
-filter has then learnt the fault's mean thrust error as part of the offset, and what remains
-is the same for a valve stuck closed and one stuck open; such a valve is declared
-``"failed"`` and is no longer used (``learn_time``).
+it has converged or resynchronised, and not during ``holdoff``) while the filter was still
+learning the robot's rest-pose offset. The filter has then learnt the fault's mean thrust
+error as part of the offset, and what remains is the same for a valve stuck closed and one
+stuck open; such a valve is declared ``"failed"`` and is no longer used (``learn_time``).
 """
 
 from __future__ import annotations
