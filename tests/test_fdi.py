@@ -70,6 +70,19 @@ def test_a_fault_before_the_filter_has_learnt_the_offset_is_failed_kind_unknown(
     assert _first(log)["kind"] != "failed"
 
 
+def test_detection_with_the_time_varying_filter(real):
+    # the time-varying filter never switches to the steady gain: the tests start once its
+    # covariance has converged all the same
+    fault = FaultSettings(valve=2, kind="stuck_open", t=T_FAULT)
+    sc = real.replace(faults=(fault,), estimator=real.estimator.replace(gain="time-varying"),
+                      dx0=0.2 * np.asarray(real.dx0))  # small: the filter never resyncs
+    log = run_controller(sc, "PWM")
+    d = _first(log)
+    assert d is not None and d["valve"] == 2 and d["kind"] == "stuck_open"
+    assert log.meta["resyncs"] <= 1  # the fault's own, if any
+    assert 0 < d["t"] - T_FAULT <= 0.3
+
+
 def test_no_false_alarm_in_fault_free_runs(ideal, real):
     rng = np.random.default_rng(0)
     for k in range(6):

@@ -475,6 +475,7 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
     extra = {"estimator": estimator.to_dict(), "sensor": sensor.to_dict(),
              "x_e_nominal": robot.x_e.tolist(),
              "frames": int(est.processed), "rejected": int(est.rejected),
+             "resyncs": int(getattr(est, "resyncs", 0)),
              "fdi": {**fdi.to_dict(), "detect": monitor is not None,
                      "detections": [d.to_dict() for d in detections]},
              "faults": [f.to_dict() for f in faults]}
