@@ -25,6 +25,9 @@ it has converged or resynchronised, and not during ``holdoff``) while the filter
 learning the robot's rest-pose offset. The filter has then learnt the fault's mean thrust
 error as part of the offset, and what remains is the same for a valve stuck closed and one
 stuck open; such a valve is declared ``"failed"`` and is no longer used (``learn_time``).
+When the filter, once converged, resynchronises (it lost track: a kick, or a fault's first
+frames), every test window starts again: the residuals before describe errors it no longer has, and a kick would
+otherwise read as a stuck-open valve.
 """
 
 from __future__ import annotations
@@ -319,6 +322,12 @@ class FaultDetector:
         #: declarations before this time are ``"failed"`` (kind unknown), s
         self.kind_known_after = -np.inf
 
+    def restart(self) -> None:
+        """Start every test window again (what came before no longer describes the
+        residuals: the estimator resynchronised)."""
+        self._stagger()
+        self._passes[:] = 0
+
     def _stagger(self) -> None:
         m = len(self._windows)
         for j, w in enumerate(self._windows):
@@ -575,6 +584,7 @@ class FaultMonitor:
             self.estimator = estimator
             self._testing = False
             self._t_seen: float | None = None
+            self._resyncs = 0
             return
         n = robot.n
         Minv = np.linalg.inv(model.M)
@@ -617,6 +627,15 @@ class FaultMonitor:
                 if learn is None:
                     learn = self.estimator.learning_time("offset")
                 self.detector.kind_known_after = t + learn
+        if self.estimator.resyncs != self._resyncs:
+            # the converged filter lost track (a kick, a fault) and took this frame with a
+            # fresh uncertainty of the motion: the residuals before it describe errors it no
+            # longer has. A kick would otherwise read as a stuck-open valve; a fault that
+            # persists shows again in the new windows. (Before it has converged, a resync is
+            # part of the filter's start and the windows go on.)
+            self._resyncs = self.estimator.resyncs
+            if self.estimator.converged:
+                self.detector.restart()
         if not accepted and self.estimator._in_a_row <= 1:
             nu = np.zeros_like(nu)  # an isolated rejected frame is an outlier: no evidence
         det = self.detector.step(t_prev, t, nu, S_inv, H, K, accepted)
