@@ -579,3 +579,21 @@ def test_a_missing_extra_is_one_error_line_with_the_install_hint(tmp_path, monke
     assert main(["campaign", str(spec), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("error: tqdm is needed") and 'cdpr-damping[campaign]' in err[-1]
+
+
+def test_rows_count_the_fault_declarations(tmp_path):
+    from cdpr_damping.fdi import FaultDetectionSettings
+    from cdpr_damping.valves import FaultSettings
+
+    c = campaign_from_dict(small(controllers=["PWM"], cases=1, t_end=1.5))
+    base = case_inputs(c, 0)
+    for faults, fdi, expected in (((), FaultDetectionSettings(), 0),
+                                  ((FaultSettings(valve=1, kind="stuck_open", t=0.5),),
+                                   FaultDetectionSettings(), 1),
+                                  ((), FaultDetectionSettings(detect=False), None)):
+        sc = c.scenario.replace(faults=faults, fdi=fdi)
+        row = run_task(Task(sc, base, c.controllers[0]))
+        assert row["status"] == "ok", row["error"]
+        got = row["fdi_declarations"]
+        assert (got is None or (isinstance(got, float) and math.isnan(got))) if expected is None \
+            else got == expected

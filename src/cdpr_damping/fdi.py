@@ -26,8 +26,8 @@ learning the robot's rest-pose offset. The filter has then learnt the fault's me
 error as part of the offset, and what remains is the same for a valve stuck closed and one
 stuck open; such a valve is declared ``"failed"`` and is no longer used (``learn_time``).
 When the filter, once converged, resynchronises (it lost track: a kick, or a fault's first
-frames), every test window starts again: the residuals before describe errors it no longer has, and a kick would
-otherwise read as a stuck-open valve.
+frames), every test window starts again: the residuals before describe errors it no longer
+has, and a kick would otherwise read as a stuck-open valve.
 """
 
 from __future__ import annotations

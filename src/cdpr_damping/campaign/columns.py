@@ -79,7 +79,10 @@ def metric_columns(labels: tuple[str, ...]) -> list[Column]:
              Column("solver_errors", "int", "", None, "steps whose solve raised"),
              Column("deadline_misses", "int", "", None,
                     "controller steps whose compute time exceeded the period Ts "
-                    "(wall clock of the worker)")]
+                    "(wall clock of the worker)"),
+             Column("fdi_declarations", "int", "", None,
+                    "valve faults the detector declared (in a fault-free campaign: false "
+                    "alarms; empty when the detector is off)")]
     return cols
 
 
@@ -145,4 +148,6 @@ def metrics_values(m: Metrics, log: RunLog) -> dict[str, Any]:
     step_time = log.diagnostics.get("step_time")
     out["deadline_misses"] = (None if step_time is None
                               else int(np.sum(np.asarray(step_time) > log.Ts)))
+    fdi = log.meta.get("fdi") or {}
+    out["fdi_declarations"] = (len(fdi.get("detections", [])) if fdi.get("detect") else None)
     return out
