@@ -653,7 +653,7 @@ class KalmanFilter:
         float
         """
         part = self.slices[states]
-        Phi, _ = _van_loan(self.Az, self.GQG, self.period)
+        Phi, _ = _cached_van_loan(self, round(self.period, 12))
         E = (np.eye(self.nz) - self.K_steady @ self.H) @ Phi
         e = np.zeros((self.nz, part.stop - part.start))
         e[part] = np.eye(part.stop - part.start)  # one step per state, in its own units

@@ -310,6 +310,9 @@ class FaultDetector:
         # a window is tested from a few samples on: one of the staggered windows starts soon
         # after any onset, and its fault-size estimate is not diluted by fault-free samples
         self.min_count = max(3, self.length // max(settings.windows, 1))
+        # smallest plausible size of each hypothesis: loss, then extra thrust
+        self._lo = np.concatenate([np.full(self.n_a, settings.min_loss),
+                                   np.full(self.n_a, settings.min_extra)])
         self.threshold = settings.threshold
         self.health = Health.nominal(self.n_a)
         self.detections: list[Detection] = []
@@ -323,8 +326,8 @@ class FaultDetector:
         self.kind_known_after = -np.inf
 
     def restart(self) -> None:
-        """Start every test window again (what came before no longer describes the
-        residuals: the estimator resynchronised)."""
+        """Start every test window again: what came before no longer describes the
+        residuals (the estimator resynchronised, or now models a declared fault)."""
         self._stagger()
         self._passes[:] = 0
 
@@ -429,9 +432,7 @@ class FaultDetector:
                 g = np.where(w.B > 0, w.A**2 / w.B, 0.0) / self._scale
             g[self._done] = 0.0
             g_all = np.maximum(g_all, np.where(size > 0, g, 0.0))
-            lo = np.concatenate([np.full(self.n_a, self.settings.min_loss),
-                                 np.full(self.n_a, self.settings.min_extra)])
-            plausible = (size >= lo) & (size <= MAX_SIZE)
+            plausible = (size >= self._lo) & (size <= MAX_SIZE)
             g = np.where(plausible, g, 0.0)
             k = int(np.argmax(g))
             if g[k] > g_best:
@@ -472,8 +473,8 @@ class FaultDetector:
             self._done[[i, k]] = True
         det = Detection(float(t), i + 1, kind, size, g, "loss" if k < self.n_a else "extra")
         self.detections.append(det)
-        self._stagger()  # the model now includes the fault: start again, after a pause in
-        self._passes[:] = 0  # which the estimator settles with its new valve model
+        self.restart()  # the model now includes the fault: start again, after a pause in
+        # which the estimator settles with its new valve model
         self._quiet_until = t + s.holdoff
         return det
 
