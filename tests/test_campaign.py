@@ -212,6 +212,7 @@ def test_budget_work_moves_the_time_limit_to_the_work_limit():
 
 
 # -- execution ---------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_process_pool_and_inline_give_the_same_rows_and_a_case_alone_too(tmp_path):
     c = campaign_from_dict(small())
     r1 = run_campaign(c, tmp_path / "pool", executor="process", workers=2, quiet=True)
@@ -228,6 +229,7 @@ def test_process_pool_and_inline_give_the_same_rows_and_a_case_alone_too(tmp_pat
     assert stored["version"] and stored["git"]
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_and_a_joined_cluster_give_the_same_rows(tmp_path):
     distributed = pytest.importorskip("distributed")
     c = campaign_from_dict(small(cases=3))
@@ -332,6 +334,7 @@ def test_a_run_over_the_timeout_is_recorded_as_failed(tmp_path, monkeypatch):
         assert df.loc[name, "wall_s"] == 5.0  # t0, four checks (the fourth > 3.5 s), the row
 
 
+@pytest.mark.slow
 def test_a_run_under_its_timeout_is_not_failed(tmp_path):
     """The timeout check itself never fails a run that finishes inside it (a timeout no machine
     approaches: the runs take well under a second)."""
@@ -344,6 +347,7 @@ def test_a_run_under_its_timeout_is_not_failed(tmp_path):
 
 @pytest.mark.parametrize(("fmt", "sig"), [("parquet", signal.SIGKILL), ("csv", signal.SIGKILL),
                                           ("parquet", signal.SIGINT)])
+@pytest.mark.slow
 def test_resume_after_a_killed_campaign(tmp_path, fmt, sig):
     """Kill (or Ctrl-C) the driver and its workers part way; the re-run completes each row
     exactly once, equal to an uninterrupted run."""
@@ -566,6 +570,7 @@ def test_noise_seeds_are_drawn_per_case_and_make_runs_repeatable():
     assert row_a["J_cl"] != row_c["J_cl"]
 
 
+@pytest.mark.slow
 def test_mpc_rows_under_the_work_budget_do_not_depend_on_the_load(tmp_path):
     """budget = "work": the same MPC rows on an idle worker, a loaded one and a pool."""
     if "work_limit" not in MPCSettings.keys():
@@ -623,6 +628,7 @@ def test_rows_count_the_fault_declarations(tmp_path):
             else got == expected
 
 
+@pytest.mark.slow
 def test_figures_are_redrawn_only_when_the_results_change(tmp_path, capsys):
     """A re-run with nothing to do does not redraw the same figures; new rows, a missing
     figure or --redraw-plots do."""

@@ -51,6 +51,7 @@ def _filter(planar, sensor, **kw):
     return KalmanFilter(settings, sensor, planar, linearize(planar), ValveSettings(), TS)
 
 
+@pytest.mark.slow
 def test_steady_state_covariance_matches_the_dare(planar):
     """Monte Carlo on the filter's own linear model with its noises: the sample covariance
     of the posterior error matches (I - K H) P of the DARE, component by component."""
@@ -162,6 +163,7 @@ def test_time_varying_gain_converges_to_the_steady_one(planar):
     np.testing.assert_allclose(kf.P, P_post, rtol=1e-5, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_real_robot_scenario_kalman_runs_on_every_controller():
     sc = load_scenario("paper-table3").replace(
         t_end=1.0, sensor=SensorSettings(pose_noise=1e-4, rate=200.0, latency=0.004, seed=1),

@@ -97,6 +97,7 @@ def test_detection_with_the_time_varying_filter(real):
     assert 0 < d["t"] - T_FAULT <= 0.3
 
 
+@pytest.mark.slow
 def test_no_false_alarm_in_fault_free_runs(ideal, real):
     rng = np.random.default_rng(0)
     for k in range(6):

@@ -290,6 +290,7 @@ EXPECTED = ("simulate.png", "fig4_deviations.png", "fig5_valves.png", "cdf.png",
             "gas_vs_T_d.png", "pareto.png")
 
 
+@pytest.mark.slow
 def test_every_command_wrote_its_figures(figures):
     assert set(EXPECTED) <= set(figures)
 

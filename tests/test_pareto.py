@@ -46,6 +46,7 @@ def fight_file(tmp_path, **tune):
     return path
 
 
+@pytest.mark.slow
 def test_study_end_to_end(tmp_path):
     tuning = load_tuning(fight_file(tmp_path))
     assert [s.name for s in tuning.campaign.controllers] == ["PWM", "PWPF", "cMPC"]

@@ -25,6 +25,7 @@ def tables():
     return module
 
 
+@pytest.mark.slow
 def test_the_readme_shows_the_main_jobs_table(tables):
     shown = tables.readme_tables()
     assert "main-job" in shown, "README.md lost its main-job table block"

@@ -157,6 +157,7 @@ def test_thrust_scatter_drawn_once_and_seeded():
     assert np.mean(a.scatter) == pytest.approx(1.0, abs=0.005)
 
 
+@pytest.mark.slow
 def test_tank_blow_down_matches_the_closed_form(planar):
     """One valve open for 10 s, no regulator, isothermal: dm/dt = -T0 (m/m0) / c, so
     m(t) = m0 exp(-T0 t / (c m0)); the thrust falls with the pressure."""

@@ -184,9 +184,12 @@ class ModalPropagator:
             self.lam, self.V, self.Vinv = lam, V, Vinv
             self.VinvB = Vinv @ self.B
             self._zero = np.abs(lam) < 1e-12
+            self._any_zero = bool(self._zero.any())
 
     def _gamma_diag(self, h: float) -> np.ndarray:
         lam = self.lam
+        if not self._any_zero:  # the same numbers, without two np.where per call
+            return np.expm1(lam * h) / lam
         safe = np.where(self._zero, 1.0, lam)
         return np.where(self._zero, h, np.expm1(lam * h) / safe)
 

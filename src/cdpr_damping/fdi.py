@@ -386,8 +386,9 @@ class FaultDetector:
             return []
         m = len(r)
         nis = float(r @ S_inv @ r) / m
-        spike = nis * m / self._scale > self._spike.get(
-            m, float(self._chi2.isf(IMPULSE_SPIKE, m)))
+        if m not in self._spike:  # (not .get(m, default): that evaluates the default)
+            self._spike[m] = float(self._chi2.isf(IMPULSE_SPIKE, m))
+        spike = nis * m / self._scale > self._spike[m]
         if accepted and np.isfinite(nis):  # slow running scale of the normalised variance
             self._scale = max(1.0, 0.995 * self._scale + 0.005 * min(nis, 25.0))
         inputs = self._fault_inputs(t_a, t_b)

@@ -30,6 +30,7 @@ The physical open/closed state (after the driver and the faults) is what the run
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -495,7 +496,7 @@ class ValveDriver:
         int
         """
         times = self.times[i]
-        k = int(np.searchsorted(times, t + EDGE_TOL, side="right")) - 1
+        k = bisect.bisect_right(times, t + EDGE_TOL) - 1  # O(log n): no array of the list
         return self.states[i][k] if k >= 0 else 0
 
     def intervals(self, i: int, t_a: float, t_b: float, shift_on: float = 0.0,
@@ -517,8 +518,7 @@ class ValveDriver:
         """
         times, states = self.times[i], self.states[i]
         # the last edge at or before t_a - max shift decides the state at the window start
-        k = max(0, int(np.searchsorted(times, t_a - max(shift_on, shift_off), side="right"))
-                - 1)
+        k = max(0, bisect.bisect_right(times, t_a - max(shift_on, shift_off)) - 1)
         out = []
         start = None
         for t, v in zip(times[k:], states[k:], strict=True):
