@@ -19,9 +19,9 @@ re-condensed in the middle of the run, a constant input in the prediction).
 tensions, valve states, commands ``cmd_open`` / ``cmd_close``, estimates, measurements, the
 health the detector believed) and every per-step diagnostic of the MPC (objective, bound,
 gap, status, work, nodes) except the three that measure time (``solve_time``,
-``solve_cpu``, ``step_time``). ``check`` runs the same cases and compares every array with
-``numpy.array_equal`` (NaN equal to NaN); it prints the first difference of each array
-that differs and exits with status 1 when any does.
+``solve_cpu``, ``step_time``). ``check`` runs the same cases and compares every array byte
+for byte (stricter than ``numpy.array_equal``: ``-0.0`` is not ``0.0``); it prints the
+first difference of each array that differs and exits with status 1 when any does.
 """
 
 from __future__ import annotations
@@ -70,12 +70,22 @@ def run_case(key: str, t_end: float) -> dict[str, np.ndarray]:
     return out
 
 
+def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """True when the arrays hold the same bytes (stricter than ``numpy.array_equal``:
+    ``-0.0`` differs from ``0.0``, NaN equals NaN of the same bits)."""
+    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
 def first_difference(a: np.ndarray, b: np.ndarray) -> str:
     """Where two arrays first differ, in words."""
     if a.shape != b.shape:
         return f"shape {a.shape} against {b.shape}"
-    same = (a == b) | (np.isnan(a) & np.isnan(b)) if a.dtype.kind == "f" else a == b
-    i = np.unravel_index(int(np.flatnonzero(~same.reshape(-1))[0]), a.shape)
+    if a.dtype != b.dtype:
+        return f"dtype {a.dtype} against {b.dtype}"
+    ab, bb = (np.ascontiguousarray(v).reshape(-1).view(np.uint8).reshape(v.size, -1)
+              for v in (a, b))
+    i = np.unravel_index(int(np.flatnonzero(np.any(ab != bb, axis=1))[0]), a.shape)
     return f"at {tuple(int(j) for j in i)}: {a[i]!r} against {b[i]!r}"
 
 
@@ -120,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             r = ref[f"{key}/{name}"]
             if name not in got:
                 diffs.append(f"{name}: missing")
-            elif not np.array_equal(r, got[name], equal_nan=r.dtype.kind == "f"):
+            elif not same_bits(r, got[name]):
                 diffs.append(f"{name}: {first_difference(got[name], r)}")
         extra = sorted(set(got) - set(names))
         steps = len(got["step_t"])

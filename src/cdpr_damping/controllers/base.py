@@ -7,6 +7,7 @@ valve opens and closes. The simulator knows nothing else about how the controlle
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -195,6 +196,9 @@ def check_state(state: Any, n: int, t: Any = 0.0) -> np.ndarray:
     SettingsError
         Naming ``state`` (or ``t``), its expected shape and what was given.
     """
+    if (type(state) is np.ndarray and state.dtype == np.float64 and state.shape == (2 * n,)
+            and isinstance(t, float) and math.isfinite(t) and np.isfinite(state).all()):
+        return state  # the common case, checked at the cost of one ufunc
     from ..errors import SettingsError
 
     try:

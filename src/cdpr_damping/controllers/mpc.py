@@ -384,16 +384,20 @@ def ontime_command(v: np.ndarray, Ts: float, parity: int, info: dict[str, float]
     ValveCommand
     """
     v = np.asarray(v, dtype=float)
-    on = v > 0.0
-    tau = np.where(on, np.clip(v * Ts - delta, 0.0, Ts), 0.0)
-    on = tau > 0.0
-    if parity % 2 == 0:
-        open_at = np.where(on, Ts - tau, 0.0)
-        close_at = np.where(on, Ts, 0.0)
-    else:
-        open_at = np.zeros_like(tau)
-        close_at = tau
-    return ValveCommand(open_at, close_at, info or {})
+    # per valve, in Python floats (a few valves: a dozen small NumPy calls cost more); the
+    # same IEEE operations as the vectorised tau = where(v > 0, clip(v Ts - delta, 0, Ts), 0)
+    end_aligned = parity % 2 == 0
+    open_at, close_at = [], []
+    for vi in v.reshape(-1).tolist():
+        tau = min(max(vi * Ts - delta, 0.0), Ts) if vi > 0.0 else 0.0
+        if tau > 0.0:
+            open_at.append(Ts - tau if end_aligned else 0.0)
+            close_at.append(Ts if end_aligned else tau)
+        else:
+            open_at.append(0.0)
+            close_at.append(0.0)
+    return ValveCommand(np.array(open_at).reshape(v.shape), np.array(close_at).reshape(v.shape),
+                        info or {})
 
 
 def ontime_model_error(A: np.ndarray, B: np.ndarray, Ts: float, N: int,
@@ -577,11 +581,12 @@ class CondensedMPC:
         -------
         ndarray
         """
-        f = self.F @ x0 + self.f_const
+        f = self.F @ x0
+        f += self.f_const  # in place: the same sums, fewer temporaries
         if self.w_s and u_prev is not None:
-            f = f + self.S_prev @ u_prev
+            f += self.S_prev @ u_prev
         if u_past is not None and self.F_past.size:
-            f = f + self.F_past @ u_past
+            f += self.F_past @ u_past
         return f
 
     def cost(self, U: np.ndarray, x0: np.ndarray, u_prev: np.ndarray | None = None) -> float:
@@ -837,7 +842,8 @@ class MPCController:
         f = self.problem.linear_term(np.asarray(state, dtype=float), self._u_prev,
                                      self._past)
         b = self.n_plan
-        warm = np.concatenate([self._plan[b:], np.zeros(b)])
+        warm = np.zeros(self._plan.shape[0])  # the plan shifted by one step, zeros last
+        warm[:-b] = self._plan[b:]
         if self.record_problems:
             self.problems.append({"state": np.array(state, dtype=float), "f": f,
                                   "warm_start": warm})

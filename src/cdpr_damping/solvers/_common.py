@@ -152,7 +152,13 @@ def objective(H: NDArray[np.float64], f: NDArray[np.float64], x: NDArray[np.floa
     idx = np.flatnonzero(x >= 0.5)
     if idx.size == 0:
         return 0.0
-    return float(0.5 * H[np.ix_(idx, idx)].sum() + f[idx].sum())
+    return float(0.5 * _submatrix(H, idx).sum() + f[idx].sum())
+
+
+def _submatrix(H: NDArray[np.float64], idx: NDArray[np.intp]) -> NDArray[np.float64]:
+    """``H[np.ix_(idx, idx)]``, the same C-ordered array (so its sums and products are the
+    same to the last bit), built by two ``take`` calls (a third of the time)."""
+    return H.take(idx, axis=0).take(idx, axis=1)
 
 
 def cheap_plan(
@@ -253,7 +259,8 @@ def project_semicontinuous(x: ArrayLike, lower: NDArray[np.float64],
     ndarray
     """
     x = np.asarray(x, dtype=np.float64)
-    return np.where(x < 0.5 * lower, 0.0, np.clip(x, lower, upper))
+    # np.clip(x, lower, upper), without its Python-level argument handling
+    return np.where(x < 0.5 * lower, 0.0, np.minimum(np.maximum(x, lower), upper))
 
 
 def objective_semicontinuous(H: NDArray[np.float64], f: NDArray[np.float64],
@@ -265,7 +272,7 @@ def objective_semicontinuous(H: NDArray[np.float64], f: NDArray[np.float64],
         return 0.0
     xi = x[idx]
     extra = 0.0 if on_cost is None else float(on_cost[idx].sum())
-    return float(0.5 * xi @ (H[np.ix_(idx, idx)] @ xi) + f[idx] @ xi) + extra
+    return float(0.5 * xi @ (_submatrix(H, idx) @ xi) + f[idx] @ xi) + extra
 
 
 def validate_H(H: ArrayLike, *, sym_tol: float = 1e-9) -> NDArray[np.float64]:
@@ -304,7 +311,7 @@ def validate_f(f: ArrayLike, n: int) -> NDArray[np.float64]:
         f = f.reshape(-1)
     if f.shape != (n,):
         raise ValueError(f"f must have shape ({n},) to match H, got {f.shape}")
-    if not np.all(np.isfinite(f)):
+    if not np.isfinite(f).all():
         raise ValueError("f contains non-finite entries (nan or inf)")
     return np.ascontiguousarray(f)
 
@@ -324,7 +331,7 @@ def validate_warm_start(x0: ArrayLike | None, n: int, binary: bool = True
     x0 = np.asarray(x0, dtype=np.float64).reshape(-1)
     if x0.shape != (n,):
         raise ValueError(f"warm_start must have shape ({n},), got {x0.shape}")
-    if not np.all(np.isfinite(x0)):
+    if not np.isfinite(x0).all():
         raise ValueError("warm_start contains non-finite entries")
     if not binary:
         return x0.copy()

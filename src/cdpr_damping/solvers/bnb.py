@@ -382,16 +382,21 @@ class BnBSolver(MIQPSolver):
     ) -> Solution:
         n = self.n
         opts = self.options_resolved
-        cands = [np.zeros(n)]
+        # the start candidates, in this order: zeros, the warm start, the previous plan
+        # shifted by one step (its last step repeated, then zeros), written in place
+        shifted = opts.warm_shift and self._prev_x is not None
+        cands_arr = np.zeros((1 + (warm_start is not None) + 2 * shifted, n))
         if warm_start is not None:
-            cands.append(warm_start)
+            cands_arr[1] = warm_start
+        if shifted:
+            b = self.block_size
+            prev = self._prev_x
+            cands_arr[-2, :-b] = prev[b:]
+            cands_arr[-2, -b:] = prev[-b:]
+            cands_arr[-1, :-b] = prev[b:]
         lam0 = np.zeros(self.rank)
-        if opts.warm_shift and self._prev_x is not None:
-            cands.append(self._shift(self._prev_x, "repeat"))
-            cands.append(self._shift(self._prev_x, "zero"))
         if opts.warm_shift and self._prev_root is not None:
             rmatvec(self.W, self._shift(self._prev_root, "repeat"), lam0)  # W'x, no BLAS
-        cands_arr = np.ascontiguousarray(np.array(cands, dtype=np.float64))
         if work_limit is None:
             work_limit = self.settings.work_limit
         deadline = np.inf if time_limit is None else t0 + _budget(time_limit)

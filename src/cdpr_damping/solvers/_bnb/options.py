@@ -311,8 +311,13 @@ def new_stats() -> np.ndarray:
     return np.zeros(1, dtype=STATS_DTYPE)
 
 
+#: (position, name) of the fields :func:`stats_dict` returns.
+_REPORTED = tuple((i, name) for i, name in enumerate(STATS_DTYPE.names)
+                  if name not in _INTERNAL)
+
+
 def stats_dict(stats: np.ndarray) -> dict[str, float | int]:
-    """The statistics of a search as a plain dict (internal state left out)."""
-    rec = stats[0]
-    return {name: (int(rec[name]) if STATS_DTYPE[name].kind == "i" else float(rec[name]))
-            for name in STATS_DTYPE.names if name not in _INTERNAL}
+    """The statistics of a search as a plain dict (internal state left out): Python ``int``
+    for the integer fields, ``float`` for the others."""
+    rec = stats[0].item()  # one conversion of the whole record: a tuple of int and float
+    return {name: rec[i] for i, name in _REPORTED}
