@@ -17,6 +17,7 @@ squared state deviations).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -133,7 +134,7 @@ class Solution:
         denominator has the floor 1 (cost unit) because near equilibrium the optimum is close
         to 0 and a purely relative gap would be meaningless.
         """
-        if not np.isfinite(self.bound):
+        if not math.isfinite(self.bound):
             return float("inf")
         return max(0.0, (self.objective - self.bound) / max(1.0, abs(self.objective)))
 
