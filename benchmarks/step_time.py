@@ -27,9 +27,12 @@ p99 and max over the steps:
 * ``work``: nominal s of work done (the search may use ``work_limit - min(0.4 ms,
   10 %)``; a search can overrun it by the last operation started);
 * ``cpu/work``: kernel CPU per nominal second, the machine's speed against the
-  calibration's (above 1: slower than calibrated);
+  calibration's (above 1: slower than calibrated), over all steps and over the searches
+  the budget stopped (``at budget``: at least 95 % of it spent; they make the p99);
 
-and the share of steps above 5 ms (CPU and wall). ``--burn`` starts ``nice -n 19 python3 -c
+the share of steps above 5 ms (CPU and wall), and the p99 split into its parts: the search
+budget times the p99 ratio at budget, plus the p99 of the rest (and the budget that would
+make that sum 5 ms). ``--burn`` starts ``nice -n 19 python3 -c
 "while True: pass"`` beside the measurement and stops it (by its process id) afterwards.
 The plans do not depend on the machine's speed: only the times move.
 """
@@ -160,10 +163,18 @@ def report(key: str, rec: Recorder, work_limit: float) -> dict[str, float]:
     print(_row("gc in step", 1e3 * gc_ms, "us", "8.1f"))
     print(_row("work", work, "ms nominal"))
     print(_row("cpu/work", ratio, "s per nominal s"))
+    full = work >= 0.95 * budget  # the searches the budget stopped: they make the p99
+    if full.any():
+        print(_row("  at budget", ratio[full], f"s per nominal s ({int(full.sum())} steps)"))
     over_c = 100 * np.mean(step_c > DEADLINE_MS)
     over_w = 100 * np.mean(step_w > DEADLINE_MS)
-    print(f"    steps above {DEADLINE_MS:g} ms: {over_c:.1f} % (CPU), {over_w:.1f} % (wall); "
-          f"the budget at the p99 ratio: {budget * np.percentile(ratio, 99):.2f} ms CPU")
+    print(f"    steps above {DEADLINE_MS:g} ms: {over_c:.1f} % (CPU), {over_w:.1f} % (wall)")
+    r99 = float(np.percentile(ratio[full] if full.any() else ratio, 99))
+    o99 = float(np.percentile(out_c, 99))
+    print(f"    p99 step CPU = search budget x p99 ratio at budget + p99 outside: {budget:.2f} x "
+          f"{r99:.3f} + {o99:.3f} = {budget * r99 + o99:.2f} ms (measured "
+          f"{np.percentile(step_c, 99):.2f}); a {DEADLINE_MS:g} ms p99 needs a search budget "
+          f"<= {(DEADLINE_MS - o99) / r99:.2f} ms nominal")
     return {"step_cpu_p99": float(np.percentile(step_c, 99)),
             "step_wall_p99": float(np.percentile(step_w, 99)),
             "outside_median_us": float(1e3 * np.median(out_c))}
