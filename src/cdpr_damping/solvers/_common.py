@@ -150,7 +150,7 @@ def objective(H: NDArray[np.float64], f: NDArray[np.float64], x: NDArray[np.floa
     Sums the entries of ``H`` and ``f`` selected by ``x`` (no BLAS call: this runs on the
     timed path of every solve, where a multi-threaded BLAS could oversubscribe the CPU).
     """
-    idx = np.flatnonzero(x >= 0.5)
+    idx = (x >= 0.5).ravel().nonzero()[0]  # np.flatnonzero, without its wrappers
     if idx.size == 0:
         return 0.0
     return float(0.5 * _submatrix(H, idx).sum() + f[idx].sum())
@@ -268,7 +268,7 @@ def objective_semicontinuous(H: NDArray[np.float64], f: NDArray[np.float64],
                              x: NDArray[np.float64],
                              on_cost: NDArray[np.float64] | None = None) -> float:
     """``1/2 x'Hx + f'x + sum_{x_i != 0} on_cost_i`` (cost units) for any plan ``x``."""
-    idx = np.flatnonzero(x)
+    idx = x.ravel().nonzero()[0]
     if idx.size == 0:
         return 0.0
     xi = x[idx]
