@@ -24,6 +24,10 @@ def _ms(v: float) -> str:
     return "-" if v is None or math.isnan(v) else f"{1000 * v:.0f}"
 
 
+def _pct(v: float) -> str:
+    return "-" if v is None or math.isnan(v) else f"{100 * v:.0f} %"
+
+
 def read_table(directory: Path):
     """The result table of a campaign directory (Parquet dataset or CSV)."""
     import pandas as pd
@@ -32,7 +36,8 @@ def read_table(directory: Path):
     path = directory / meta["results"]
     df = pd.read_parquet(path) if meta["format"] == "parquet" else pd.read_csv(
         path, keep_default_na=False, na_values={"fdi_detect_delay": [""],
-                                                "fdi_identify_delay": [""]})
+                                                "fdi_identify_delay": [""],
+                                                "fdi_exercised_delay": [""]})
     return meta, df
 
 
@@ -48,15 +53,22 @@ def table(directory: Path) -> str:
                      f"{s['false_alarms']} | {s['rate_per_h']:.2f} | {s['bound_per_h']:.1f} |")
     kinds = [(n, k, v) for n, s in summary.items() for k, v in s["kinds"].items()]
     if kinds:
-        lines += ["", "| controller | kind | runs | detected | detect median / p90 / max (ms)"
-                  " | identified | identify median / p90 / max (ms) |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += ["", "Delays from the fault's start (all runs), then from the first instant the "
+                  "controller commanded the valve against its fault (exercised runs only: "
+                  "before it no detector can see the fault).", "",
+                  "| controller | kind | runs | detected | detect median / p90 / max (ms)"
+                  " | identified | identify median / p90 / max (ms) | not exercised"
+                  " | detect from exercise median / p90 / max (ms) | within 1 s |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for name, kind, v in kinds:
             d, i = v["detect"], v["identify"]
+            ex = v.get("detect_exercised")
             lines.append(f"| {name} | {kind} | {v['runs']} | {v['detected']} | "
                          f"{_ms(d['median'])} / {_ms(d['p90'])} / {_ms(d['max'])} | "
                          f"{v['identified']} | {_ms(i['median'])} / {_ms(i['p90'])} / "
-                         f"{_ms(i['max'])} |")
+                         f"{_ms(i['max'])} | {v.get('unexercised', '-')} | "
+                         + (f"{_ms(ex['median'])} / {_ms(ex['p90'])} / {_ms(ex['max'])} | "
+                            f"{_pct(v['detected_within'])} |" if ex else "- | - |"))
     return "\n".join(lines)
 
 

@@ -669,6 +669,63 @@ def test_detector_columns_of_hand_made_declarations():
     assert fdi_values(None, (fault,), 6.0)["fdi_false_alarms"] is None  # detector off
 
 
+def test_a_fault_is_exercised_when_the_command_first_asks_the_valve_against_it():
+    from cdpr_damping.runlog import RunLog
+
+    # valve 1 (index 0) commanded open on [0.02, 0.05) and [0.05, 0.06) (one span: they
+    # touch), then [0.10, 0.105); valve 2 never; 0.01 s periods, 0.2 s of run
+    S, Ts = 20, 0.01
+    start = np.arange(S) * Ts
+    op = np.full((S, 2), Ts)
+    cl = np.full((S, 2), Ts)
+    op[2:6, 0], cl[2:6, 0] = 0.0, 1.0  # whole periods 2..5: [0.02, 0.06)
+    op[10, 0], cl[10, 0] = 0.0, 0.005  # [0.10, 0.105)
+    t = np.linspace(0.0, 0.2, 3)
+    log = RunLog(t=t, x=np.zeros((3, 3)), xdot=np.zeros((3, 3)), tension=np.zeros((3, 3)),
+                 x_e=np.zeros(3), valve_times=np.array([0.0, 0.2]),
+                 valve_states=np.zeros((1, 2), np.int8), Ts=Ts, controller="c",
+                 robot="r", cmd_start=start, cmd_open=op, cmd_close=cl)
+    spans = log.command_spans(0)
+    assert spans == [pytest.approx((0.02, 0.06)), pytest.approx((0.10, 0.105))]
+    assert log.exercised(1, "stuck_closed", 0.0) == pytest.approx(0.02)
+    assert log.exercised(1, "degraded", 0.03) == pytest.approx(0.03)  # open at the start
+    assert log.exercised(1, "stuck_closed", 0.07) == pytest.approx(0.10)
+    assert log.exercised(1, "stuck_closed", 0.11) is None  # never again
+    assert log.exercised(2, "degraded", 0.0) is None  # never commanded
+    # stuck open: seen once the command says closed
+    assert log.exercised(1, "stuck_open", 0.03) == pytest.approx(0.06)
+    assert log.exercised(1, "stuck_open", 0.07) == pytest.approx(0.07)
+    assert log.exercised(2, "stuck_open", 0.0) == pytest.approx(0.0)
+    from cdpr_damping.campaign.columns import fdi_values
+    from cdpr_damping.valves import FaultSettings
+
+    f = FaultSettings(valve=1, kind="stuck_closed", t=0.07)
+    v = fdi_values([{"t": 0.15, "valve": 1, "kind": "stuck_closed"}], (f,), 0.2,
+                   log.exercised(1, "stuck_closed", 0.07))
+    assert v["fdi_exercised_delay"] == pytest.approx(0.03)
+    assert v["fdi_detect_delay"] == pytest.approx(0.08)
+
+
+def test_the_detector_summary_counts_unexercised_faults_apart():
+    import pandas as pd
+
+    from cdpr_damping.campaign.stats import detector_summary
+
+    nan = float("nan")
+    df = pd.DataFrame({
+        "status": ["ok"] * 4, "controller": ["A"] * 4, "fdi_false_alarms": [0] * 4,
+        "fdi_armed_s": [2.0] * 4, "fault_kind": ["stuck_closed"] * 4,
+        "fdi_exercised_delay": [0.5, 1.0, nan, 0.0],
+        "fdi_detect_delay": [0.7, 2.5, nan, 0.3],
+        "fdi_identify_delay": [0.9, nan, nan, 0.3]})
+    k = detector_summary(df, within=1.0)["A"]["kinds"]["stuck_closed"]
+    assert k["runs"] == 4 and k["detected"] == 3 and k["unexercised"] == 1
+    assert k["detect_exercised"]["median"] == pytest.approx(0.3)  # 0.2, 0.3, 1.5
+    assert k["detect_exercised"]["max"] == pytest.approx(1.5)
+    assert k["identify_exercised"]["max"] == pytest.approx(0.4)
+    assert k["detected_within"] == pytest.approx(2 / 3)
+
+
 def test_a_sampled_fault_is_drawn_in_its_space_and_checked_by_the_scenario_rules():
     from cdpr_damping.campaign import case_inputs
     from cdpr_damping.campaign.sampling import apply_inputs

@@ -593,19 +593,7 @@ def command_intervals(log: RunLog, k: int) -> list[tuple[float, float]]:
     list of (float, float)
         Open spans of the command (merged where they touch), s.
     """
-    if log.cmd_start.size == 0 or log.cmd_open.size == 0:
-        return []
-    a = log.cmd_start + log.cmd_open[:, k]
-    b = log.cmd_start + np.minimum(log.cmd_close[:, k], log.Ts)
-    spans: list[list[float]] = []
-    for lo, hi in zip(a, b, strict=True):
-        if hi <= lo:
-            continue
-        if spans and lo <= spans[-1][1] + 1e-12:
-            spans[-1][1] = max(spans[-1][1], hi)
-        else:
-            spans.append([float(lo), float(hi)])
-    return [(lo, hi - lo) for lo, hi in spans]
+    return [(lo, hi - lo) for lo, hi in log.command_spans(k)]
 
 
 def valves_figure(logs: Sequence[RunLog], events: Sequence[Event] | None = None,

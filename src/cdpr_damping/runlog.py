@@ -417,6 +417,66 @@ class RunLog:
         idx = np.clip(idx, 0, len(self.valve_states) - 1)
         return self.valve_states[idx]
 
+    def command_spans(self, k: int) -> list[tuple[float, float]]:
+        """``(start, end)`` of the spans in which the controller commanded valve ``k`` open,
+        merged where they touch (what was asked, before the valves' delays and faults).
+
+        Parameters
+        ----------
+        k : int
+            Valve index (0-based).
+
+        Returns
+        -------
+        list of (float, float)
+            s.
+        """
+        if self.cmd_start.size == 0 or self.cmd_open.size == 0:
+            return []
+        a = self.cmd_start + self.cmd_open[:, k]
+        b = self.cmd_start + np.minimum(self.cmd_close[:, k], self.Ts)
+        spans: list[list[float]] = []
+        for lo, hi in zip(a, b, strict=True):
+            if hi <= lo:
+                continue
+            if spans and lo <= spans[-1][1] + 1e-12:
+                spans[-1][1] = max(spans[-1][1], float(hi))
+            else:
+                spans.append([float(lo), float(hi)])
+        return [(lo, hi) for lo, hi in spans]
+
+    def exercised(self, valve: int, kind: str, t: float) -> float | None:
+        """First instant at or after ``t`` at which the command asks valve ``valve`` (1-based)
+        for what a fault of ``kind`` denies: open for a valve stuck closed, degraded or
+        intermittent, closed for one stuck open. Before it the fault leaves no trace in the
+        motion, so no detector can see it.
+
+        Parameters
+        ----------
+        valve : int
+            1-based.
+        kind : str
+            A fault kind (:data:`~cdpr_damping.valves.FAULT_KINDS`).
+        t : float
+            The fault's start, s.
+
+        Returns
+        -------
+        float or None
+            s; ``None`` when the command never does within the run.
+        """
+        spans = self.command_spans(valve - 1)
+        if kind != "stuck_open":
+            return next((max(lo, t) for lo, hi in spans if hi > t), None)
+        at = t  # the first instant >= t outside every commanded-open span
+        for lo, hi in spans:
+            if hi <= at:
+                continue
+            if lo > at:
+                break
+            at = hi
+        return at if at < self.t_end - 1e-12 else None
+
     def save(self, path: str | Path) -> Path:
         """Save to ``path`` (``.npz``, lossless).
 

@@ -85,8 +85,11 @@ def _fdi(name: str) -> Callable[[Metrics, RunLog], Any]:
         report = log.fdi
         if report is None:
             return None
+        first = min(report.faults, key=lambda f: f.t) if len(report.faults) else None
+        exercised = (log.exercised(first.valve, first.kind, first.t)
+                     if first is not None else None)
         return fdi_values(report.detections if report.detect else None, report.faults,
-                          float(log.t_end))[name]
+                          float(log.t_end), exercised)[name]
     return get
 
 
@@ -188,6 +191,11 @@ def metric_columns(labels: tuple[str, ...]) -> list[Column]:
                     "time the detector watched a fault-free robot: the run, or up to the "
                     "first fault (the exposure of fdi_false_alarms)",
                     _fdi("fdi_armed_s")),
+             Column("fdi_exercised_delay", "float", "s", None,
+                    "from the first fault's start until the controller first commands its "
+                    "valve against it (open for stuck closed or degraded, closed for stuck "
+                    "open): no detector can see the fault before (empty: never, or no fault)",
+                    _fdi("fdi_exercised_delay")),
              Column("fdi_detect_delay", "float", "s", None,
                     "first declaration after the first fault starts, minus its start "
                     "(empty: not detected, or no fault)",
@@ -253,7 +261,8 @@ def _finite_or_nan(v: float | None) -> float:
     return float("nan") if v is None else float(v)
 
 
-def fdi_values(detections: Any, faults: Any, t_end: float) -> dict[str, Any]:
+def fdi_values(detections: Any, faults: Any, t_end: float,
+               exercised: float | None = None) -> dict[str, Any]:
     """The detector's columns of one run: false alarms, detection and identification delays.
 
     Parameters
@@ -265,12 +274,16 @@ def fdi_values(detections: Any, faults: Any, t_end: float) -> dict[str, Any]:
         The faults injected in the run.
     t_end : float
         Duration of the run, s.
+    exercised : float, optional
+        When the command first asked the first fault's valve for what the fault denies
+        (:meth:`~cdpr_damping.runlog.RunLog.exercised`), s; ``None``: never, or unknown.
 
     Returns
     -------
     dict
     """
     out: dict[str, Any] = {"fdi_false_alarms": None, "fdi_armed_s": None,
+                           "fdi_exercised_delay": None,
                            "fdi_detect_delay": None, "fdi_identify_delay": None,
                            "fdi_first_valve": None, "fdi_first_kind": None}
     if detections is None:
@@ -282,6 +295,8 @@ def fdi_values(detections: Any, faults: Any, t_end: float) -> dict[str, Any]:
     out["fdi_armed_s"] = float(t0)
     if first is None:
         return out
+    if exercised is not None:
+        out["fdi_exercised_delay"] = float(max(exercised - t0, 0.0))
     after = sorted((d for d in detections if d["t"] >= t0), key=lambda d: d["t"])
     if after:
         out.update(fdi_detect_delay=float(after[0]["t"] - t0),

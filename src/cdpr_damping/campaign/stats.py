@@ -329,12 +329,24 @@ def poisson_upper(k: int, exposure: float, confidence: float = 0.95) -> float:
     return 0.5 * (lo + hi) / exposure
 
 
-def detector_summary(df: Any, confidence: float = 0.95) -> dict[str, Any]:
+def _spread(d: np.ndarray) -> dict[str, float]:
+    """Median, p90 and max of delays (NaN when there are none), s."""
+    return {"median": quantile(d, 0.5), "p90": quantile(d, 0.9),
+            "max": float(d.max()) if d.size else math.nan}
+
+
+def detector_summary(df: Any, confidence: float = 0.95, within: float = 1.0
+                     ) -> dict[str, Any]:
     """The fault detector's figures of a campaign table, per controller.
 
     False alarms per armed hour with their upper confidence bound (from ``fdi_false_alarms``
     over ``fdi_armed_s``), and per fault kind the detection and identification delays
     (median, p90, max over the detected runs) with the share of runs detected and identified.
+    A fault that the controller never exercises (``fdi_exercised_delay`` empty: it never
+    commands the valve against the fault) leaves no trace in the motion: those runs are
+    counted apart (``unexercised``), and the delays ``detect_exercised`` and
+    ``identify_exercised`` are measured from the first exercise instead of the fault's start,
+    with the share detected within ``within`` seconds of it.
 
     Parameters
     ----------
@@ -342,13 +354,16 @@ def detector_summary(df: Any, confidence: float = 0.95) -> dict[str, Any]:
         The result table (``status = "ok"`` rows are used).
     confidence : float
         Of the false-alarm bound.
+    within : float
+        Of the share ``detected_within``, s after the first exercise.
 
     Returns
     -------
     dict
         ``{controller: {"runs", "armed_h", "false_alarms", "rate_per_h", "bound_per_h",
         "kinds": {kind: {"runs", "detected", "identified", "detect": {...},
-        "identify": {...}}}}}``; delays in s.
+        "identify": {...}, "unexercised", "detect_exercised": {...},
+        "identify_exercised": {...}, "detected_within"}}}}``; delays in s.
     """
     out: dict[str, Any] = {}
     ok = df[(df["status"] == "ok") & df["fdi_false_alarms"].notna()]
@@ -369,8 +384,19 @@ def detector_summary(df: Any, confidence: float = 0.95) -> dict[str, Any]:
                                  ("fdi_identify_delay", "identify")):
                     d = group[col].dropna().to_numpy(float)
                     item["detected" if key == "detect" else "identified"] = int(d.size)
-                    item[key] = {"median": quantile(d, 0.5), "p90": quantile(d, 0.9),
-                                 "max": float(d.max()) if d.size else math.nan}
+                    item[key] = _spread(d)
+                if "fdi_exercised_delay" in group:
+                    ex = group["fdi_exercised_delay"].to_numpy(float)
+                    seen = ~np.isnan(ex)
+                    item["unexercised"] = int((~seen).sum())
+                    for col, key in (("fdi_detect_delay", "detect_exercised"),
+                                     ("fdi_identify_delay", "identify_exercised")):
+                        d = group[col].to_numpy(float)[seen] - ex[seen]
+                        item[key] = _spread(d[~np.isnan(d)])
+                    d = group["fdi_detect_delay"].to_numpy(float)[seen] - ex[seen]
+                    item["detected_within"] = (float(np.mean(np.nan_to_num(d, nan=np.inf)
+                                                             <= within))
+                                               if seen.any() else math.nan)
                 entry["kinds"][str(kind)] = item
         out[str(name)] = entry
     return out
