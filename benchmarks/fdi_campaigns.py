@@ -7,7 +7,8 @@ p90 and max, and the share of runs detected and identified), and prints Markdown
 Only finished rows count: a campaign run at a reduced size (``--cases``) gives its own
 exposure, stated in the table.
 
-Usage: ``python benchmarks/fdi_campaigns.py DIR [DIR ...]`` (each a campaign directory).
+Usage: ``python benchmarks/fdi_campaigns.py DIR [DIR ...] [--plot fdi.png]`` (each a
+campaign directory; ``--plot`` draws :func:`cdpr_damping.campaign.plots.detector_figure`).
 """
 
 from __future__ import annotations
@@ -75,9 +76,16 @@ def table(directory: Path) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dirs", nargs="+", type=Path)
-    for d in p.parse_args().dirs:
+    p.add_argument("--plot", type=Path, help="write the detector figure (PNG) here")
+    args = p.parse_args()
+    for d in args.dirs:
         print(table(d))
         print()
+    if args.plot:
+        from cdpr_damping.campaign.plots import detector_figure, save_figure
+
+        fig = detector_figure([read_table(d)[1] for d in args.dirs])
+        print("wrote", save_figure(fig, args.plot, dpi=110, layout=False))
 
 
 if __name__ == "__main__":

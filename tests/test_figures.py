@@ -326,3 +326,29 @@ def test_faults_kicks_and_commands_are_drawn(figures):
     assert "commands" not in fig5._suptitle.get_text().split(" and ")[-1]
     titles = [ax.get_title() for ax in fig5.axes if "N_s" in ax.get_title()]
     assert len(titles) == 4 and all(t.endswith("thruster-s") for t in titles)
+
+
+def test_detector_figure_from_hand_made_tables():
+    import pandas as pd
+
+    from cdpr_damping.campaign.plots import detector_figure
+
+    nan = float("nan")
+    fa = pd.DataFrame({"status": ["ok"] * 4, "controller": ["PWM", "MPC", "PWM", "MPC"],
+                       "fdi_false_alarms": [0, 1, 0, 0], "fdi_armed_s": [600.0] * 4})
+    delays = pd.DataFrame({
+        "status": ["ok"] * 4, "controller": ["PWM", "PWM", "MPC", "MPC"],
+        "fdi_false_alarms": [0] * 4, "fdi_armed_s": [3.0] * 4,
+        "fault_kind": ["stuck_closed", "degraded", "stuck_closed", "degraded"],
+        "fdi_exercised_delay": [0.1, 0.0, 0.5, nan], "fdi_detect_delay": [0.25, 0.6, nan, 2.0],
+        "fdi_identify_delay": [0.3, nan, nan, nan]})
+    fig = detector_figure([fa, delays])
+    axes = fig.axes
+    assert [a.get_title().split(" (")[0] for a in axes[1:]] == ["degraded", "stuck closed"]
+    assert all_problems(fig) == []
+    # the ECDF of PWM's stuck-closed delay after the exercise steps to 1 at 150 ms
+    line = next(ln for ln in axes[2].get_lines() if ln.get_label().startswith("PWM"))
+    assert line.get_xdata()[-1] == pytest.approx(150.0) and line.get_ydata()[-1] == 1.0
+    # MPC's exercised stuck-closed fault was never found: its curve stays at 0
+    mpc = [ln for ln in axes[2].get_lines() if ln.get_label().startswith("MPC")]
+    assert mpc and max(mpc[0].get_ydata()) == 0.0

@@ -17,8 +17,14 @@ from matplotlib.lines import Line2D
 from ..report import Style, controller_style, save_figure
 from .spec import Campaign
 
-__all__ = ["cdfs_figure", "gas_vs_damping_figure", "plot_campaign", "plot_cdfs",
-           "plot_gas_vs_damping", "save_figure", "worst_damping_time"]
+__all__ = ["DETECTOR_GOALS", "cdfs_figure", "detector_figure", "gas_vs_damping_figure",
+           "plot_campaign", "plot_cdfs", "plot_gas_vs_damping", "save_figure",
+           "worst_damping_time"]
+
+#: The detector's goals drawn in :func:`detector_figure`: false alarms per armed hour (95 %
+#: bound), and per fault kind the detection delay after the first exercise, s.
+DETECTOR_GOALS: dict[str, float] = {"false_alarms_per_h": 2.0, "stuck_closed": 0.3,
+                                    "stuck_open": 0.3, "degraded": 1.0}
 
 
 def _runs(campaign: Campaign, df: Any) -> tuple[list[str], dict[str, Style], Any]:
@@ -225,3 +231,78 @@ def plot_campaign(campaign: Campaign, df: Any, directory: str | Path) -> list[Pa
     d = Path(directory)
     return [plot_cdfs(campaign, df, d / "cdf.png"),
             plot_gas_vs_damping(campaign, df, d / "gas_vs_T_d.png")]
+
+
+def detector_figure(tables: list[Any], confidence: float = 0.95) -> Figure:
+    """The fault detector's error rates from detector campaigns: false alarms per armed hour
+    (the observed rate and its upper confidence bound per controller, against the goal), and
+    per fault kind the empirical CDF of the detection delay after the fault's first exercise
+    (:meth:`~cdpr_damping.runlog.RunLog.exercised`; a run never detected keeps its curve
+    below 1).
+
+    Parameters
+    ----------
+    tables : list of pandas.DataFrame
+        Result tables of detector campaigns (fault-free ones, one fault per run, or both).
+    confidence : float
+        Of the false-alarm bound.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import pandas as pd
+
+    from .stats import detector_summary
+
+    df = pd.concat(tables, ignore_index=True)
+    ok = df[(df["status"] == "ok") & df["fdi_false_alarms"].notna()]
+    summary = detector_summary(ok, confidence)
+    names = list(summary)
+    kinds = sorted(k for k in ok.get("fault_kind", pd.Series(dtype=str)).dropna().unique()
+                   if k) if "fault_kind" in ok else []
+    fig = Figure(figsize=(4.2 * (1 + len(kinds)), 3.9))
+    axes = fig.subplots(1, 1 + len(kinds), squeeze=False)[0]
+    ax = axes[0]
+    goal = DETECTOR_GOALS["false_alarms_per_h"]
+    for i, name in enumerate(names):
+        st = controller_style(name)
+        e = summary[name]
+        ax.bar(i, e["bound_per_h"], color=st.color, alpha=0.35, width=0.6)
+        ax.plot([i], [max(e["rate_per_h"], 1e-2)], st.marker, color=st.color, ms=7)
+        ax.annotate(f"{e['false_alarms']} in\n{e['armed_h']:.2f} h", (i, e["bound_per_h"]),
+                    ha="center", va="bottom", fontsize=8)
+    ax.axhline(goal, color="k", ls="--", lw=1)
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(names)), names)
+    ax.set_xlabel("controller [name]")
+    ax.set_ylabel("false alarms per armed hour [1/h]")
+    ax.set_title(f"bar: {100 * confidence:.0f} % bound, mark: rate; dashed: goal {goal:g}/h",
+                 fontsize=9)
+    top = max([e["bound_per_h"] for e in summary.values()] + [goal])
+    ax.set_ylim(1e-2, top * 4)
+    for ax, kind in zip(axes[1:], kinds, strict=True):
+        rows = ok[ok["fault_kind"] == kind]
+        for name in names:
+            r = rows[rows["controller"] == name]
+            ex = r["fdi_exercised_delay"].to_numpy(float)
+            seen = ~np.isnan(ex)
+            if not seen.any():
+                continue
+            d = np.sort(1000 * (r["fdi_detect_delay"].to_numpy(float)[seen] - ex[seen]))
+            found = d[~np.isnan(d)]
+            st = controller_style(name)
+            y = np.arange(1, found.size + 1) / seen.sum()
+            ax.step(np.concatenate([[0.0], found]), np.concatenate([[0.0], y]), where="post",
+                    color=st.color, ls=st.ls, lw=st.lw,
+                    label=f"{name} ({found.size}/{seen.sum()})")
+        ax.axvline(1000 * DETECTOR_GOALS.get(kind, 1.0), color="k", ls="--", lw=1)
+        ax.set_xscale("symlog", linthresh=100.0)
+        ax.set_ylim(0.0, 1.02)
+        ax.set_xlabel("detection delay after the first exercise [ms]")
+        ax.set_ylabel("share of exercised runs [fraction]")
+        ax.set_title(f"{kind.replace('_', ' ')} (dashed: goal)", fontsize=9)
+        ax.legend(fontsize=7, loc="upper left", title="detected / exercised",
+                  title_fontsize=7)
+    fig.tight_layout()
+    return fig
