@@ -133,3 +133,25 @@ def test_ontime_loop_plans_pulses_in_the_box_and_damps(planar):
     assert lengths.size > 0
     assert lengths.min() >= lo * Ts - 1e-9
     assert np.any(np.abs(lengths / Ts - np.round(lengths / Ts)) > 0.05)
+
+
+@pytest.mark.parametrize("name", ["paper-table3", "paper-table3-extended", "paper-table3-tuned",
+                                  "real-robot", "real-robot-tuned", "faults", "spatial-demo"])
+def test_both_input_types_run_in_every_shipped_scenario(name):
+    """Issue 20: the binary and the on-time MPC run in every shipped scenario (its robot, its
+    sensing, valves and tank): a few periods each, finite states and every commanded edge
+    inside its period."""
+    from cdpr_damping.scenario import load_scenario, shipped_scenarios
+
+    assert name in shipped_scenarios()
+    sc = load_scenario(name)
+    sc = sc.replace(t_end=8 * sc.Ts, faults=(), kicks=())
+    spec = next((s for s in sc.controllers if s.type == "mpc"), None)
+    assert spec is not None, f"{name} has no MPC"
+    for kind in ("binary", "on-time"):
+        s = spec.with_params(input=kind, N=min(spec.settings.N, 10))
+        log = sc.simulate(s.build())
+        width = log.cmd_close - log.cmd_open
+        assert np.all(np.isfinite(log.x)) and log.cmd_open.shape[0] == 8, (name, kind)
+        assert np.all((width <= 0) | (log.cmd_open >= -1e-12)), (name, kind)
+        assert np.all((width <= 0) | (log.cmd_open <= sc.Ts + 1e-12)), (name, kind)
