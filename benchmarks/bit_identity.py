@@ -11,9 +11,10 @@ Every case runs the MPC of a shipped scenario on the deterministic work budget
 (:func:`cdpr_damping.experiment.with_budget`, ``"work"``): no wall clock decides anything, so
 two runs of the same code give the same numbers, and two versions of the code give the same
 numbers exactly when they compute the same thing. The cases cover the binary MPC (with and
-without the switching penalty, with and without an input delay), the on-time MPC, the
-spatial robot (binary and on-time) and a stuck-open valve with reconfiguration (the QP
-re-condensed in the middle of the run, a constant input in the prediction).
+without the switching penalty, with and without an input delay, the free-response
+terminal weight), the on-time MPC (ideal and real robot), the spatial robot (binary and
+on-time) and a stuck-open valve with reconfiguration (the QP re-condensed in the middle of
+the run, a constant input in the prediction).
 
 ``record`` saves every array of each :class:`~cdpr_damping.runlog.RunLog` (poses, rates,
 tensions, valve states, commands ``cmd_open`` / ``cmd_close``, estimates, measurements, the
@@ -39,6 +40,9 @@ CASES: dict[str, tuple[str, str, dict]] = {
     "real-robot:MPC-ws": ("real-robot", "MPC-ws", {}),
     "real-robot:MPC-ot": ("real-robot", "MPC-ot", {}),
     "paper-table3:MPC": ("paper-table3", "MPC", {}),
+    "paper-table3-extended:MPC-P": ("paper-table3-extended", "MPC-P", {}),
+    "paper-table3-extended:MPC-ot": ("paper-table3-extended", "MPC-ot", {}),
+    "real-robot-tuned:MPC-ot": ("real-robot-tuned", "MPC-ot", {}),
     "faults:MPC": ("faults", "MPC", {}),
     "spatial-demo:MPC": ("spatial-demo", "MPC", {}),
     "spatial-demo:MPC-ot": ("spatial-demo", "MPC", {"input": "on-time",
