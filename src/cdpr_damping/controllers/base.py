@@ -7,6 +7,7 @@ valve opens and closes. The simulator knows nothing else about how the controlle
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -16,7 +17,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..linear import LinearModel
     from ..robot import Robot
 
-__all__ = ["ActuatorInfo", "Controller", "OpenLoop", "ValveCommand", "require_thrusters"]
+__all__ = ["ActuatorInfo", "Controller", "OpenLoop", "ValveCommand", "check_plan_robot",
+           "require_thrusters"]
 
 
 def require_thrusters(robot: Robot) -> None:
@@ -44,6 +46,40 @@ def require_thrusters(robot: Robot) -> None:
         raise SettingsError("", f"robot {robot.name!r}: {cone.describe(robot.pose_labels)}; "
                             "a damping controller needs thrusters that can push every way "
                             "(rank n and a strictly positive null-space vector of W_ax)")
+
+
+def check_plan_robot(Q: Any, robot: Robot, *, warn: str | None = None) -> None:
+    """Refuse a state weight ``Q`` of the wrong size for ``robot``, and a robot whose
+    thrusters cannot push every way (:func:`require_thrusters`): the checks the planning
+    controllers (MPC, continuous MPC) share.
+
+    Parameters
+    ----------
+    Q : array_like
+        State weight, (n, n).
+    robot : Robot
+    warn : str, optional
+        If given, a robot that has thrusters which cannot push every way gets a
+        ``UserWarning`` prefixed ``warn + ": "`` instead of an error (a planner plans with
+        whatever the valves can do); a robot without thrusters is refused all the same.
+
+    Raises
+    ------
+    SettingsError
+        Naming ``Q``, or the missing direction.
+    """
+    from ..errors import SettingsError
+
+    n = robot.n
+    if np.shape(Q) != (n, n):
+        raise SettingsError("Q", f"must be {n} numbers or a {n}x{n} matrix for this robot",
+                            np.asarray(Q).tolist())
+    try:
+        require_thrusters(robot)
+    except SettingsError as err:
+        if warn is None or robot.n_a == 0:
+            raise
+        warnings.warn(f"{warn}: {err.problem}", UserWarning, stacklevel=3)
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from ..errors import SettingsError
 from ..linear import LinearModel, linearize
 from ..settings import Settings
 from ..solvers import STATUS_CODES
-from .base import ActuatorInfo, ValveCommand, require_thrusters
+from .base import ActuatorInfo, ValveCommand, check_plan_robot
 from .modulation import PWPF_REF, build_modulator, check_pwpf
 from .mpc import MAX_WEIGHT, Q_REF, R_REF, TERMINALS, condense, delayed_input_matrices
 
@@ -121,11 +121,7 @@ class ContinuousMPCSettings(Settings):
         ------
         SettingsError
         """
-        n = robot.n
-        if np.shape(self.Q) != (n, n):
-            raise SettingsError("Q", f"must be {n} numbers or a {n}x{n} matrix for this robot",
-                                np.asarray(self.Q).tolist())
-        require_thrusters(robot)
+        check_plan_robot(self.Q, robot)
 
 
 def _daqp() -> Any:

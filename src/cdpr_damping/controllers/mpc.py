@@ -193,19 +193,11 @@ class MPCSettings(Settings):
         ------
         SettingsError
         """
-        n = robot.n
-        if np.shape(self.Q) != (n, n):
-            raise SettingsError("Q", f"must be {n} numbers or a {n}x{n} matrix for this robot",
-                                np.asarray(self.Q).tolist())
-        from .base import require_thrusters
+        from .base import check_plan_robot
 
-        try:
-            require_thrusters(robot)
-        except SettingsError as err:
-            if robot.n_a == 0:
-                raise
-            # the MPC plans with whatever the valves can do; say what they cannot
-            warnings.warn(f"MPC: {err.problem}", UserWarning, stacklevel=2)
+        # the MPC plans with whatever the valves can do; say what they cannot
+        check_plan_robot(self.Q, robot, warn="MPC")
+        n = robot.n
         nb = self.N * robot.n_a
         nx = 2 * n
         size = 8 * (nb * nb + 2 * (self.N + 1) * nx * nb + 2 * nb * nx)
