@@ -122,6 +122,38 @@ class _Base:
         return t
 
 
+class _Memory(_Base):
+    """A modulator with a memory per valve (named in ``_memory`` with its dtype), kept by a
+    reset that leaves the number of valves alone (a new thrust of a valve, told while a run
+    goes on) and cleared, to zeros, by one that changes it."""
+
+    _memory: tuple[tuple[str, type], ...] = ()
+
+    def __init__(self) -> None:
+        super().__init__()
+        for name, dtype in self._memory:
+            setattr(self, name, np.zeros(0, dtype=dtype))
+
+    def reset(self, n_a: int | None = None, T_max: np.ndarray | float | None = None,
+              Ts: float | None = None) -> None:
+        """Set the sizes (``None`` keeps them); clear the per-valve memory when the number
+        of valves changes.
+
+        Parameters
+        ----------
+        n_a : int, optional
+            Number of valves.
+        T_max : float or ndarray, optional
+            Thrust of each open valve, N.
+        Ts : float, optional
+            Period, s.
+        """
+        self._configure(n_a, T_max, Ts)
+        if len(getattr(self, self._memory[0][0])) != self.n_a:
+            for name, dtype in self._memory:
+                setattr(self, name, np.zeros(self.n_a, dtype=dtype))
+
+
 class PWM(_Base):
     """Pulse-width modulation with a carrier period equal to the sampling period ``Ts``.
 
@@ -318,7 +350,7 @@ def check_pwpf(K_m: float, T_m: float, U_on: float, U_off: float
     return K_m, T_m, U_on, U_off
 
 
-class PWPF(_Base):
+class PWPF(_Memory):
     """Pulse-width pulse-frequency modulator, one per valve (Wie, Sec. 7.3; Krøvel 2005).
 
     For valve i with the normalised demand ``r_i = clip(t_i / T_max_i, 0, 1)`` and the
@@ -341,36 +373,18 @@ class PWPF(_Base):
         Filter gain, time constant (s) and thresholds, see :func:`check_pwpf`.
     """
 
+    _memory = (("y", float), ("state", np.int8))  # the filters, the triggers' outputs
+
     def __init__(self, K_m: float = PWPF_REF["K_m"], T_m: float = PWPF_REF["T_m"],
                  U_on: float = PWPF_REF["U_on"], U_off: float = PWPF_REF["U_off"]):
         super().__init__()
         self.K_m, self.T_m, self.U_on, self.U_off = check_pwpf(K_m, T_m, U_on, U_off)
-        self.y = np.zeros(0)
-        self.state = np.zeros(0, dtype=np.int8)
         self._warned = False
 
     @property
     def min_pulse(self) -> float:
         """Shortest pulse (s), :func:`pwpf_min_pulse`."""
         return pwpf_min_pulse(self.K_m, self.T_m, self.U_on, self.U_off)
-
-    def reset(self, n_a: int | None = None, T_max: np.ndarray | float | None = None,
-              Ts: float | None = None) -> None:
-        """Clear the filters, close the valves and set the sizes (``None`` keeps them).
-
-        Parameters
-        ----------
-        n_a : int, optional
-            Number of valves.
-        T_max : float or ndarray, optional
-            Thrust of each open valve, N.
-        Ts : float, optional
-            Period, s.
-        """
-        self._configure(n_a, T_max, Ts)
-        if len(self.y) != self.n_a:
-            self.y = np.zeros(self.n_a)
-            self.state = np.zeros(self.n_a, dtype=np.int8)
 
     def set_valves(self, min_on: float = 0.0, min_off: float = 0.0,
                    width_offset: float = 0.0) -> None:
@@ -433,7 +447,7 @@ class PWPF(_Base):
         return ValveCommand(edges[:, 0].copy(), edges[:, 1].copy(), {})
 
 
-class RemainderPWM(PWM):
+class RemainderPWM(_Memory, PWM):
     """PWM that carries sub-minimum on-times forward (Basilisk's ``thrFiringRemainder``).
 
     Each period valve i wants the on-time ``w_i = d_i Ts + c_i`` (``d_i`` the duty cycle of
@@ -445,26 +459,7 @@ class RemainderPWM(PWM):
     Without minimum pulses it is :class:`PWM`.
     """
 
-    def __init__(self) -> None:
-        super().__init__()
-        self.carry = np.zeros(0)
-
-    def reset(self, n_a: int | None = None, T_max: np.ndarray | float | None = None,
-              Ts: float | None = None) -> None:
-        """Set the sizes (``None`` keeps them) and clear the remainders when they change.
-
-        Parameters
-        ----------
-        n_a : int, optional
-            Number of valves.
-        T_max : float or ndarray, optional
-            Thrust of each open valve, N.
-        Ts : float, optional
-            Period, s.
-        """
-        self._configure(n_a, T_max, Ts)
-        if len(self.carry) != self.n_a:
-            self.carry = np.zeros(self.n_a)
+    _memory = (("carry", float),)  # the remainders, s
 
     def on_times(self, t_thrust: np.ndarray) -> np.ndarray:
         """Physical on-times of the period (s), shape (n_a,), updating the remainders.
@@ -493,7 +488,7 @@ class RemainderPWM(PWM):
         return ValveCommand(np.zeros(len(width)), cmd, {})
 
 
-class SigmaDelta(_Base):
+class SigmaDelta(_Memory):
     """First-order sigma-delta modulation: whole-period pulses that track the duty cycles.
 
     Valve i is open for the whole period when ``a_i + d_i >= 1/2`` (``d_i`` the duty cycle,
@@ -502,26 +497,7 @@ class SigmaDelta(_Base):
     a pulse at all times.
     """
 
-    def __init__(self) -> None:
-        super().__init__()
-        self.acc = np.zeros(0)
-
-    def reset(self, n_a: int | None = None, T_max: np.ndarray | float | None = None,
-              Ts: float | None = None) -> None:
-        """Set the sizes (``None`` keeps them); clear the accumulators when they change.
-
-        Parameters
-        ----------
-        n_a : int, optional
-            Number of valves.
-        T_max : float or ndarray, optional
-            Thrust of each open valve, N.
-        Ts : float, optional
-            Period, s.
-        """
-        self._configure(n_a, T_max, Ts)
-        if len(self.acc) != self.n_a:
-            self.acc = np.zeros(self.n_a)
+    _memory = (("acc", float),)  # the accumulated errors (per unit duty cycle)
 
     def __call__(self, t_thrust: np.ndarray) -> ValveCommand:
         d = np.clip(self._check(t_thrust) / self.T_max, 0.0, 1.0)
