@@ -374,7 +374,36 @@ class Estimator(Protocol):
         ...
 
 
-class ExactEstimator:
+class _Estimates:
+    """:meth:`estimate`, the one sequence of an estimator's sample: its ``update`` on the
+    new frames, then its ``predict``."""
+
+    def estimate(self, t_now: float, t_target: float, true_state: np.ndarray | None,
+                 frames: list[Measurement]) -> np.ndarray:
+        """Process the new frames, then the state the controllers act on (:meth:`update`
+        then :meth:`predict`).
+
+        Parameters
+        ----------
+        t_now : float
+            Sample time, s.
+        t_target : float
+            Time the coming command takes effect (``t_now`` + computation delay), s.
+        true_state : ndarray or None
+            Absolute ``[x, xdot]`` of the plant now (only the exact estimator reads it).
+        frames : list of Measurement
+            Frames delivered since the last call, oldest first.
+
+        Returns
+        -------
+        ndarray, shape (2 n,)
+            The deviation ``[dx, xdot]`` from the (estimated) rest pose, m, rad, m/s, rad/s.
+        """
+        self.update(frames)  # type: ignore[attr-defined]
+        return self.predict(t_now, t_target, true_state)  # type: ignore[attr-defined]
+
+
+class ExactEstimator(_Estimates):
     """The true state, relative to the nominal rest pose (the ideal world).
 
     Parameters
@@ -437,25 +466,6 @@ class ExactEstimator:
         out[: self.n] -= self.x_e
         return out
 
-    def estimate(self, t_now: float, t_target: float, true_state: np.ndarray,
-                 frames: list[Measurement]) -> np.ndarray:
-        """The true state ``[x - x_e, xdot]`` at ``t_now`` (:meth:`predict`).
-
-        Parameters
-        ----------
-        t_now, t_target : float
-            Sample time and the time the command takes effect, s (unused).
-        true_state : ndarray
-            Absolute ``[x, xdot]`` of the plant now.
-        frames : list of Measurement
-            Unused.
-
-        Returns
-        -------
-        ndarray, shape (2 n,)
-        """
-        return self.predict(t_now, t_target, true_state)
-
     def estimate_time(self, t_now: float, t_target: float) -> float:
         """The time the estimate refers to: the sample time, s.
 
@@ -476,7 +486,7 @@ class ExactEstimator:
         return np.zeros(self.n)
 
 
-class KalmanFilter:
+class KalmanFilter(_Estimates):
     """Kalman filter on the nominal linear model, with the commanded valve intervals.
 
     Parameters
@@ -787,30 +797,6 @@ class KalmanFilter:
         out = z[: self.nx].copy()
         out[: self.n] -= self._rest_pose(z)
         return out
-
-    def estimate(self, t_now: float, t_target: float, true_state: np.ndarray | None,
-                 frames: list[Measurement]) -> np.ndarray:
-        """Process the new frames, then the state the controllers act on at ``t_target``
-        (:meth:`update` then :meth:`predict`).
-
-        Parameters
-        ----------
-        t_now : float
-            Sample time, s.
-        t_target : float
-            Time the coming command takes effect (``t_now`` + computation delay), s.
-        true_state : ndarray or None
-            Unused (the filter never sees the truth).
-        frames : list of Measurement
-            Frames delivered since the last call, oldest first.
-
-        Returns
-        -------
-        ndarray, shape (2 n,)
-            ``[dx - dx_s, xdot]``: deviation from the estimated rest pose and rates.
-        """
-        self.update(frames)
-        return self.predict(t_now, t_target, true_state)
 
     def estimate_time(self, t_now: float, t_target: float) -> float:
         """The time the estimate refers to: the instant the command takes effect, s.
