@@ -69,6 +69,12 @@ def test_study_end_to_end(tmp_path):
     assert (tmp_path / "out" / "pareto_damp_gas_s_T_d_worst.png").read_bytes()[:4] == \
         b"\x89PNG"
     json.loads((tmp_path / "out" / "heldout.json").read_text())
+    # the same call again resumes: every tuning and held-out run is found kept, none is run
+    kept = sorted((tmp_path / "out").rglob("*.parquet"))
+    assert kept
+    rerun = run_study(tuning, tmp_path / "out", executor="inline", quiet=True)
+    assert sorted((tmp_path / "out").rglob("*.parquet")) == kept
+    assert [p.heldout for p in rerun.points] == [p.heldout for p in report.points]
 
 
 def test_family_errors(tmp_path):

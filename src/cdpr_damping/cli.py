@@ -207,9 +207,10 @@ def cmd_scenario(args) -> int:
     from .scenario import load_scenario, shipped_scenarios
 
     if args.action == "list":
-        for name in shipped_scenarios():
-            sc = load_scenario(name)
-            print(f"{name:<24s} {sc.description}")
+        names = shipped_scenarios()
+        width = max((len(name) for name in names), default=0)
+        for name in names:
+            print(f"{name:<{width}s}  {load_scenario(name).description}")
         return 0
     sc = load_scenario(args.name)
     data = {"source": sc.source, "description": sc.description, **sc.to_dict()}

@@ -40,10 +40,12 @@ def list_shipped() -> int:
     from ..tomlio import read_toml, shipped_names
     from .spec import CampaignFileError
 
-    for name in shipped_names("campaigns"):
+    names = shipped_names("campaigns")
+    width = max((len(name) for name in names), default=0)
+    for name in names:
         data = read_toml(name, "campaigns", CampaignFileError).data
         kind = "tune" if "tune" in data else "campaign"
-        print(f"{name:<24s} {kind:<9s} {data.get('description', '')}")
+        print(f"{name:<{width}s}  {kind:<8s}  {data.get('description', '')}")
     return 0
 
 
@@ -338,7 +340,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                                     "gas-budget table and the dominance statement.")
     pa.add_argument("spec", nargs="?", help="tuning file (.toml) or shipped name "
                     "(real-robot-tune)")
-    pa.add_argument("--out", help="output directory (a study starts over)")
+    pa.add_argument("--out",
+                    help="output directory: the tuning's files and runs/, the held-out runs "
+                         "in heldout/, heldout.json, the figures and fight.txt (re-run the "
+                         "same command to resume: runs already there are not run again)")
     pa.add_argument("--quick", action="store_true",
                     help="the file's [tune.quick] preset (fewer trials and cases)")
     pa.add_argument("--trials", type=positive_int, help="trials per family "
