@@ -157,6 +157,43 @@ def test_bad_parameters(planar):
         ctrl.reset(planar, linearize(planar), 0.01)
 
 
+def test_planners_check_the_robot_alike(planar, spatial):
+    """The MPC and the continuous MPC refuse a Q of the wrong size and a robot without
+    thrusters with the same messages; valves that cannot push every way: the MPC warns (it
+    plans with what they can do), the continuous MPC refuses."""
+    from dataclasses import replace
+
+    from cdpr_damping.controllers.continuous_mpc import ContinuousMPCSettings
+    from cdpr_damping.controllers.mpc import MPCSettings
+    from cdpr_damping.errors import SettingsError
+
+    def robot_with(keep):
+        arr = dict(planar.arrays)
+        arr.update(thruster_positions=planar.thruster_positions[keep],
+                   thruster_directions=planar.thruster_directions[keep],
+                   T_max=planar.T_max[keep])
+        return replace(planar, thrusters=tuple(planar.thrusters[i] for i in keep), arrays=arr)
+
+    mpc, cmpc = MPCSettings(), ContinuousMPCSettings()
+    for robot, match in ((spatial, "'Q': must be 6 numbers or a 6x6 matrix"),
+                         (robot_with([]), "has no thrusters")):
+        with pytest.raises(SettingsError, match=match) as a:
+            mpc.check_robot(robot)
+        with pytest.raises(SettingsError, match=match) as b:
+            cmpc.check_robot(robot)
+        assert str(a.value) == str(b.value)
+    three = robot_with([0, 2, 3])
+    with pytest.raises(SettingsError, match="cannot push") as refused:
+        cmpc.check_robot(three)
+    with pytest.warns(UserWarning, match="^MPC: robot 'planar-3c4t': the valves cannot push"
+                      ) as warned:
+        mpc.check_robot(three)
+    assert str(warned[0].message) == f"MPC: {refused.value.problem}"
+    assert warned[0].filename == __file__  # the warning points at the caller
+    mpc.check_robot(planar)
+    cmpc.check_robot(planar)
+
+
 def test_free_response_terminal_cost(planar):
     """P is the cost of coasting with the cable-damped model: check it against a long sum."""
     ctrl = MPCController(N=5, terminal="free-response", time_limit=None)
