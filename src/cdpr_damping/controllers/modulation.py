@@ -73,7 +73,9 @@ class Modulator(Protocol):
     modulator."""
 
     def reset(self, n_a: int, T_max: np.ndarray | float, Ts: float) -> None:
-        """Set the sizes and clear any internal state.
+        """Set the sizes: all three when a controller is reset, ``T_max`` alone when the
+        valves' thrusts change during a run (which state each modulator then clears, its
+        own ``reset`` says).
 
         Parameters
         ----------
