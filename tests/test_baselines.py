@@ -139,6 +139,27 @@ def test_sigma_delta_tracks_impulse():
         assert np.all(np.abs(total - k * d) <= 0.5 + 1e-12)
 
 
+@pytest.mark.parametrize("cls, memory", [(PWPF, ("y", "state")), (RemainderPWM, ("carry",)),
+                                          (SigmaDelta, ("acc",))])
+def test_memory_kept_by_a_thrust_change_cleared_by_a_size_change(cls, memory):
+    mod = cls()
+    mod.reset(3, 1.0, 0.01)
+    if cls is RemainderPWM:
+        mod.set_valves(min_on=0.004)  # sub-minimum on-times: remainders to carry
+    for t in np.linspace(0.05, 0.45, 7):
+        mod(np.array([t, 0.5 * t, 0.01]))
+    kept = {name: getattr(mod, name).copy() for name in memory}
+    assert any(np.any(v != 0) for v in kept.values())  # something to keep
+    mod.reset(T_max=np.array([1.0, 0.5, 1.0]))  # a valve's thrust told during the run
+    mod.reset(3)
+    for name in memory:
+        np.testing.assert_array_equal(getattr(mod, name), kept[name])
+    mod.reset(2)
+    for name in memory:
+        got = getattr(mod, name)
+        assert got.shape == (2,) and not np.any(got) and got.dtype == kept[name].dtype
+
+
 def test_two_stage_names_and_modulators():
     for mod, name, cls in (("pwpf", "PWPF", PWPF), ("remainder", "remainder", RemainderPWM)):
         c = TwoStageController(TwoStageSettings(modulation=mod))

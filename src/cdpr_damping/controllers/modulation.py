@@ -151,7 +151,7 @@ class _Memory(_Base):
             Period, s.
         """
         self._configure(n_a, T_max, Ts)
-        if len(getattr(self, self._memory[0][0])) != self.n_a:
+        if any(len(getattr(self, name)) != self.n_a for name, _ in self._memory):
             for name, dtype in self._memory:
                 setattr(self, name, np.zeros(self.n_a, dtype=dtype))
 
