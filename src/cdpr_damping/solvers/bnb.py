@@ -117,8 +117,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._bnb.linalg import rmatvec
 from ._bnb.options import BnBOptions, Limits, make_options, new_stats, resolve, stats_dict
-from ._bnb.semi import sc_search
-from ._bnb.tree import bnb_search
+from ._bnb.search import search
 from ._common import BOUND_OPTIONS, STATUSES, MIQPSolver, Solution, optimality_tolerance
 
 __all__ = ["SEMI_WORK_WEIGHTS", "WORK_WEIGHTS", "BnBOptions", "BnBSolver", "infer_block_size"]
@@ -159,7 +158,7 @@ def _warmup() -> None:
 
 def _kernels_ready() -> bool:
     """True when the search kernels are compiled in this process (or run as Python)."""
-    return _WARM or not hasattr(bnb_search, "signatures") or bool(bnb_search.signatures)
+    return _WARM or not hasattr(search, "signatures") or bool(search.signatures)
 
 
 _BLAS = None
@@ -403,15 +402,16 @@ class BnBSolver(MIQPSolver):
         stats = new_stats()
         if self.bounds is None:
             c = f + 0.5 * (self.shift - self.eps)
-            bnb_search(self.H, f, self.W, c, cands_arr, lam0, opts, lim, x_best, x_root,
-                       lam_root, stats)
+            ones = np.ones(n)  # binary variables: the "on" box is [1, 1]
+            search(self.H, f, self.W, c, False, ones, ones, np.zeros(n), cands_arr, lam0, opts,
+                   lim, x_best, x_root, lam_root, stats)
         else:
             lo, hi = self.bounds
             # x_i^2 >= lo_i x_i (<= hi_i x_i) on the feasible set: the shift stays valid
             c = f + 0.5 * (self.shift - self.eps) * (lo if self.shift >= self.eps else hi)
             on_cost = np.zeros(n) if self.on_cost is None else self.on_cost
-            sc_search(self.H, f, self.W, c, lo, hi, on_cost, cands_arr, lam0, opts, lim,
-                      x_best, x_root, lam_root, stats)
+            search(self.H, f, self.W, c, True, lo, hi, on_cost, cands_arr, lam0, opts, lim,
+                   x_best, x_root, lam_root, stats)
         info = stats_dict(stats)
         self._prev_x = x_best.copy()
         if info["nodes"] > 0:

@@ -7,7 +7,9 @@
 * :mod:`.linalg`: small dense loops (no BLAS on the search path).
 * :mod:`.dual`: the node bound (the Lagrange dual of the relaxation, maximised by Newton).
 * :mod:`.heuristics`: incumbents (local search, pattern, re-timing and tail moves).
-* :mod:`.tree`: the depth-first tree loop (reduced-cost fixing, branching, final bound).
+* :mod:`.tree`: reduced-cost fixing, branching and children of binary variables.
+* :mod:`.semi`: the same, and the coordinate moves, of semi-continuous variables.
+* :mod:`.search`: the one depth-first node loop of both (final bound included).
 
 Everything here also runs as plain Python with ``NUMBA_DISABLE_JIT=1`` (slowly). See
 :mod:`cdpr_damping.solvers.bnb` for the algorithm.

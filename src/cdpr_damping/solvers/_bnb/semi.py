@@ -1,14 +1,14 @@
 """The semi-continuous search of ``bnb``: ``x_i in {0} U [lo_i, hi_i]``.
 
-:func:`sc_search` is the branch and bound of :mod:`.tree` for semi-continuous variables
-(``0 < lo_i <= hi_i``): it branches on on/off, relaxes a free variable to the box
-``[0, hi_i]`` and an "on" one to ``[lo_i, hi_i]``, and bounds every node by the same Lagrange
-dual (:func:`.dual.maximise_dual` with the arrays ``lo, hi``), so the work budget, the
-deadline and the warm starts behave as in the binary search. Its incumbent heuristics are
-coordinate moves in the semi-continuous set (:func:`sc_descent`, the analogue of 1-flip
-search: every variable may be switched off, or set to its best value in ``[lo_i, hi_i]``),
-from the starting candidates and from the rounding of every node relaxation. The binary
-pattern, re-timing and tail moves are not used here.
+:func:`.search.search` with ``semi`` is the branch and bound for semi-continuous variables
+(``0 < lo_i <= hi_i``), with the pieces of this module: it branches on on/off, relaxes a free
+variable to the box ``[0, hi_i]`` and an "on" one to ``[lo_i, hi_i]``, and bounds every node
+by the same Lagrange dual (:func:`.dual.maximise_dual` with the arrays ``lo, hi``), so the
+work budget, the deadline and the warm starts behave as in the binary search. Its incumbent
+heuristics are coordinate moves in the semi-continuous set (:func:`sc_descent`, the analogue
+of 1-flip search: every variable may be switched off, or set to its best value in ``[lo_i,
+hi_i]``), from the starting candidates and from the rounding of every node relaxation. The
+binary pattern, re-timing and tail moves are not used here.
 
 A fixed charge ``on_cost_i >= 0`` paid when ``x_i != 0`` (e.g. a switching penalty per
 pulse) enters the relaxation through its convex envelope on the box, ``on_cost_i x_i /
@@ -27,16 +27,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .budget import exhausted, limit_hit, now, part_limits, reading, work_done
-from .dual import maximise_dual, phi_box
+from .budget import exhausted
+from .dual import phi_box
 from .linalg import _FM, chol_solve, dot
-from .options import BRANCHING, ST_NODES, ST_OPTIMAL
 
-#: ``branching = "score"`` as the kernels receive it (its index: no strings in the kernels).
-_SCORE = BRANCHING.index("score")
-
-__all__ = ["polish_support", "project", "sc_descent", "sc_exchange", "sc_objective",
-           "sc_search"]
+__all__ = ["polish_support", "project", "sc_descent", "sc_exchange", "sc_objective"]
 
 
 #: The share of the limits (what is left of the work budget and of the time to the deadline)
@@ -403,202 +398,24 @@ def _branch_sc(s, eps, fixed, lo, hi, by_score):
 
 
 @njit(cache=True)
-def sc_search(H, f, W, c, lo, hi, on_cost, cands, lam0, opts, lim, x_best, x_root, lam_root,
-              stats):
-    """Depth-first branch and bound over semi-continuous variables.
-
-    Parameters
-    ----------
-    H, f : ndarray
-        The problem ``min 1/2 x'Hx + f'x`` over ``x_i in {0} U [lo_i, hi_i]`` (cost units).
-    W, c : ndarray
-        Low-rank factor of ``H - dI`` and the relaxation's linear term (``c = f``: the
-        relaxation is then a lower bound for continuous ``x``, with ``eps <= d``).
-    lo, hi : ndarray, shape (n,)
-        The "on" box of each variable, ``0 < lo <= hi``.
-    on_cost : ndarray, shape (n,)
-        Fixed charge of each nonzero variable (zeros: none).
-    cands : ndarray, shape (m, n)
-        Starting candidates (projected with :func:`project`).
-    lam0 : ndarray, shape (k,)
-        Root multipliers to start from.
-    opts : BnBOptions
-        Resolved options (``branching`` as its index in ``BRANCHING``: ``"score"`` ranks by
-        the dual score, any other rule branches on the first free variable in time order).
-    lim : Limits
-        Deadline and work budget.
-    x_best, x_root, lam_root : ndarray
-        Outputs: incumbent, root relaxed solution, root multipliers.
-    stats : ndarray of STATS_DTYPE, shape (1,)
-        Output statistics (zeroed by the caller).
-    """
-    n, k = W.shape
-    st = stats[0]
-    eps = opts.prox
-    by_score = opts.branching == _SCORE
-    c_leaf = c                  # the leaves: exact charges, added as constants
-    c = c + on_cost / hi        # the convex envelope of the charges on the box
-    t_start = now()
-    lim_all = lim
-    lim = part_limits(lim, st, TREE_SHARE)  # the rest: the support moves at the end
-    v = np.empty(n)
-    ub = np.inf
-    for q in range(cands.shape[0]):
-        project(cands[q], lo, hi, v)
-        val = sc_descent(H, f, v, lo, hi, on_cost, 4 * n, lim, st)
-        if val < ub:
-            ub = val
-            x_best[:] = v
-    st["heuristic_time"] = now() - t_start
-    cap = n + 2
-    st_fix = np.empty((cap, n), dtype=np.int8)
-    st_lam = np.empty((cap, k))
-    st_nb = np.empty(cap)
-    st_fix[0, :] = -1
-    st_lam[0, :] = lam0
-    st_nb[0] = -np.inf
-    sp = 1
-    s = np.empty(n)
-    x = np.empty(n)
-    z = np.empty(k)
-    r = np.empty(k)
-    d = np.empty(k)
-    lam = np.empty(k)
-    lam_t = np.empty(k)
-    u_dir = np.empty(n)
-    fixed = np.empty(n, dtype=np.int8)
-    lb_closed = np.inf
-    status = ST_OPTIMAL
-    nodes = 0
-    st["root_bound"] = -np.inf
-    cur_nb = np.inf
-    while sp > 0:
-        t_node, w_node = reading(lim, st)
-        hit = limit_hit(lim, t_node, w_node)
-        if hit >= 0:
-            status = hit
-            break
-        if nodes >= opts.max_nodes:
-            status = ST_NODES
-            break
-        cur_nb = np.inf
-        sp -= 1
-        fixed[:] = st_fix[sp]
-        lam[:] = st_lam[sp]
-        nb = st_nb[sp]
+def _children_sc(st_fix, st_lam, st_nb, sp, fixed, lam, bi, s, eps, gcur, nbg, thr, lo, hi, st):
+    """Push the two children (off, on) of ``x_bi`` whose bound is below ``thr``, the cheaper
+    direction last (explored first; see ``tree.push_children``). Returns ``(sp, lb_closed)``."""
+    n, k = st_fix.shape[1], st_lam.shape[1]
+    ph = phi_box(s[bi], eps, 0.0, hi[bi])
+    d1 = phi_box(s[bi], eps, lo[bi], hi[bi]) - ph
+    d0 = -ph
+    first = 1 if d1 <= d0 else 0
+    lbc = np.inf
+    for child in (1 - first, first):
+        cb = gcur + (d1 if child == 1 else d0)
+        if cb >= thr:
+            lbc = min(lbc, cb)
+            continue
+        st_fix[sp, :] = fixed
+        st_lam[sp, :] = lam
+        st_nb[sp] = max(nbg, cb)
+        st_fix[sp, bi] = child
         st["tree_ops"] += float(n + k)
-        st["calls"] += 1.0
-        tol = max(opts.atol, opts.rtol * abs(ub))
-        if nb >= ub - tol:
-            lb_closed = min(lb_closed, nb)
-            continue
-        cur_nb = nb
-        root = nodes == 0
-        nodes += 1
-        iters = opts.max_newton if root else opts.max_newton_child
-        best_g, pruned, timed = maximise_dual(W, c, eps, fixed, lam, ub, iters, root, opts,
-                                              lim, st, s, x, z, r, d, lam_t, u_dir, lo, hi)
-        if root:
-            st["root_newton_iters"] = st["newton_iters"]
-            st["root_time"] = now() - t_start
-            st["root_bound"] = best_g
-            x_root[:] = x
-            lam_root[:] = lam
-        tol = max(opts.atol, opts.rtol * abs(ub))
-        if pruned or best_g >= ub - tol:
-            lb_closed = min(lb_closed, max(nb, best_g))
-            cur_nb = np.inf
-            continue
-        nbg = max(nb, best_g)
-        cur_nb = nbg
-        # ---- incumbent: the relaxed solution, rounded on/off and improved -------------------
-        if opts.node_search > 0:
-            for i in range(n):
-                if fixed[i] == 0:
-                    v[i] = 0.0
-                elif fixed[i] == 1:
-                    v[i] = min(max(x[i], lo[i]), hi[i])
-                else:
-                    v[i] = 0.0 if x[i] < 0.5 * lo[i] else min(max(x[i], lo[i]), hi[i])
-            if opts.node_search >= 2 or root:
-                val = sc_descent(H, f, v, lo, hi, on_cost, 2 * n if root else n, lim, st)
-            else:
-                val = sc_objective(H, f, v, on_cost, st)
-            if val < ub:
-                ub = val
-                x_best[:] = v
-        if timed >= 0:
-            status = timed
-            break
-        tol = max(opts.atol, opts.rtol * abs(ub))
-        if nbg >= ub - tol:
-            lb_closed = min(lb_closed, nbg)
-            cur_nb = np.inf
-            continue
-        thr = ub - tol
-        gcur, dead, lbc = _fix_sc(s, eps, fixed, best_g, thr, lo, hi, st)
-        lb_closed = min(lb_closed, lbc)
-        if dead or gcur >= thr:
-            lb_closed = min(lb_closed, gcur)
-            cur_nb = np.inf
-            continue
-        nbg = max(nbg, gcur)
-        cur_nb = nbg
-        bi = _branch_sc(s, eps, fixed, lo, hi, by_score)
-        st["tree_ops"] += float(n)
-        if bi < 0:
-            # leaf: a box QP over the "on" variables; its plan came from the rounding above,
-            # its bound is the node's dual bound, raised by Newton to convergence
-            if nbg < thr:
-                charge = 0.0
-                for i in range(n):
-                    if fixed[i] == 1:
-                        charge += on_cost[i]
-                g2, _pr, timed = maximise_dual(W, c_leaf, eps, fixed, lam, ub - charge,
-                                               opts.max_newton, True, opts, lim, st, s, x, z,
-                                               r, d, lam_t, u_dir, lo, hi)
-                g2 += charge
-                for i in range(n):
-                    v[i] = 0.0 if fixed[i] == 0 else min(max(x[i], lo[i]), hi[i])
-                val = sc_descent(H, f, v, lo, hi, on_cost, n, lim, st)
-                if val < ub:
-                    ub = val
-                    x_best[:] = v
-                nbg = max(nbg, g2)
-                if timed >= 0:
-                    lb_closed = min(lb_closed, nbg)
-                    cur_nb = np.inf
-                    status = timed
-                    break
-            lb_closed = min(lb_closed, nbg)
-            cur_nb = np.inf
-            continue
-        ph = phi_box(s[bi], eps, 0.0, hi[bi])
-        d1 = phi_box(s[bi], eps, lo[bi], hi[bi]) - ph
-        d0 = -ph
-        first = 1 if d1 <= d0 else 0
-        for child in (1 - first, first):
-            cb = gcur + (d1 if child == 1 else d0)
-            if cb >= thr:
-                lb_closed = min(lb_closed, cb)
-                continue
-            st_fix[sp, :] = fixed
-            st_lam[sp, :] = lam
-            st_nb[sp] = max(nbg, cb)
-            st_fix[sp, bi] = child
-            st["tree_ops"] += float(n + k)
-            sp += 1
-        cur_nb = np.inf
-    if nodes > 0 or cands.shape[0] > 0:  # the incumbent's support and continuous part
-        ub = min(ub, sc_exchange(H, f, x_best, lo, hi, on_cost, max(1, opts.block_size), lim_all,
-                                   st))
-    lb = min(lb_closed, ub)
-    if status != ST_OPTIMAL:
-        lb = min(lb, cur_nb)
-        for q in range(sp):
-            lb = min(lb, st_nb[q])
-    st["objective"] = ub
-    st["bound"] = lb
-    st["status"] = status
-    st["nodes"] = nodes
-    st["work"] = work_done(lim, st)
+        sp += 1
+    return sp, lbc

@@ -1,8 +1,6 @@
-"""The tree of ``bnb``: depth-first search with dual bounds and reduced-cost fixing.
-
-:func:`bnb_search` is the whole search: start incumbents (:mod:`.heuristics`), then a stack
-of nodes (fixings, parent multipliers, parent bound), each bounded by :func:`.dual.
-maximise_dual`, given a rounding incumbent, tightened by reduced-cost fixing and branched.
+"""The binary tree of ``bnb``: reduced-cost fixing, branching and children of binary
+variables, for the node loop :func:`.search.search` (start, node and tail incumbents:
+:mod:`.heuristics`).
 """
 
 from __future__ import annotations
@@ -10,13 +8,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .budget import limit_hit, now, over, part_limits, reading, work_done
-from .dual import maximise_dual, phi
-from .heuristics import node_incumbent, start_incumbent, tail_search
-from .linalg import objective_nb
-from .options import ST_NODES, ST_OPTIMAL
+from .dual import phi
 
-__all__ = ["bnb_search"]
+__all__ = ["choose_branch", "fix_by_reduced_costs", "push_children", "push_patterns"]
 
 
 @njit(cache=True)
@@ -170,172 +164,3 @@ def push_patterns(st_fix, st_lam, st_nb, sp, fixed, lam, bi, s, eps, gcur, nbg, 
             if o + q < n:
                 st_fix[sp - 1, o + q] = (p >> q) & 1
     return sp, lbc
-
-
-@njit(cache=True)
-def bnb_search(H, f, W, c, cands, lam0, opts, lim, x_best, x_root, lam_root, stats):
-    """Depth-first branch and bound with dual Newton bounds and reduced-cost fixing.
-
-    Parameters
-    ----------
-    H, f : ndarray
-        The problem ``min 1/2 x'Hx + f'x`` over binary ``x`` (cost units).
-    W, c : ndarray
-        Low-rank factor of ``H - dI`` (n x k) and the relaxation's linear term
-        ``f + (d - eps)/2``; ``eps = opts.prox``.
-    cands : ndarray, shape (m, n)
-        Candidate plans (rounded at 0.5) for the start incumbent.
-    lam0 : ndarray, shape (k,)
-        Root multipliers to start from.
-    opts : BnBOptions
-        Resolved options (no ``None``).
-    lim : Limits
-        Deadline and work budget.
-    x_best, x_root, lam_root : ndarray
-        Outputs: the incumbent, the root relaxed solution and the root multipliers.
-    stats : ndarray of STATS_DTYPE, shape (1,)
-        Output statistics (zeroed by the caller).
-    """
-    n, k = W.shape
-    st = stats[0]
-    eps = opts.prox
-    block = opts.block_size
-    rule = opts.branching  # index in BRANCHING: 0 first, 1 block, 2 score, 3 step
-    t_start = now()
-    ub = start_incumbent(H, f, cands, opts, lim, st, x_best)
-    st["heuristic_time"] = now() - t_start
-    # ---- search state ---------------------------------------------------------------------
-    cap = n + 2
-    if rule == 3 and block <= 4:
-        cap = (n // block + 2) * (1 << block)
-    pat_b = np.empty(16)
-    st_fix = np.empty((cap, n), dtype=np.int8)
-    st_lam = np.empty((cap, k))
-    st_nb = np.empty(cap)
-    st_fix[0, :] = -1
-    st_lam[0, :] = lam0
-    st_nb[0] = -np.inf
-    sp = 1
-    s = np.empty(n)
-    x = np.empty(n)
-    xc = np.empty(n)
-    z = np.empty(k)
-    r = np.empty(k)
-    d = np.empty(k)
-    lam = np.empty(k)
-    lam_t = np.empty(k)
-    u_dir = np.empty(n)
-    fixed = np.empty(n, dtype=np.int8)
-    ones = np.ones(n)        # binary variables: the "on" box is [1, 1]
-    lb_closed = np.inf       # min bound over closed (pruned) parts of the tree
-    status = ST_OPTIMAL
-    nodes = 0
-    st["root_bound"] = -np.inf
-    cur_nb = np.inf          # bound of a node interrupted by the limits
-    # tail re-planning runs on the incumbent once the share 1 - tail_frac of what is left of
-    # the limits after the start heuristics is spent (at once without limits; never when the
-    # tree is exhausted before: no cost to certify)
-    tail_due = not (opts.tail_frac > 0.0 and opts.tail_rounds > 0
-                    and (block <= 4 or opts.wide_tail)
-                    and n % block == 0)
-    unlimited = lim.deadline == np.inf and lim.work_limit == np.inf
-    tail_lim = part_limits(lim, st, 1.0 - opts.tail_frac)
-    while sp > 0:
-        t_node, w_node = reading(lim, st)
-        if not tail_due and nodes > 0 and (unlimited or over(tail_lim, t_node, w_node)):
-            tail_due = True
-            ub = tail_search(H, f, x_best, ub, block, 1, opts.tail_rounds, lim, st,
-                             opts.wide_tail)
-            t_node, w_node = reading(lim, st)
-        hit = limit_hit(lim, t_node, w_node)
-        if hit >= 0:
-            status = hit
-            break
-        if nodes >= opts.max_nodes:
-            status = ST_NODES
-            break
-        cur_nb = np.inf
-        sp -= 1
-        fixed[:] = st_fix[sp]
-        lam[:] = st_lam[sp]
-        nb = st_nb[sp]
-        st["tree_ops"] += float(n + k)
-        st["calls"] += 1.0
-        tol = max(opts.atol, opts.rtol * abs(ub))
-        if nb >= ub - tol:
-            lb_closed = min(lb_closed, nb)
-            continue
-        cur_nb = nb
-        root = nodes == 0
-        nodes += 1
-        # ---- bound: maximise the dual from the parent's multipliers ----------------------
-        iters = opts.max_newton if root else opts.max_newton_child
-        best_g, pruned, timed = maximise_dual(W, c, eps, fixed, lam, ub, iters, root, opts,
-                                              lim, st, s, x, z, r, d, lam_t, u_dir,
-                                              ones, ones)
-        if root:
-            st["root_newton_iters"] = st["newton_iters"]
-            st["root_time"] = now() - t_start
-            st["root_bound"] = best_g
-            x_root[:] = x
-            lam_root[:] = lam
-        tol = max(opts.atol, opts.rtol * abs(ub))
-        if pruned or best_g >= ub - tol:
-            lb_closed = min(lb_closed, max(nb, best_g))
-            cur_nb = np.inf
-            continue
-        nbg = max(nb, best_g)
-        cur_nb = nbg
-        # ---- incumbent from rounding the relaxed solution -------------------------------
-        ub = node_incumbent(H, f, x, xc, ub, nbg, root, opts, lim, st, x_best)
-        if timed >= 0:
-            status = timed
-            break
-        tol = max(opts.atol, opts.rtol * abs(ub))
-        if nbg >= ub - tol:
-            lb_closed = min(lb_closed, nbg)
-            cur_nb = np.inf
-            continue
-        # ---- reduced-cost fixing, then branching -----------------------------------------
-        thr = ub - tol
-        gcur, dead, lbc = fix_by_reduced_costs(s, eps, fixed, best_g, thr, st)
-        lb_closed = min(lb_closed, lbc)
-        if dead or gcur >= thr:
-            lb_closed = min(lb_closed, gcur)
-            cur_nb = np.inf
-            continue
-        nbg = max(nbg, gcur)
-        cur_nb = nbg
-        bi = choose_branch(s, eps, fixed, rule, block)
-        st["tree_ops"] += float(n)
-        if bi < 0:
-            # leaf: every variable fixed; its value is the exact objective
-            for i in range(n):
-                xc[i] = 1.0 if fixed[i] == 1 else 0.0
-            v = objective_nb(H, f, xc)
-            st["tree_ops"] += float(n * n)
-            if v < ub:
-                ub = v
-                x_best[:] = xc
-            lb_closed = min(lb_closed, v)
-            cur_nb = np.inf
-            continue
-        if rule == 3 and block <= 4:
-            sp, lbc = push_patterns(st_fix, st_lam, st_nb, sp, fixed, lam, bi, s, eps, gcur,
-                                    nbg, ub - tol, block, pat_b, st)
-        else:
-            sp, lbc = push_children(st_fix, st_lam, st_nb, sp, fixed, lam, bi, s, eps, gcur,
-                                    nbg, ub - tol, st)
-        lb_closed = min(lb_closed, lbc)
-        cur_nb = np.inf
-    # ---- proven bound ---------------------------------------------------------------------
-    lb = min(lb_closed, ub)
-    if status != ST_OPTIMAL:
-        lb = min(lb, cur_nb)
-        for q in range(sp):
-            lb = min(lb, st_nb[q])
-    st["objective"] = ub
-    st["bound"] = lb
-    st["status"] = status
-    st["nodes"] = nodes
-    st["work"] = work_done(lim, st)
