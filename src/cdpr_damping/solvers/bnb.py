@@ -102,7 +102,9 @@ the status is ``"node_limit"`` with ``info["leaf_gap"]``, never ``"optimal"``.
 
 *Code.* The kernels live in :mod:`cdpr_damping.solvers._bnb`: the options
 (:class:`BnBOptions`, the one definition of every option's name, default and type), the
-budget, the dense loops, the dual bound, the heuristics and the tree loop, one module each.
+budget, the dense loops, the dual bound, the heuristics, the binary and the semi-continuous
+pieces of the tree, one module each, and the one node loop of both kinds of variables
+(:mod:`cdpr_damping.solvers._bnb.search`).
 """
 
 from __future__ import annotations
