@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
 pytest.importorskip("optuna")
@@ -124,3 +125,17 @@ def test_shipped_fight_files_agree():
                                                                    i).columns(labels)
     quick = tuning.quick_preset()
     assert quick.trials < tuning.trials and quick.campaign.cases < tuning.campaign.cases
+
+
+def test_case_means_of_the_study():
+    from cdpr_damping.campaign.pareto import case_mean
+
+    inf, nan = float("inf"), float("nan")
+    # a tank that lasts 10 min at one case's rate and forever at another's (no gas): at the
+    # mean rate it lasts 20 min
+    assert case_mean("hold_minutes", np.array([10.0, inf]), 6.0) == pytest.approx(20.0)
+    assert case_mean("hold_minutes", np.array([inf, inf]), 6.0) == inf
+    assert case_mean("disturbances_per_tank", np.array([2.0, 6.0, nan]), 6.0) == \
+        pytest.approx(3.0)
+    assert case_mean("T_d_worst", np.array([0.5, inf]), 6.0) == pytest.approx(3.25)
+    assert case_mean("damp_gas_s", np.array([0.2, nan, 0.4]), 6.0) == pytest.approx(0.3)

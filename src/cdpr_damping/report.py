@@ -86,6 +86,11 @@ NAMED_STYLES: dict[str, Style] = {
     "MPC": Style("C3", "^"),
     "MPC-ws": Style("C2", "v", (0, (5, 1.5)), 1.6),
     "MPC-ot": Style("C4", "D", (0, (3, 1, 1, 1)), 1.6),
+    # the fair fight's other families (real-robot-tune): colours apart from the five above
+    "PWPF": Style("C9", "P"),
+    "remainder": Style("C5", "<"),
+    "cMPC-SD": Style("C6", "h"),
+    "cMPC-PWPF": Style("C8", "X"),
 }
 #: Colours, markers and dashes of other names, picked by a hash of the name (the same name
 #: gets the same style in every figure and every run).

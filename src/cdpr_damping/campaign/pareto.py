@@ -29,7 +29,7 @@ import numpy as np
 
 from .tune import RunCache, Tuning, TuningResult, _evaluate, _objective_values, run_tuning
 
-__all__ = ["PAIRS", "FrontPoint", "StudyReport", "dominance", "gas_budget_table",
+__all__ = ["PAIRS", "FrontPoint", "StudyReport", "case_mean", "dominance", "gas_budget_table",
            "load_report", "plot_pairs", "run_study"]
 
 #: Axis labels, with units, of the metrics the comparison shows.
@@ -49,11 +49,13 @@ PAIRS: tuple[tuple[str, str], ...] = (("damp_gas_s", "T_d_worst"),
 EXTRA: tuple[str, ...] = ("T_d_worst", "damp_gas_s", "damp_switches", "hold_gas_rate",
                           "hold_switch_rate", "hold_cycles_per_hour", "hold_minutes",
                           "disturbances_per_tank", "gas_s", "N_s")
+#: Endurances (a full tank's minutes of holding, disturbances per tank), averaged over the
+#: cases as a tank at the cases' mean rate: the harmonic mean.
+ENDURANCE: tuple[str, ...] = ("hold_minutes", "disturbances_per_tank")
 #: The compared criteria of :func:`dominance` (all lower is better).
 CRITERIA: tuple[str, ...] = ("damp_gas_s", "T_d_worst", "damp_switches", "hold_gas_rate")
 #: Controller types of the MPC family.
 MPC_TYPES: tuple[str, ...] = ("mpc", "continuous-mpc")
-MARKERS = "osD^vPX*<>hp"
 
 
 @dataclass
@@ -170,10 +172,40 @@ def _heldout_values(tuning: Tuning, rows: list[dict[str, Any]]) -> dict[str, flo
         if key in out:
             continue
         v = np.array([float(r[key]) if r[key] is not None else math.nan for r in rows])
-        if key == "T_d_worst":
-            v = np.where(np.isinf(v), t_end, v)
-        out[key] = float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
+        out[key] = case_mean(key, v, t_end)
     return out
+
+
+def case_mean(key: str, v: np.ndarray, t_end: float) -> float:
+    """The mean of one criterion over the cases, as the study reports it.
+
+    A damping time that never came (inf) counts as ``t_end``; an endurance
+    (:data:`ENDURANCE`) is a tank's worth at the cases' mean rate, the harmonic mean (a case
+    that uses no gas, inf, adds nothing to the rate); NaN (undefined) cases are left out.
+
+    Parameters
+    ----------
+    key : str
+        Column name.
+    v : ndarray
+        Its value per case.
+    t_end : float
+        Duration of the runs, s.
+
+    Returns
+    -------
+    float
+    """
+    v = np.asarray(v, float)
+    if key == "T_d_worst":
+        v = np.where(np.isinf(v), t_end, v)
+    if key in ENDURANCE:
+        ok = ~np.isnan(v)
+        if not ok.any():
+            return math.nan
+        rate = float(np.mean(1.0 / v[ok]))
+        return math.inf if rate == 0.0 else 1.0 / rate
+    return float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
 
 
 def run_study(tuning: Tuning, directory: Path, executor: str = "process",
@@ -282,27 +314,28 @@ def plot_pairs(report: StudyReport, directory: Path) -> list[Path]:
     list of Path
     """
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter
 
-    from ..report import controller_colors
+    from ..report import controller_style
     from .plots import save_figure
 
-    colors = controller_colors(report.families)
+    styles = {fam: controller_style(fam) for fam in report.families}
     paths = []
     for x, y in PAIRS:
         fig = Figure(figsize=(7.0, 5.0))
         ax = fig.subplots()
-        for k, fam in enumerate(report.families):
+        for fam in report.families:
             pts = [p for p in report.points if p.family == fam and p.heldout
                    and math.isfinite(p.heldout.get(x, math.nan))
                    and math.isfinite(p.heldout.get(y, math.nan))]
             if not pts:
                 continue
             xy = [(p.heldout[x], p.heldout[y]) for p in pts]
-            m = MARKERS[k % len(MARKERS)]
-            ax.scatter(*zip(*xy, strict=True), color=colors[fam], marker=m, s=28, alpha=0.8,
-                       label=fam)
+            m = styles[fam].marker
+            ax.scatter(*zip(*xy, strict=True), color=styles[fam].color, marker=m, s=28,
+                       alpha=0.8, label=fam)
             front = _front_2d(xy)
-            ax.plot(*zip(*front, strict=True), color=colors[fam], lw=1.0, alpha=0.7,
+            ax.plot(*zip(*front, strict=True), color=styles[fam].color, lw=1.0, alpha=0.7,
                     drawstyle="steps-post")
             for p in pts:
                 if p.knee:
@@ -310,14 +343,20 @@ def plot_pairs(report: StudyReport, directory: Path) -> list[Path]:
                                edgecolors="k", marker=m, lw=1.4)
         ax.set_xlabel(LABELS.get(x, x))
         ax.set_ylabel(LABELS.get(y, y))
-        vals = [p.heldout.get(x, math.nan) for p in report.points if p.heldout]
-        vals = [v for v in vals if math.isfinite(v) and v > 0]
-        if vals and max(vals) / min(vals) > 30:
-            ax.set_xscale("log")
-        vals = [p.heldout.get(y, math.nan) for p in report.points if p.heldout]
-        vals = [v for v in vals if math.isfinite(v) and v > 0]
-        if vals and max(vals) / min(vals) > 30:
-            ax.set_yscale("log")
+        for key, axis, scale in ((x, ax.xaxis, ax.set_xscale), (y, ax.yaxis, ax.set_yscale)):
+            vals = [p.heldout.get(key, math.nan) for p in report.points if p.heldout]
+            vals = [v for v in vals if math.isfinite(v)]
+            pos = [v for v in vals if v > 0]
+            if pos and max(pos) / min(pos) > 10:  # log; symlog when zeros must show
+                if len(pos) < len(vals):
+                    scale("symlog", linthresh=min(pos))
+                    (ax.set_xlim if key == x else ax.set_ylim)(0.0, None)  # nonnegative
+                else:
+                    scale("log")
+            if axis.get_scale() in ("log", "symlog"):  # plain numbers (0.3), not 3 x 10^-1
+                axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+                axis.set_minor_formatter(FuncFormatter(
+                    lambda v, _: f"{v:g}" if f"{v:g}"[0] in "25" else ""))
         ax.set_title(f"held-out cases ({report.heldout_cases}, seed {report.heldout_seed}): "
                      "each family's tuned front, knee circled", fontsize=9)
         ax.grid(True, alpha=0.3)
