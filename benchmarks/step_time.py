@@ -16,9 +16,9 @@ and ``spatial-ot`` are ``spatial-demo``'s ``MPC`` (8 valves x 40 steps) and the 
 Per control step (``MPCController.step``: the state check, the linear term, the warm start,
 the solver's wrapper and kernel, the command) it measures the thread CPU time
 (``time.thread_time_ns``, which a neighbour does not inflate) and the wall time, and
-separately the same of the compiled search kernel (``bnb_search`` / ``sc_search``, the
-work-budgeted part), and the work the kernel reports (nominal s). It prints, as median,
-p99 and max over the steps:
+separately the same of the compiled search kernel (``search``; ``bnb_search`` /
+``sc_search`` before it, the work-budgeted part), and the work the kernel reports (nominal
+s). It prints, as median, p99 and max over the steps:
 
 * ``step``: the whole step, CPU and wall;
 * ``kernel``: the compiled search, CPU;
@@ -122,15 +122,20 @@ def run(key: str, t_end: float) -> Recorder:
         spec = spec.with_params(**changes)
     ctrl = build_controller(with_budget(spec, "work"))
     rec = Recorder()
-    kernels = bnb.bnb_search, bnb.sc_search
-    bnb.bnb_search, bnb.sc_search = (rec.wrap_kernel(k) for k in kernels)
+    # the compiled search: ``search`` (one node loop), or ``bnb_search`` / ``sc_search`` in
+    # older versions of the code (the script also measures those, for a before/after)
+    names = [k for k in ("search", "bnb_search", "sc_search") if hasattr(bnb, k)]
+    kernels = [getattr(bnb, k) for k in names]
+    for k, kernel in zip(names, kernels, strict=True):
+        setattr(bnb, k, rec.wrap_kernel(kernel))
     gc.callbacks.append(rec.gc_callback)
     try:
         rec.wrap_step(ctrl)
         sc.simulate(ctrl)
         rec.work_limit = float(ctrl.settings.work_limit)
     finally:
-        bnb.bnb_search, bnb.sc_search = kernels
+        for k, kernel in zip(names, kernels, strict=True):
+            setattr(bnb, k, kernel)
         gc.callbacks.remove(rec.gc_callback)
     if len(rec.kern_cpu) != len(rec.step_cpu):
         raise RuntimeError(f"{key}: {len(rec.kern_cpu)} kernel calls for "
