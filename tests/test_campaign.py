@@ -213,6 +213,7 @@ def test_budget_work_moves_the_time_limit_to_the_work_limit():
 
 # -- execution ---------------------------------------------------------------------------------
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_process_pool_and_inline_give_the_same_rows_and_a_case_alone_too(tmp_path):
     c = campaign_from_dict(small())
     r1 = run_campaign(c, tmp_path / "pool", executor="process", workers=2, quiet=True)
@@ -230,6 +231,7 @@ def test_process_pool_and_inline_give_the_same_rows_and_a_case_alone_too(tmp_pat
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_dask_local_cluster_and_a_joined_cluster_give_the_same_rows(tmp_path):
     distributed = pytest.importorskip("distributed")
     c = campaign_from_dict(small(cases=3))
@@ -348,12 +350,13 @@ def test_a_run_under_its_timeout_is_not_failed(tmp_path):
 @pytest.mark.parametrize(("fmt", "sig"), [("parquet", signal.SIGKILL), ("csv", signal.SIGKILL),
                                           ("parquet", signal.SIGINT)])
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_resume_after_a_killed_campaign(tmp_path, fmt, sig):
     """Kill (or Ctrl-C) the driver and its workers part way; the re-run completes each row
     exactly once, equal to an uninterrupted run."""
-    # 30 short runs: the kill comes after 3, and the other 27 take far longer than the
+    # 20 short runs: the kill comes after 3, and the other 17 take far longer than the
     # test's next poll (20 ms) even on a starved machine (it must not finish before the kill)
-    c_data = small(cases=15, t_end=1.0)
+    c_data = small(cases=10, t_end=1.0)
     spec = write(tmp_path / "c.toml", c_data)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "cdpr_damping.cli", "campaign", str(spec), "--out", str(out),
@@ -365,7 +368,7 @@ def test_resume_after_a_killed_campaign(tmp_path, fmt, sig):
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     c = load_campaign(spec)
     store = campaign_store(c, out, fmt)
-    keys = [(i, n) for i in range(15) for n in ("PWM", "ST")]
+    keys = [(i, n) for i in range(10) for n in ("PWM", "ST")]
     deadline = time.monotonic() + 120
     try:
         while len(store.done_keys(keys)) < 3:
@@ -379,16 +382,16 @@ def test_resume_after_a_killed_campaign(tmp_path, fmt, sig):
     assert code == (130 if sig == signal.SIGINT else -signal.SIGKILL)
     store._csv_keys = None
     partial = len(store.done_keys(keys))
-    assert 3 <= partial < 30
+    assert 3 <= partial < 20
     if fmt == "csv":  # a line cut in the middle by a kill
         with open(out / "results.csv", "a") as fh:
             fh.write("7,PWM,ok,,12")
     seen = []
     run = run_campaign(c, out, executor="process", workers=2, fmt=fmt, quiet=True,
                        on_row=seen.append)
-    assert run.before == partial and run.ran == 30 - partial == len(seen)
+    assert run.before == partial and run.ran == 20 - partial == len(seen)
     resumed = table(c, out, fmt)
-    assert len(resumed) == 30 and not resumed.duplicated(["case", "controller"]).any()
+    assert len(resumed) == 20 and not resumed.duplicated(["case", "controller"]).any()
     # equal to an uninterrupted run: the first 3 cases (rows from before and after the kill;
     # case i is the same whatever the number of cases)
     ref_c = c.with_cases(3)
@@ -629,6 +632,7 @@ def test_rows_count_the_fault_declarations(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_figures_are_redrawn_only_when_the_results_change(tmp_path, capsys):
     """A re-run with nothing to do does not redraw the same figures; new rows, a missing
     figure or --redraw-plots do."""

@@ -291,17 +291,18 @@ EXPECTED = ("simulate.png", "fig4_deviations.png", "fig5_valves.png", "cdf.png",
 
 
 @pytest.mark.slow
-def test_every_command_wrote_its_figures(figures):
+def test_the_figures_of_every_command(figures):
+    """One test over the figures of the four commands, not one per check: with two xdist
+    workers a module fixture is built once per worker that runs one of its tests (the four
+    commands cost about 8 s each time)."""
     assert set(EXPECTED) <= set(figures)
+    problems = {name: all_problems(figures[name]) for name in EXPECTED}
+    assert problems == {name: [] for name in EXPECTED}  # colours, units and legends
+    _the_mpc_has_one_colour_in_every_figure(figures)
+    _faults_kicks_and_commands_are_drawn(figures)
 
 
-@pytest.mark.parametrize("name", EXPECTED)
-def test_figure_colours_units_and_legends(figures, name):
-    fig = figures[name]
-    assert all_problems(fig) == []
-
-
-def test_the_mpc_has_one_colour_in_every_figure(figures):
+def _the_mpc_has_one_colour_in_every_figure(figures):
     want = to_rgba(controller_style("MPC").color)
     seen = 0
     for fig in figures.values():
@@ -313,7 +314,7 @@ def test_the_mpc_has_one_colour_in_every_figure(figures):
     assert seen >= 3  # deviations, cdf, gas vs damping time at least
 
 
-def test_faults_kicks_and_commands_are_drawn(figures):
+def _faults_kicks_and_commands_are_drawn(figures):
     fig4 = figures["fig4_deviations.png"]
     labels = {t.get_text() for legend in fig4.legends for t in legend.get_texts()}
     assert "kick (external push)" in labels

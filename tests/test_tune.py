@@ -37,6 +37,7 @@ def tuning_file(tmp_path, **tune):
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_tiny_tuning_writes_a_scenario_that_loads_and_is_reproducible(tmp_path):
     path = tuning_file(tmp_path)
     first = run_tuning(load_tuning(path), tmp_path / "a", executor="inline", quiet=True)
@@ -66,6 +67,7 @@ def test_tiny_tuning_writes_a_scenario_that_loads_and_is_reproducible(tmp_path):
     ({"objectives": ["speed"]}, "tune.objectives"),
     ({"statistic": "max"}, "tune.statistic"),
     ({"controllers": ["PWM", "LQR"]}, "tune.controllers"),
+    ({"controllers": [[]]}, "tune.controllers"),  # found by test_fuzz: a TypeError before
     ({"space": {"PWM": {"K_f": {"low": 5.0, "high": 1.0}}, "ST": SPACE["ST"]}},
      "tune.space.PWM.K_f.high"),
     ({"space": {"PWM": {"Q": {"low": 1.0, "high": 2.0}}, "ST": SPACE["ST"]}},

@@ -350,7 +350,8 @@ def tuning_from_dict(data: dict[str, Any], source: str = "<dict>",
             families.append(ControllerSpec.from_dict(table))
     added = {f.name for f in families}
     names = tune["controllers"]
-    if isinstance(names, list):  # the campaign checks the scenario's own; families after
+    if isinstance(names, list) and all(isinstance(n, str) for n in names):
+        # the campaign checks the scenario's own (and refuses anything else); families after
         base["controllers"] = [n for n in names if n not in added] or None
     else:
         base["controllers"] = names
