@@ -634,7 +634,10 @@ def test_a_killed_tuning_resumes_to_the_same_result(tmp_path):
     resumed = subprocess.run([*cmd, str(out)], capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     assert "resumed:" in resumed.stderr
-    subprocess.run([*cmd, str(tmp_path / "ref")], check=True, capture_output=True, timeout=300)
+    from cdpr_damping.campaign.tune import load_tuning, run_tuning
+
+    # the reference in this process (test_a_tuning_survives_a_killed_worker: inline = a pool)
+    run_tuning(load_tuning(spec), tmp_path / "ref", executor="inline", quiet=True)
 
     def studies(d):
         return json.loads((d / "trials.json").read_text())["studies"]
