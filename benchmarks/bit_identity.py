@@ -16,6 +16,9 @@ terminal weight), the on-time MPC (ideal and real robot), the spatial robot (bin
 on-time) and a stuck-open valve with reconfiguration (the QP re-condensed in the middle of
 the run, a constant input in the prediction).
 
+The two-stage rows of ``real-robot`` (PWM, ST) cover the Kalman filter and the detector
+without a solver.
+
 ``record`` saves every array of each :class:`~cdpr_damping.runlog.RunLog` (poses, rates,
 tensions, valve states, commands ``cmd_open`` / ``cmd_close``, estimates, measurements, the
 health the detector believed) and every per-step diagnostic of the MPC (objective, bound,
@@ -36,6 +39,8 @@ import numpy as np
 
 #: (scenario, controller, changes to its settings): the cases, ``scenario:controller``.
 CASES: dict[str, tuple[str, str, dict]] = {
+    "real-robot:PWM": ("real-robot", "PWM", {}),
+    "real-robot:ST": ("real-robot", "ST", {}),
     "real-robot:MPC": ("real-robot", "MPC", {}),
     "real-robot:MPC-ws": ("real-robot", "MPC-ws", {}),
     "real-robot:MPC-ot": ("real-robot", "MPC-ot", {}),

@@ -186,12 +186,24 @@ class ModalPropagator:
             self._zero = np.abs(lam) < 1e-12
             self._any_zero = bool(self._zero.any())
 
+    # A run asks for few distinct durations (about 100 pulse offsets and 20 frame intervals in
+    # a 4 s real-robot run, against 20 000 calls): both diagonals are kept, read-only.
+    @lru_cache(maxsize=1024)  # noqa: B019 - bounded; a few propagators per run
     def _gamma_diag(self, h: float) -> np.ndarray:
         lam = self.lam
         if not self._any_zero:  # the same numbers, without two np.where per call
-            return np.expm1(lam * h) / lam
-        safe = np.where(self._zero, 1.0, lam)
-        return np.where(self._zero, h, np.expm1(lam * h) / safe)
+            out = np.expm1(lam * h) / lam
+        else:
+            safe = np.where(self._zero, 1.0, lam)
+            out = np.where(self._zero, h, np.expm1(lam * h) / safe)
+        out.setflags(write=False)
+        return out
+
+    @lru_cache(maxsize=256)  # noqa: B019 - bounded; a few propagators per run
+    def _exp_diag(self, h: float) -> np.ndarray:
+        out = np.exp(self.lam * h)
+        out.setflags(write=False)
+        return out
 
     @lru_cache(maxsize=256)  # noqa: B019 - one propagator per run, a few distinct steps
     def _expm_pair(self, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -210,7 +222,7 @@ class ModalPropagator:
         ndarray
         """
         if self.modal:
-            return np.real((self.V * np.exp(self.lam * h)) @ self.Vinv)
+            return np.real((self.V * self._exp_diag(h)) @ self.Vinv)
         return self._expm_pair(round(h, 12))[0]
 
     def propagate(self, z: np.ndarray, h: float,
@@ -231,7 +243,7 @@ class ModalPropagator:
         ndarray, shape (m,)
         """
         if self.modal:
-            q = np.exp(self.lam * h) * (self.Vinv @ z)
+            q = self._exp_diag(h) * (self.Vinv @ z)
             for i, s, e, level in pulses:
                 q = q + level * (self._gamma_diag(h - s) - self._gamma_diag(h - e)) \
                     * self.VinvB[:, i]
