@@ -232,10 +232,29 @@ def test_process_pool_and_inline_give_the_same_rows_and_a_case_alone_too(tmp_pat
 
 @pytest.mark.slow
 @pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
-def test_dask_local_cluster_and_a_joined_cluster_give_the_same_rows(tmp_path):
+def test_dask_local_cluster_and_a_joined_cluster_give_the_same_rows(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
+    import contextlib
+    import logging
+
+    from cdpr_damping.campaign import runner
+
+    levels: dict = {}
+    real = runner.open_executor
+
+    @contextlib.contextmanager
+    def spy(*args, **kwargs):  # the levels of the workers' loggers, read in the workers
+        with real(*args, **kwargs) as handle:
+            if handle.kind == "dask":
+                levels.update(handle.client.run(
+                    lambda: logging.getLogger("distributed").getEffectiveLevel()))
+            yield handle
+
+    monkeypatch.setattr(runner, "open_executor", spy)
     c = campaign_from_dict(small(cases=3))
     run_campaign(c, tmp_path / "dask", executor="dask", workers=2, quiet=True)
+    # a worker logs nothing below CRITICAL (no heartbeat traceback at Ctrl-C)
+    assert len(levels) == 2 and set(levels.values()) == {logging.CRITICAL}, levels
     run_campaign(c, tmp_path / "inline", executor="inline", quiet=True)
     ref = comparable(table(c, tmp_path / "inline"))
     pd.testing.assert_frame_equal(comparable(table(c, tmp_path / "dask")), ref)

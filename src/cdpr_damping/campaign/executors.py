@@ -21,6 +21,7 @@ import logging
 import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import Any
 
 from ..errors import CdprError, SettingsError
 from ..tasks import ExecutorHandle, InlineExecutor, cpu_count, make_process_pool
@@ -96,6 +97,17 @@ def _reachable(address: str, timeout: float) -> None:
                             f"{exc.strerror or exc}") from exc
 
 
+def _quiet_worker_logs(distributed: Any) -> Any:
+    """A worker plugin that sets the ``distributed`` loggers of each worker to CRITICAL
+    (also on workers started later, e.g. after one was killed)."""
+
+    class QuietLogs(distributed.WorkerPlugin):
+        def setup(self, worker: Any) -> None:
+            logging.getLogger("distributed").setLevel(logging.CRITICAL)
+
+    return QuietLogs()
+
+
 @contextmanager
 def open_executor(text: str = "process", workers: int | None = None,
                   connect_timeout: float = 20.0) -> Iterator[ExecutorHandle]:
@@ -145,6 +157,11 @@ def open_executor(text: str = "process", workers: int | None = None,
             client = distributed.Client(cluster)
         finally:
             signal.signal(signal.SIGINT, old)
+        # the workers' own logs only at CRITICAL (silence_logs quiets the nannies alone): a
+        # heartbeat can meet the scheduler closing under it at Ctrl-C and log an ERROR with
+        # a traceback (seen once in a suite run); a run's failure reaches the driver as its
+        # future's exception and is recorded in its row
+        client.register_plugin(_quiet_worker_logs(distributed), name="cdpr-quiet-logs")
         desc = f"Dask LocalCluster of {n} workers"
     else:
         cluster = None
