@@ -30,6 +30,7 @@ from numba import njit
 from .budget import exhausted
 from .dual import phi_box
 from .linalg import _FM, chol_solve, dot
+from .tree import _push
 
 __all__ = ["polish_support", "project", "sc_descent", "sc_exchange", "sc_objective"]
 
@@ -401,7 +402,6 @@ def _branch_sc(s, eps, fixed, lo, hi, by_score):
 def _children_sc(st_fix, st_lam, st_nb, sp, fixed, lam, bi, s, eps, gcur, nbg, thr, lo, hi, st):
     """Push the two children (off, on) of ``x_bi`` whose bound is below ``thr``, the cheaper
     direction last (explored first; see ``tree.push_children``). Returns ``(sp, lb_closed)``."""
-    n, k = st_fix.shape[1], st_lam.shape[1]
     ph = phi_box(s[bi], eps, 0.0, hi[bi])
     d1 = phi_box(s[bi], eps, lo[bi], hi[bi]) - ph
     d0 = -ph
@@ -412,10 +412,6 @@ def _children_sc(st_fix, st_lam, st_nb, sp, fixed, lam, bi, s, eps, gcur, nbg, t
         if cb >= thr:
             lbc = min(lbc, cb)
             continue
-        st_fix[sp, :] = fixed
-        st_lam[sp, :] = lam
-        st_nb[sp] = max(nbg, cb)
-        st_fix[sp, bi] = child
-        st["tree_ops"] += float(n + k)
-        sp += 1
+        sp = _push(st_fix, st_lam, st_nb, sp, fixed, lam, max(nbg, cb), st)
+        st_fix[sp - 1, bi] = child
     return sp, lbc
