@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -22,9 +24,32 @@ def spatial():
 
 
 def pytest_collection_modifyitems(config, items):
-    """Run the tests marked ``slow`` first (a stable sort: the rest keep their order).
+    """Order the tests for two ``pytest-xdist`` workers: slow ones first, one compilation.
 
-    With ``pytest-xdist``'s work stealing, the last tests decide when the suite ends: a long
-    test started last keeps one worker busy while the other has nothing left to do. Slow
-    tests first leave short ones at the end, and the workers finish together."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+    * Slow tests first: with work stealing the last tests decide when the suite ends (a long
+      test started last keeps one worker busy while the other has nothing left to do); slow
+      tests first leave short ones at the end, and the workers finish together.
+    * The MPC's numba kernels compiled once: the first compilation costs about 40 s of one core
+      and is then read from the on-disk cache by every process. Work stealing hands each
+      worker a contiguous share of this order at the start, so worker 0's share begins with
+      the slow tests that use the kernels (it compiles them) and the other workers' shares
+      with the slow tests marked ``nokernels`` (about 110 s of work that never compiles
+      them); when those are done, the cache is there. Without it every worker compiled the
+      same kernels at the same time (40 s of CPU lost of the suite's 3 minutes)."""
+    slow = [i for i in items if i.get_closest_marker("slow") is not None]
+    fast = [i for i in items if i.get_closest_marker("slow") is None]
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers < 2:
+        items[:] = slow + fast
+        return
+    free = [i for i in slow if i.get_closest_marker("nokernels") is not None]
+    heads = [[i for i in slow if i.get_closest_marker("nokernels") is None]]
+    heads += [free[k::workers - 1] for k in range(workers - 1)]
+    share = len(items) // workers  # worksteal's first hand-out: len(pending) // idle workers
+    order: list = []
+    for k, head in enumerate(heads):
+        order += head
+        pad = max(0, (k + 1) * share - len(order)) if k < workers - 1 else len(fast)
+        order += fast[:pad]
+        fast = fast[pad:]
+    items[:] = order + fast

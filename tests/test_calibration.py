@@ -82,6 +82,7 @@ def synthetic(q_true, frames=1500, seed=3):
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_process_noise_by_maximum_likelihood_recovers_the_truth():
     q_true = np.array([0.02, 0.03, 0.002])
     sc, data = synthetic(q_true)

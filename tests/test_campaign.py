@@ -213,6 +213,7 @@ def test_budget_work_moves_the_time_limit_to_the_work_limit():
 
 # -- execution ---------------------------------------------------------------------------------
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_process_pool_and_inline_give_the_same_rows_and_a_case_alone_too(tmp_path):
     c = campaign_from_dict(small())
     r1 = run_campaign(c, tmp_path / "pool", executor="process", workers=2, quiet=True)
@@ -230,6 +231,7 @@ def test_process_pool_and_inline_give_the_same_rows_and_a_case_alone_too(tmp_pat
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_dask_local_cluster_and_a_joined_cluster_give_the_same_rows(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     import contextlib
@@ -367,6 +369,7 @@ def test_a_run_under_its_timeout_is_not_failed(tmp_path):
 @pytest.mark.parametrize(("fmt", "sig"), [("parquet", signal.SIGKILL), ("csv", signal.SIGKILL),
                                           ("parquet", signal.SIGINT)])
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_resume_after_a_killed_campaign(tmp_path, fmt, sig):
     """Kill (or Ctrl-C) the driver and its workers part way; the re-run completes each row
     exactly once, equal to an uninterrupted run."""
@@ -648,6 +651,7 @@ def test_rows_count_the_fault_declarations(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_figures_are_redrawn_only_when_the_results_change(tmp_path, capsys):
     """A re-run with nothing to do does not redraw the same figures; new rows, a missing
     figure or --redraw-plots do."""

@@ -52,6 +52,7 @@ def _filter(planar, sensor, **kw):
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_steady_state_covariance_matches_the_dare(planar):
     """Monte Carlo on the filter's own linear model with its noises: the sample covariance
     of the posterior error matches (I - K H) P of the DARE, component by component."""

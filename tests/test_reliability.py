@@ -326,6 +326,7 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_after_kill_9_of_the_driver_its_workers_exit_and_the_campaign_resumes(tmp_path):
     data = small(cases=8, t_end=1.0)
     spec = write(tmp_path / "c.toml", data)
@@ -360,6 +361,7 @@ def test_after_kill_9_of_the_driver_its_workers_exit_and_the_campaign_resumes(tm
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_ctrl_c_with_dask_prints_no_worker_traceback(tmp_path):
     pytest.importorskip("distributed")
     spec = write(tmp_path / "c.toml", small(cases=20, t_end=3.0))
@@ -608,6 +610,7 @@ def test_a_tuning_resumes_where_it_stopped(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_a_killed_tuning_resumes_to_the_same_result(tmp_path):
     pytest.importorskip("optuna")
     import json

@@ -37,6 +37,7 @@ def tuning_file(tmp_path, **tune):
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_tiny_tuning_writes_a_scenario_that_loads_and_is_reproducible(tmp_path):
     path = tuning_file(tmp_path)
     first = run_tuning(load_tuning(path), tmp_path / "a", executor="inline", quiet=True)

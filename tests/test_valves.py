@@ -158,6 +158,7 @@ def test_thrust_scatter_drawn_once_and_seeded():
 
 
 @pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_tank_blow_down_matches_the_closed_form(planar):
     """One valve open for 10 s, no regulator, isothermal: dm/dt = -T0 (m/m0) / c, so
     m(t) = m0 exp(-T0 t / (c m0)); the thrust falls with the pressure."""
