@@ -34,8 +34,9 @@ def pytest_collection_modifyitems(config, items):
       worker a contiguous share of this order at the start, so worker 0's share begins with
       the slow tests that use the kernels (it compiles them) and the other workers' shares
       with the slow tests marked ``nokernels`` (about 110 s of work that never compiles
-      them); when those are done, the cache is there. Without it every worker compiled the
-      same kernels at the same time (40 s of CPU lost of the suite's 3 minutes)."""
+      them); when those are done, the cache is there, so that no two workers compile the
+      same kernels at once. Measured on fresh clones, the gain is within the host's noise:
+      346 against 343 s of CPU in one pair of runs, 361 against 383 and 399 s in another."""
     slow = [i for i in items if i.get_closest_marker("slow") is not None]
     fast = [i for i in items if i.get_closest_marker("slow") is None]
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
