@@ -9,6 +9,19 @@ import pytest
 
 from cdpr_damping import load_robot
 
+try:  # the fuzz tests' profiles (Hypothesis is in the test extra; absent, they skip)
+    from hypothesis import settings as _hypothesis_settings
+except ImportError:  # pragma: no cover
+    _hypothesis_settings = None
+else:
+    # "ci" (the default): the same examples on every run, so that the suite cannot flake on a
+    # newly drawn input; "explore" (``pytest --hypothesis-profile explore tests/test_fuzz.py``):
+    # fresh random examples each run, to look for new failures (add each one found as an
+    # ``@example``, then fix it).
+    _hypothesis_settings.register_profile("ci", derandomize=True, database=None)
+    _hypothesis_settings.register_profile("explore", derandomize=False)
+    _hypothesis_settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
 #: Reference initial deviation of the paper-table3 scenario (docs/reference.md): m, m, rad.
 DX0_PLANAR = np.array([0.030, -0.020, 0.050])
 

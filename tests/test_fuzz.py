@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from cdpr_damping import experiment  # noqa: E402
@@ -151,6 +151,10 @@ def _finite(metrics):
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(edits=section_edits)
+# found by a random run: a pose noise std of 1e300 m squared to an infinite covariance, and the
+# filter's Riccati solver raised numpy's "must not contain infs" (now refused: chk.STD_MAX)
+@example(edits=[("sensor", 0, 1e300)])
+@example(edits=[("estimator", 2, 1e300)])
 def test_real_robot_sections(edits):
     """Any field of [sensor], [estimator], [valves], [tank], [plant], [[faults]], [[kicks]],
     [fdi] set to any TOML value: a refusal naming the field, or a run with finite metrics."""

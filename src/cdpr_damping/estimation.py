@@ -124,21 +124,19 @@ class EstimatorSettings(Settings):
         set_ = object.__setattr__
         set_(self, "type", chk.choice(self.type, "type", tuple(ESTIMATOR_TYPES)))
         set_(self, "gain", chk.choice(self.gain, "gain", GAINS))
-        set_(self, "process_noise", chk.vector(self.process_noise, "process_noise",
-                                               scalar=True, low=0.0))
+        set_(self, "process_noise", chk.std(self.process_noise, "process_noise"))
         for name in ("offset", "imu_bias", "predict", "cable_damping"):
             set_(self, name, chk.boolean(getattr(self, name), name))
-        set_(self, "offset_noise", chk.vector(self.offset_noise, "offset_noise", scalar=True,
-                                              low=0.0))
-        for name in ("bias_noise", "gate"):
-            set_(self, name, chk.number(getattr(self, name), name, low=0.0))
+        set_(self, "offset_noise", chk.std(self.offset_noise, "offset_noise"))
+        set_(self, "bias_noise", chk.std(self.bias_noise, "bias_noise", vector_ok=False))
+        set_(self, "gate", chk.number(self.gate, "gate", low=0.0))
         if self.measurement_noise is not None:
-            set_(self, "measurement_noise", chk.vector(self.measurement_noise,
-                                                       "measurement_noise", scalar=True,
-                                                       low=0.0))
+            set_(self, "measurement_noise", chk.std(self.measurement_noise,
+                                                    "measurement_noise"))
         set_(self, "max_rejections", chk.integer(self.max_rejections, "max_rejections", low=0))
         for name in ("initial_pose_std", "initial_rate_std", "initial_offset_std"):
-            set_(self, name, chk.number(getattr(self, name), name, low=0.0, low_open=True))
+            set_(self, name, chk.number(getattr(self, name), name, low=0.0, low_open=True,
+                                        high=chk.STD_MAX))
 
     def check_robot(self, robot: Robot) -> None:
         """Refuse per-axis values of the wrong size.

@@ -89,8 +89,7 @@ class SensorSettings(Settings):
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        set_(self, "pose_noise", chk.vector(self.pose_noise, "pose_noise", scalar=True,
-                                            low=0.0))
+        set_(self, "pose_noise", chk.std(self.pose_noise, "pose_noise"))
         set_(self, "bias", chk.vector(self.bias, "bias", scalar=True))
         if self.rate is not None:
             set_(self, "rate", chk.number(self.rate, "rate", low=0.0, low_open=True,
@@ -100,7 +99,7 @@ class SensorSettings(Settings):
             set_(self, name, chk.number(getattr(self, name), name, low=0.0, high=1.0,
                                         high_open=True))
         for name in ("outlier_size", "gyro_noise", "accel_noise"):
-            set_(self, name, chk.number(getattr(self, name), name, low=0.0))
+            set_(self, name, chk.std(getattr(self, name), name, vector_ok=False))
         for name in ("gyro_bias", "accel_bias"):
             set_(self, name, chk.number(getattr(self, name), name))
         set_(self, "imu", chk.boolean(self.imu, "imu"))

@@ -37,6 +37,34 @@ __all__ = [
 ]
 
 
+#: Largest standard deviation a noise setting accepts, in SI units (m, rad, m/s, N, ...): far
+#: above any sensor or disturbance (a value this large is a unit mistake), and far enough
+#: below the float range that its square, a covariance, stays finite through the filter.
+STD_MAX = 1e6
+
+
+def std(value: Any, field: str, *, vector_ok: bool = True) -> np.ndarray | float:
+    """A noise standard deviation (or one per axis): finite, in ``[0, STD_MAX]``.
+
+    Parameters
+    ----------
+    value : object
+        The value to check.
+    field : str
+        Field name for the error message.
+    vector_ok : bool
+        Accept a list (one std per axis) as well as one number.
+
+    Returns
+    -------
+    ndarray or float
+        A read-only array (0-d for one number) if ``vector_ok``, else a float.
+    """
+    if vector_ok:
+        return vector(value, field, scalar=True, low=0.0, high=STD_MAX)
+    return number(value, field, low=0.0, high=STD_MAX)
+
+
 def _is_number(v: Any) -> bool:
     return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
 
