@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from .budget import limit_hit, now, work_done
-from .linalg import _FM, chol_solve, dot, matvec, rmatvec
+from .linalg import _FM, chol_solve, copy_to, dot, matvec, rmatvec
 
 __all__ = ["dual_eval", "maximise_dual", "phi", "phi_box"]
 
@@ -302,7 +302,7 @@ def maximise_dual(W, c, eps, fixed, lam, ub, iters, root, opts, lim, st,
         if not ok:
             g, P = dual_eval(W, c, eps, fixed, lam, s, x, z, st, lo, hi)
             break
-        lam[:] = lam_t
+        copy_to(lam, lam_t)
         g = g_t
         P = P_t
         best_g = g

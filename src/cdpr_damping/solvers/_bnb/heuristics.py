@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 from .budget import exhausted, part_limits
-from .linalg import dot, grad
+from .linalg import copy_to, dot, grad
 
 __all__ = ["block_search", "block_search_from", "local_search", "node_incumbent",
            "shift_search", "start_incumbent", "tail_search"]
@@ -269,7 +269,7 @@ def shift_search(H, f, x, b, max_len, max_rounds, lim, st):
         st["heuristic_ops"] += ops
         if ba < 0:
             break
-        y[:] = x
+        copy_to(y, x)
         lo = ba - 1 if bdir == -1 else ba
         hi = be if bdir == -1 else min(be + 1, nb)
         for t in range(lo, hi):
@@ -307,7 +307,7 @@ def tail_search(H, f, x_best, ub, b, step, rounds, lim, st, wide=False):
         return ub
     nb = n // b
     xc = np.empty(n)
-    xc[:] = x_best
+    copy_to(xc, x_best)
     ones = 0.0
     for i in range(n):
         ones += xc[i]
@@ -320,12 +320,12 @@ def tail_search(H, f, x_best, ub, b, step, rounds, lim, st, wide=False):
     if v < ub - 1e-12 * max(1.0, abs(ub)):
         v = local_search(H, f, xc, 2 * n, np.bool_(False), lim, st)
         ub = v
-        x_best[:] = xc
+        copy_to(x_best, xc)
     t = nb - step
     while t >= 0:
         if exhausted(lim, st):
             break
-        xc[:] = x_best
+        copy_to(xc, x_best)
         for i in range(t * b, n):
             xc[i] = 0.0
         st["heuristic_ops"] += float(2 * n)
@@ -335,7 +335,7 @@ def tail_search(H, f, x_best, ub, b, step, rounds, lim, st, wide=False):
             v = local_search(H, f, xc, 2 * n, np.bool_(False), lim, st)
         if v < ub - 1e-12 * max(1.0, abs(ub)):
             ub = v
-            x_best[:] = xc
+            copy_to(x_best, xc)
             st["heuristic_ops"] += float(n)
         t -= step
     return ub
@@ -372,15 +372,15 @@ def start_incumbent(H, f, cands, opts, lim, st, x_best):
         v = local_search(H, f, xc, 4 * n, two, lim, st)
         if v < ub:
             ub = v
-            x_best[:] = xc
+            copy_to(x_best, xc)
     if opts.block_moves > 0:
-        xc[:] = x_best
+        copy_to(xc, x_best)
         v = block_search(H, f, xc, opts.block_size, opts.block_moves, lim, st)
         if v < ub - 1e-12 * max(1.0, abs(ub)):
             v = local_search(H, f, xc, 4 * n, opts.two_flip, lim, st)
             if v < ub:
                 ub = v
-                x_best[:] = xc
+                copy_to(x_best, xc)
     return ub
 
 
@@ -418,5 +418,5 @@ def node_incumbent(H, f, x, xc, ub, nbg, root, opts, lim, st, x_best):
                 v = local_search(H, f, xc, 2 * n, np.bool_(False), lim, st)
     if v < ub:
         ub = v
-        x_best[:] = xc
+        copy_to(x_best, xc)
     return ub

@@ -9,9 +9,18 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["chol_solve", "dot", "grad", "matvec", "objective_nb", "rmatvec"]
+__all__ = ["chol_solve", "copy_to", "dot", "grad", "matvec", "objective_nb", "rmatvec"]
 
 _FM = {"reassoc", "contract", "nsz", "arcp"}  # no 'nnan'/'ninf': infinities are used
+
+
+@njit(cache=True)
+def copy_to(dst, src):
+    """``dst[:] = src`` for 1-D arrays of one length, as a loop: numba's slice assignment
+    checks the shapes and compiles, for its error message, numba's whole string formatting
+    (about 4 s of the first compilation)."""
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
 
 
 @njit(cache=True, fastmath=_FM)
@@ -50,7 +59,7 @@ def rmatvec(A, v, out):
 @njit(cache=True, fastmath=_FM)
 def grad(H, f, x, g):
     """g = H x + f for a 0/1 vector x (H symmetric: rows are columns); returns ``sum x``."""
-    g[:] = f
+    copy_to(g, f)
     n = x.shape[0]
     m = 0
     for i in range(n):

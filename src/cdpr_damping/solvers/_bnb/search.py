@@ -20,7 +20,7 @@ from numba import njit
 from .budget import limit_hit, now, over, part_limits, reading, work_done
 from .dual import maximise_dual
 from .heuristics import node_incumbent, start_incumbent, tail_search
-from .linalg import objective_nb
+from .linalg import copy_to, objective_nb
 from .options import BRANCHING, ST_NODES, ST_OPTIMAL
 from .semi import (
     TREE_SHARE,
@@ -95,7 +95,7 @@ def search(H, f, W, c, semi, lo, hi, on_cost, cands, lam0, opts, lim, x_best, x_
             val = sc_descent(H, f, v, lo, hi, on_cost, 4 * n, lim, st)
             if val < ub:
                 ub = val
-                x_best[:] = v
+                copy_to(x_best, v)
     else:
         ub = start_incumbent(H, f, cands, opts, lim, st, x_best)
     st["heuristic_time"] = now() - t_start
@@ -108,7 +108,7 @@ def search(H, f, W, c, semi, lo, hi, on_cost, cands, lam0, opts, lim, x_best, x_
     st_lam = np.empty((cap, k))
     st_nb = np.empty(cap)
     st_fix[0, :] = -1
-    st_lam[0, :] = lam0
+    copy_to(st_lam[0], lam0)
     st_nb[0] = -np.inf
     sp = 1
     s = np.empty(n)
@@ -150,8 +150,8 @@ def search(H, f, W, c, semi, lo, hi, on_cost, cands, lam0, opts, lim, x_best, x_
             break
         cur_nb = np.inf
         sp -= 1
-        fixed[:] = st_fix[sp]
-        lam[:] = st_lam[sp]
+        copy_to(fixed, st_fix[sp])
+        copy_to(lam, st_lam[sp])
         nb = st_nb[sp]
         st["tree_ops"] += float(n + k)
         st["calls"] += 1.0
@@ -170,8 +170,8 @@ def search(H, f, W, c, semi, lo, hi, on_cost, cands, lam0, opts, lim, x_best, x_
             st["root_newton_iters"] = st["newton_iters"]
             st["root_time"] = now() - t_start
             st["root_bound"] = best_g
-            x_root[:] = x
-            lam_root[:] = lam
+            copy_to(x_root, x)
+            copy_to(lam_root, lam)
         tol = max(opts.atol, opts.rtol * abs(ub))
         if pruned or best_g >= ub - tol:
             lb_closed = min(lb_closed, max(nb, best_g))
@@ -196,7 +196,7 @@ def search(H, f, W, c, semi, lo, hi, on_cost, cands, lam0, opts, lim, x_best, x_
                 val = sc_objective(H, f, v, on_cost, st)
             if val < ub:
                 ub = val
-                x_best[:] = v
+                copy_to(x_best, v)
         if timed >= 0:
             status = timed
             break
@@ -231,7 +231,7 @@ def search(H, f, W, c, semi, lo, hi, on_cost, cands, lam0, opts, lim, x_best, x_
             st["tree_ops"] += float(n * n)
             if val < ub:
                 ub = val
-                x_best[:] = xc
+                copy_to(x_best, xc)
             lb_closed = min(lb_closed, val)
             cur_nb = np.inf
             continue
@@ -243,16 +243,18 @@ def search(H, f, W, c, semi, lo, hi, on_cost, cands, lam0, opts, lim, x_best, x_
                 for i in range(n):
                     if fixed[i] == 1:
                         charge += on_cost[i]
+                # root=True as a runtime bool: a literal True would compile maximise_dual
+                # a second time, for the type Literal[bool](True)
                 g2, _pr, timed = maximise_dual(W, c_leaf, eps, fixed, lam, ub - charge,
-                                               opts.max_newton, True, opts, lim, st, s, x, z,
-                                               r, d, lam_t, u_dir, lo, hi)
+                                               opts.max_newton, n >= 0, opts, lim, st, s, x,
+                                               z, r, d, lam_t, u_dir, lo, hi)
                 g2 += charge
                 for i in range(n):
                     v[i] = 0.0 if fixed[i] == 0 else min(max(x[i], lo[i]), hi[i])
                 val = sc_descent(H, f, v, lo, hi, on_cost, n, lim, st)
                 if val < ub:
                     ub = val
-                    x_best[:] = v
+                    copy_to(x_best, v)
                 nbg = max(nbg, g2)
                 if timed >= 0:
                     lb_closed = min(lb_closed, nbg)

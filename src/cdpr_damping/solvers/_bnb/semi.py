@@ -29,7 +29,7 @@ from numba import njit
 
 from .budget import exhausted
 from .dual import phi_box
-from .linalg import _FM, chol_solve, dot
+from .linalg import _FM, chol_solve, copy_to, dot
 from .tree import _push
 
 __all__ = ["polish_support", "project", "sc_descent", "sc_exchange", "sc_objective"]
@@ -59,7 +59,7 @@ def project(x, lo, hi, out):
 @njit(cache=True, fastmath=_FM)
 def _grad(H, f, v, g):
     """g = H v + f (H symmetric, zero entries of v skipped); returns the nonzeros of v."""
-    g[:] = f
+    copy_to(g, f)
     n = v.shape[0]
     m = 0
     for i in range(n):
@@ -255,7 +255,7 @@ def polish_support(H, f, v, lo, hi, on_cost, rounds, st):
         side[wi] = 0
     val = sc_objective(H, f, w, on_cost, st)
     if val < best:
-        v[:] = w
+        copy_to(v, w)
         return val
     return best
 
@@ -315,14 +315,14 @@ def sc_exchange(H, f, v, lo, hi, on_cost, block, lim, st):
                     mi[q], mj[q], est[q] = i, -2 - j, e2
                     q += 1
         st["heuristic_ops"] += float(n * n + 2 * q)
-        order = np.argsort(est[:q])
+        order = np.argsort(est[:q], kind="mergesort")
         st["heuristic_ops"] += float(q * 8)  # the sort
         v0 = val
         for a in range(q):
             if exhausted(lim, st):
                 return val
             i, j = mi[order[a]], mj[order[a]]
-            w[:] = v
+            copy_to(w, v)
             if j == -1:
                 w[i] = v[i] + dt[i]
             elif j >= 0:
@@ -334,7 +334,7 @@ def sc_exchange(H, f, v, lo, hi, on_cost, block, lim, st):
                 w[j] = min(max(v[i], lo[j]), hi[j])
             vw = polish_support(H, f, w, lo, hi, on_cost, 4 * n, st)
             if vw < val - 1e-12 * max(1.0, abs(val)):
-                v[:] = w
+                copy_to(v, w)
                 val = vw
                 break
         if not val < v0:

@@ -9,6 +9,7 @@ import numpy as np
 from numba import njit
 
 from .dual import phi
+from .linalg import copy_to
 
 __all__ = ["choose_branch", "fix_by_reduced_costs", "push_children", "push_patterns"]
 
@@ -97,8 +98,8 @@ def choose_branch(s, eps, fixed, rule, block):
 
 @njit(cache=True)
 def _push(st_fix, st_lam, st_nb, sp, fixed, lam, nb, st):
-    st_fix[sp, :] = fixed
-    st_lam[sp, :] = lam
+    copy_to(st_fix[sp], fixed)
+    copy_to(st_lam[sp], lam)
     st_nb[sp] = nb
     st["tree_ops"] += float(fixed.shape[0] + lam.shape[0])
     return sp + 1
@@ -149,7 +150,8 @@ def push_patterns(st_fix, st_lam, st_nb, sp, fixed, lam, bi, s, eps, gcur, nbg, 
             phq = phi(s[i], eps)
             cbp += (s[i] + 0.5 * eps - phq) if v01 == 1 else -phq
         pat_b[p] = cbp if okp else np.inf
-    order = np.argsort(-pat_b[:npat])   # largest bound first: smallest popped first
+    # largest bound first: smallest popped first
+    order = np.argsort(-pat_b[:npat], kind="mergesort")
     lbc = np.inf
     for oi in range(npat):
         p = order[oi]
