@@ -607,6 +607,7 @@ class KalmanFilter(_Estimates):
         S = self.H @ self.P_steady @ self.H.T + self.R
         self.K_steady = np.linalg.solve(S, self.H @ self.P_steady).T
         self.S_steady = S
+        self._S_inv_steady = np.linalg.inv(S)  # read each frame while the gain is steady
         self.P_post = (np.eye(nz) - self.K_steady @ self.H) @ self.P_steady
         # rest pose of a constant force d: A x + E d = 0
         self._rest = -np.linalg.solve(A, self.Ex)[:n]
@@ -687,7 +688,7 @@ class KalmanFilter(_Estimates):
                 out.append((i, 0.0, t_b - t_a, belief.stuck_level()))
                 continue
             level = levels[i]
-            if level == 0.0:
+            if level == 0.0 or not self.driver.times[i]:  # no edge yet: never opened
                 continue
             for s, e in self.driver.effective_intervals(i, t_a, t_b):
                 out.append((i, s - t_a, e - t_a, level))
@@ -712,7 +713,7 @@ class KalmanFilter(_Estimates):
         if not np.all(np.isfinite(y)):
             self.rejected += 1
             return None
-        u = self.belief.input_levels(np.array([any(
+        u = self.belief.input_levels(np.array([bool(self.driver.times[i]) and any(
             s <= frame.t < e for s, e in self.driver.effective_intervals(
                 i, frame.t - 1e-9, frame.t + 1e-9)) for i in range(self.n_a)], dtype=bool))
         nu = y - self.const - self.Dm @ u - self.H @ self.z
@@ -721,7 +722,7 @@ class KalmanFilter(_Estimates):
             K = np.linalg.solve(S, self.H @ self.P).T
         else:
             S, K = self.S_steady, self.K_steady
-        S_inv = np.linalg.inv(S)
+        S_inv = self._S_inv_steady if S is self.S_steady else np.linalg.inv(S)
         if float(nu @ S_inv @ nu) > self.threshold:
             if self._in_a_row < self.settings.max_rejections:
                 self.rejected += 1
