@@ -366,11 +366,14 @@ def test_a_run_under_its_timeout_is_not_failed(tmp_path):
     assert run.failed == 0 and set(df["status"]) == {"ok"}, df["error"].tolist()
 
 
-@pytest.mark.parametrize(("fmt", "sig"), [("parquet", signal.SIGKILL), ("csv", signal.SIGKILL),
-                                          ("parquet", signal.SIGINT)])
+# the re-run in a process pool once; inline in the others (the same store code resumes, and
+# two fewer worker processes to start: about 3 s of CPU each time)
+@pytest.mark.parametrize(("fmt", "sig", "resume"), [("parquet", signal.SIGKILL, "process"),
+                                                    ("csv", signal.SIGKILL, "inline"),
+                                                    ("parquet", signal.SIGINT, "inline")])
 @pytest.mark.slow
 @pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
-def test_resume_after_a_killed_campaign(tmp_path, fmt, sig):
+def test_resume_after_a_killed_campaign(tmp_path, fmt, sig, resume):
     """Kill (or Ctrl-C) the driver and its workers part way; the re-run completes each row
     exactly once, equal to an uninterrupted run."""
     # 20 short runs: the kill comes after 3, and the other 17 take far longer than the
@@ -406,7 +409,7 @@ def test_resume_after_a_killed_campaign(tmp_path, fmt, sig):
         with open(out / "results.csv", "a") as fh:
             fh.write("7,PWM,ok,,12")
     seen = []
-    run = run_campaign(c, out, executor="process", workers=2, fmt=fmt, quiet=True,
+    run = run_campaign(c, out, executor=resume, workers=2, fmt=fmt, quiet=True,
                        on_row=seen.append)
     assert run.before == partial and run.ran == 20 - partial == len(seen)
     resumed = table(c, out, fmt)

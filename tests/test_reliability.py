@@ -611,7 +611,7 @@ def test_a_tuning_resumes_where_it_stopped(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
-def test_a_killed_tuning_resumes_to_the_same_result(tmp_path):
+def test_a_killed_tuning_resumes_to_the_same_result(tmp_path, capsys):
     pytest.importorskip("optuna")
     import json
 
@@ -631,9 +631,12 @@ def test_a_killed_tuning_resumes_to_the_same_result(tmp_path):
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
-    resumed = subprocess.run([*cmd, str(out)], capture_output=True, text=True, timeout=300)
-    assert resumed.returncode == 0, resumed.stderr
-    assert "resumed:" in resumed.stderr
+    # the re-run of the same command, in this process (three fewer processes to start)
+    from cdpr_damping.cli import main
+
+    capsys.readouterr()
+    assert main(["tune", str(spec), "--executor", "inline", "--quiet", "--out", str(out)]) == 0
+    assert "resumed:" in capsys.readouterr().err
     from cdpr_damping.campaign.tune import load_tuning, run_tuning
 
     # the reference in this process (test_a_tuning_survives_a_killed_worker: inline = a pool)
