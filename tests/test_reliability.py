@@ -367,7 +367,9 @@ def test_ctrl_c_with_dask_prints_no_worker_traceback(tmp_path):
     spec = write(tmp_path / "c.toml", small(cases=20, t_end=3.0))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "cdpr_damping.cli", "campaign", str(spec),
-                             "--out", str(out), "--executor", "dask", "--workers", "2",
+                             # one worker: the other dask test has two (a worker to start
+                             # is about 3 s of CPU)
+                             "--out", str(out), "--executor", "dask", "--workers", "1",
                              "--quiet", "--no-plots"], start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             # SIGINT at its default in the child: a shell's background job
