@@ -42,14 +42,15 @@ def pytest_collection_modifyitems(config, items):
     * Slow tests first: with work stealing the last tests decide when the suite ends (a long
       test started last keeps one worker busy while the other has nothing left to do); slow
       tests first leave short ones at the end, and the workers finish together.
-    * The MPC's numba kernels compiled once: the first compilation costs about 36 s of one core
+    * The MPC's numba kernels compiled once: the first compilation costs about 35 s of one core
       and is then read from the on-disk cache by every process. Work stealing hands each
       worker a contiguous share of this order at the start, so worker 0's share begins with
       the slow tests that use the kernels (it compiles them) and the other workers' shares
-      with the slow tests marked ``nokernels`` (about 110 s of work that never compiles
-      them); when those are done, the cache is there, so that no two workers compile the
-      same kernels at once. Measured on fresh clones, the gain is within the host's noise:
-      346 against 343 s of CPU in one pair of runs, 361 against 383 and 399 s in another."""
+      with the slow tests marked ``nokernels`` (work that never compiles them); when those
+      are done, the cache is there, so that no two workers compile the same kernels at once.
+      Measured on fresh clones (2026-12-16, before the compile cuts of 2026-12-22), the gain
+      was within the host's noise: 346 against 343 s of CPU in one pair of runs, 361
+      against 383 and 399 s in another."""
     slow = [i for i in items if i.get_closest_marker("slow") is not None]
     fast = [i for i in items if i.get_closest_marker("slow") is None]
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -204,3 +206,18 @@ def test_learning_time_of_a_force_step(planar, imu):
 
 def _imu(y, imu):
     return (y[3:4], y[4:6]) if imu else ()
+
+
+def test_noises_without_a_steady_gain_are_refused_naming_the_estimator():
+    """A measurement noise far above a zero process noise leaves the Riccati equation of the
+    steady gain without a finite solution: refused when the scenario is built (before any
+    run), naming [estimator], not scipy's LinAlgError mid-run."""
+    from cdpr_damping.errors import SettingsError
+
+    sc = load_scenario("real-robot")
+    with pytest.raises(SettingsError, match="field 'estimator': no steady-state Kalman gain"):
+        sc.replace(sensor=SensorSettings(pose_noise=1e6, rate=sc.sensor.rate),
+                   estimator=dataclasses.replace(sc.estimator, process_noise=0.0))
+    # the same noises with a process noise are fine
+    sc.replace(sensor=SensorSettings(pose_noise=1e-3, rate=sc.sensor.rate),
+               estimator=dataclasses.replace(sc.estimator, process_noise=0.01))

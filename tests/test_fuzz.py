@@ -155,6 +155,10 @@ def _finite(metrics):
 # filter's Riccati solver raised numpy's "must not contain infs" (now refused: chk.STD_MAX)
 @example(edits=[("sensor", 0, 1e300)])
 @example(edits=[("estimator", 2, 1e300)])
+# found by review: noises each within STD_MAX whose ratio leaves the filter's Riccati
+# equation without a finite solution (scipy's LinAlgError; now refused naming [estimator])
+@example(edits=[("sensor", 0, 1e6), ("estimator", 2, 0.0)])
+@example(edits=[("sensor", 0, 1.0), ("estimator", 2, 0.0), ("estimator", 4, 1e-12)])
 def test_real_robot_sections(edits):
     """Any field of [sensor], [estimator], [valves], [tank], [plant], [[faults]], [[kicks]],
     [fdi] set to any TOML value: a refusal naming the field, or a run with finite metrics."""

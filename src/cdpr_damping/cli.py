@@ -419,7 +419,7 @@ def _compile_notice(quiet: bool) -> None:
     except (FileNotFoundError, NotADirectoryError, OSError):
         cached = False
     if not cached:
-        print("compiling the numba kernels (first run only: about 30 s of CPU, then cached)",
+        print("compiling the numba kernels (first run only: about 35 s of CPU, then cached)",
               file=sys.stderr, flush=True)
 
 

@@ -41,6 +41,7 @@ import scipy.linalg
 from . import settings as chk
 from .actuators import ActuatorBelief
 from .controllers.base import ValveCommand
+from .errors import SettingsError
 from .kinematics import euler_rate_matrix, rotation_matrix
 from .linear import LinearModel, continuous_matrices, van_loan, zoh_pair
 from .robot import Robot
@@ -603,7 +604,14 @@ class KalmanFilter(_Estimates):
         self.belief = ActuatorBelief(robot.T_max, valves) if belief is None else belief
         # steady-state gain: the DARE at the sensor period
         Phi, Qd = van_loan(Az, self.GQG, self.period)
-        self.P_steady = scipy.linalg.solve_discrete_are(Phi.T, self.H.T, Qd, self.R)
+        try:
+            self.P_steady = scipy.linalg.solve_discrete_are(Phi.T, self.H.T, Qd, self.R)
+        except (np.linalg.LinAlgError, ValueError) as err:
+            raise SettingsError(
+                "estimator", "no steady-state Kalman gain for these noise settings (the "
+                "Riccati equation has no finite solution: the measurement noise, "
+                "sensor.pose_noise or estimator.measurement_noise, is too large against "
+                f"estimator.process_noise and offset_noise; scipy: {err})") from err
         S = self.H @ self.P_steady @ self.H.T + self.R
         self.K_steady = np.linalg.solve(S, self.H @ self.P_steady).T
         self.S_steady = S

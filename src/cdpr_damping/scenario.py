@@ -57,8 +57,9 @@ from .controllers.base import Controller
 from .controllers.registry import CONTROLLER_TYPES, ControllerSpec
 from .disturbances import Kick
 from .errors import NO_VALUE, FileError, NotFoundError, SettingsError
-from .estimation import EstimatorSettings
+from .estimation import EstimatorSettings, make_estimator
 from .fdi import FaultDetectionSettings
+from .linear import linearize
 from .plant import PlantSettings
 from .robot import Robot
 from .robotfile import load_robot
@@ -235,6 +236,10 @@ class Scenario:
                 raise SettingsError("sensor", "has no effect with the exact estimator (the "
                                     "controllers see the true state): add [estimator] "
                                     "type = \"kalman\", or remove [sensor]")
+        if self.estimator.type == "kalman":
+            # the filter built once (about 2 ms): its steady gain must exist for these noises
+            make_estimator(self.estimator, self.sensor, self.robot, linearize(self.robot),
+                           self.valves.told(), self.Ts)
         d_on, d_off = self.valves.told().effective_delays()  # what the MPC plans with
         delay = 0.5 * (d_on + d_off)
         for i, spec in enumerate(self.controllers):

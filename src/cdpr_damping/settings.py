@@ -24,6 +24,7 @@ from .errors import SettingsError
 
 __all__ = [
     "NONE_SPELLING",
+    "STD_MAX",
     "Settings",
     "boolean",
     "choice",
@@ -31,6 +32,7 @@ __all__ = [
     "matrix",
     "number",
     "sized",
+    "std",
     "table",
     "table_of",
     "vector",
@@ -39,7 +41,9 @@ __all__ = [
 
 #: Largest standard deviation a noise setting accepts, in SI units (m, rad, m/s, N, ...): far
 #: above any sensor or disturbance (a value this large is a unit mistake), and far enough
-#: below the float range that its square, a covariance, stays finite through the filter.
+#: below the float range that its square, a covariance, stays finite. (Whether a steady
+#: Kalman gain exists depends on the ratio of the noises, not on their size: the scenario
+#: checks that by building the filter.)
 STD_MAX = 1e6
 
 
