@@ -106,6 +106,13 @@ def _dump(data: dict) -> str:
         ("platform.colour", "red", "platform.colour", "unknown key"),
         ("kind", "cubic", "kind", "planar"),
         ("cable_defaults.f_c", -1.0, "cables[0].f_c", "must be >= 0"),
+        # unit mistakes (a random fuzz run: a thruster 1e6 m away and an angle of 1e300
+        # degrees loaded; an anchor at 1e300 m printed numpy overflow warnings, then blamed
+        # the equilibrium)
+        ("thrusters.0.position", [1e6, 0.0], "thrusters[0].position[0]", "must be <= 10000"),
+        ("thrusters.0.angle_deg", 1e300, "thrusters[0].angle_deg", "must be <= 360"),
+        ("cables.0.anchor", [1e300, 2.0], "cables[0].anchor[0]", "must be <= 10000"),
+        ("thrusters.1.T_max", 1e9, "thrusters[1].T_max", "must be <= 1e+06"),
     ],
 )
 def test_bad_field_gets_clear_error(tmp_path, path, value, field, words):

@@ -56,6 +56,8 @@ __all__ = ["RobotFileError", "load_robot", "robot_from_dict", "shipped_robots"]
 #: Bounds that no cable robot of this package's kind reaches (a typo, not a design).
 MAX_MASS = 1e5  # kg
 MAX_SPECIFIC_STIFFNESS = 1e10  # N (a steel rope of 10 cm diameter is ~1e9 N)
+MAX_LENGTH = 1e4  # m: every coordinate (anchors, attachments, thrusters, pose, free lengths)
+MAX_THRUST = 1e6  # N
 
 _TOP_KEYS = {"name", "kind", "gravity", "description", "platform", "cable_defaults", "cables",
              "thruster_defaults", "thrusters", "equilibrium"}
@@ -129,14 +131,16 @@ def _parse(data: dict[str, Any], source: str) -> tuple[Robot, np.ndarray | None,
         merged = {**cdef, **_keys(raw, _CABLE_KEYS, where)}
         free = merged.get("free_length")
         cables.append(Cable(
-            anchor=chk.vector(_required(merged, "anchor", where), f"{where}.anchor", d),
+            anchor=chk.vector(_required(merged, "anchor", where), f"{where}.anchor", d,
+                              low=-MAX_LENGTH, high=MAX_LENGTH),
             attachment=chk.vector(_required(merged, "attachment", where),
-                                  f"{where}.attachment", d),
+                                  f"{where}.attachment", d, low=-MAX_LENGTH, high=MAX_LENGTH),
             k_s=chk.number(_required(merged, "k_s", where), f"{where}.k_s", low=0.0,
                            low_open=True, high=MAX_SPECIFIC_STIFFNESS),
             f_c=chk.number(merged.get("f_c", 0.0), f"{where}.f_c", low=0.0),
             free_length=None if free is None else chk.number(free, f"{where}.free_length",
-                                                             low=0.0, low_open=True),
+                                                             low=0.0, low_open=True,
+                                                             high=MAX_LENGTH),
         ))
     if len(cables) < n:
         raise SettingsError(
@@ -161,24 +165,27 @@ def _parse(data: dict[str, Any], source: str) -> tuple[Robot, np.ndarray | None,
             if kind != "planar":
                 raise SettingsError(f"{where}.angle_deg", "only planar robots accept an "
                                     "angle; give a 'direction' vector", merged["angle_deg"])
-            ang = math.radians(chk.number(merged["angle_deg"], f"{where}.angle_deg"))
+            ang = math.radians(chk.number(merged["angle_deg"], f"{where}.angle_deg",
+                                          low=-360.0, high=360.0))
             direction = np.array([math.cos(ang), math.sin(ang)])
         else:
             direction = chk.vector(_required(merged, "direction", where),
-                                   f"{where}.direction", d)
+                                   f"{where}.direction", d, low=-MAX_LENGTH, high=MAX_LENGTH)
         norm = float(np.linalg.norm(direction))
         if norm < 1e-12:
             raise SettingsError(f"{where}.direction", "must have a non-zero length",
                                 direction.tolist())
         thrusters.append(Thruster(
-            position=chk.vector(_required(merged, "position", where), f"{where}.position", d),
+            position=chk.vector(_required(merged, "position", where), f"{where}.position", d,
+                                low=-MAX_LENGTH, high=MAX_LENGTH),
             direction=direction / norm,
             T_max=chk.number(_required(merged, "T_max", where), f"{where}.T_max", low=0.0,
-                             low_open=True),
+                             low_open=True, high=MAX_THRUST),
         ))
 
     eq = _keys(data.get("equilibrium", {}), _EQ_KEYS, "equilibrium")
-    pose = chk.vector(eq["pose"], "equilibrium.pose", n) if "pose" in eq else None
+    pose = (chk.vector(eq["pose"], "equilibrium.pose", n, low=-MAX_LENGTH, high=MAX_LENGTH)
+            if "pose" in eq else None)
     tension_min = chk.number(eq.get("tension_min", 1.0), "equilibrium.tension_min", low=0.0)
     free = [c.free_length for c in cables]
     if any(f is not None for f in free) and not all(f is not None for f in free):
