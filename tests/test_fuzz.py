@@ -91,6 +91,8 @@ def test_robot_files(edits, extra):
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(edits=edits)
+# found by a random run: simulation.h = 1e-12 s made a 50 ms run last for hours (now refused)
+@example(edits=[(79, 1e-12, False)])
 def test_scenario_files(edits):
     data = _mutated(SCENARIO, SCENARIO_PATHS, edits, [])
     data["t_end"] = 0.05 if not isinstance(data.get("t_end"), float) else data["t_end"]

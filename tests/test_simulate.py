@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from cdpr_damping.controllers.base import ValveCommand
 from cdpr_damping.robot import Robot
@@ -176,3 +177,20 @@ def test_bad_simulate_inputs(planar):
         simulate(planar, None, DX0_PLANAR, t_end=1.0, xdot0=np.zeros(2))
     with pytest.raises(ValueError, match="finite"):
         simulate(planar, None, DX0_PLANAR, t_end=np.inf)
+
+
+def test_runs_that_could_not_end_are_refused_before_they_start():
+    """A random fuzz run set simulation.h = 1e-12 s: a 50 ms run would have taken hours. The
+    step has a floor (MIN_STEP) and the controller steps a ceiling (the log's sample limit),
+    each refused naming its field; the defaults and the floor itself are fine."""
+    from cdpr_damping import load_scenario
+    from cdpr_damping.errors import SettingsError
+    from cdpr_damping.simulate import MIN_STEP
+
+    with pytest.raises(SettingsError, match="field 'h': must be >= 1e-06"):
+        SimulationSettings(h=1e-12)
+    SimulationSettings(h=MIN_STEP)
+    sc = load_scenario("paper-table3")
+    with pytest.raises(SettingsError, match="field 'Ts': makes 1e\\+10 controller steps"):
+        sc.replace(Ts=1e-9)
+    sc.replace(Ts=1e-4)

@@ -51,6 +51,12 @@ __all__ = ["Loop", "RobotSide", "SimulationSettings", "Simulator", "check_run_ti
            "simulate"]
 
 
+#: Smallest RK4 step a scenario accepts, s: far below the fastest mode of a cable robot (the
+#: valve edges are integrated exactly whatever the step), and a run of 10 s at it is 1e7
+#: steps (a step of 1e-12 s, found by a random fuzz run, made a 50 ms run last for hours).
+MIN_STEP = 1e-6
+
+
 @dataclass(frozen=True, eq=False)
 class SimulationSettings(Settings):
     """How the nonlinear plant is integrated and logged, and the loop's timing.
@@ -58,7 +64,8 @@ class SimulationSettings(Settings):
     Parameters
     ----------
     h : float
-        Largest RK4 step, s (default 1 ms; steps are also cut at valve edges and grid points).
+        Largest RK4 step, s (default 1 ms; steps are also cut at valve edges and grid points),
+        in ``[MIN_STEP, 0.1]``.
     dt_out : float
         Output grid of the log, s (default 1 ms).
     compute_delay : float
@@ -71,8 +78,7 @@ class SimulationSettings(Settings):
     compute_delay: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "h", chk.number(self.h, "h", low=0.0, low_open=True,
-                                                 high=0.1))
+        object.__setattr__(self, "h", chk.number(self.h, "h", low=MIN_STEP, high=0.1))
         object.__setattr__(self, "dt_out", chk.number(self.dt_out, "dt_out", low=0.0,
                                                       low_open=True, high=1.0))
         object.__setattr__(self, "compute_delay", chk.number(self.compute_delay,
@@ -103,6 +109,10 @@ class SimulationSettings(Settings):
         if self.compute_delay >= Ts:
             raise SettingsError("compute_delay", f"must be below the period Ts = {Ts:g} s",
                                 self.compute_delay)
+        if t_end / Ts + 1 > MAX_OUTPUT_SAMPLES:
+            raise SettingsError("Ts", f"makes {t_end / Ts:.3g} controller steps (limit "
+                                f"{MAX_OUTPUT_SAMPLES}, the log's: a shorter run or a longer "
+                                "period)", Ts)
         if round(steps) + 1 > MAX_OUTPUT_SAMPLES:
             raise SettingsError("t_end", f"makes {round(steps) + 1} log samples (limit "
                                 f"{MAX_OUTPUT_SAMPLES}: a shorter run or a coarser dt_out)",
