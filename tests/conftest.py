@@ -12,7 +12,7 @@ from cdpr_damping import load_robot
 try:  # the fuzz tests' profiles (Hypothesis is in the test extra; absent, they skip)
     from hypothesis import settings as _hypothesis_settings
 except ImportError:  # pragma: no cover
-    _hypothesis_settings = None
+    pass
 else:
     # "ci" (the default): the same examples on every run, so that the suite cannot flake on a
     # newly drawn input; "explore" (``pytest --hypothesis-profile explore tests/test_fuzz.py``):

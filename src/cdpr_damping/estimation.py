@@ -696,7 +696,7 @@ class KalmanFilter(_Estimates):
                 out.append((i, 0.0, t_b - t_a, belief.stuck_level()))
                 continue
             level = levels[i]
-            if level == 0.0 or not self.driver.times[i]:  # no edge yet: never opened
+            if level == 0.0:
                 continue
             for s, e in self.driver.effective_intervals(i, t_a, t_b):
                 out.append((i, s - t_a, e - t_a, level))
@@ -721,16 +721,16 @@ class KalmanFilter(_Estimates):
         if not np.all(np.isfinite(y)):
             self.rejected += 1
             return None
-        u = self.belief.input_levels(np.array([bool(self.driver.times[i]) and any(
+        u = self.belief.input_levels(np.array([any(
             s <= frame.t < e for s, e in self.driver.effective_intervals(
                 i, frame.t - 1e-9, frame.t + 1e-9)) for i in range(self.n_a)], dtype=bool))
         nu = y - self.const - self.Dm @ u - self.H @ self.z
         if self._tv:
             S = self.H @ self.P @ self.H.T + self.R
             K = np.linalg.solve(S, self.H @ self.P).T
+            S_inv = np.linalg.inv(S)
         else:
-            S, K = self.S_steady, self.K_steady
-        S_inv = self._S_inv_steady if S is self.S_steady else np.linalg.inv(S)
+            S, K, S_inv = self.S_steady, self.K_steady, self._S_inv_steady
         if float(nu @ S_inv @ nu) > self.threshold:
             if self._in_a_row < self.settings.max_rejections:
                 self.rejected += 1

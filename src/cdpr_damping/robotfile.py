@@ -67,6 +67,12 @@ _THRUSTER_KEYS = {"position", "direction", "angle_deg", "T_max"}
 _EQ_KEYS = {"pose", "tension_min"}
 
 
+def _coords(value: Any, field: str, size: int) -> np.ndarray:
+    """A vector of ``size`` coordinates (m, or rad for a pose's angles), each within
+    ``MAX_LENGTH`` of zero."""
+    return chk.vector(value, field, size, low=-MAX_LENGTH, high=MAX_LENGTH)
+
+
 class RobotFileError(FileError):
     """A robot description is invalid; the message names the file, the field and the value.
 
@@ -131,10 +137,9 @@ def _parse(data: dict[str, Any], source: str) -> tuple[Robot, np.ndarray | None,
         merged = {**cdef, **_keys(raw, _CABLE_KEYS, where)}
         free = merged.get("free_length")
         cables.append(Cable(
-            anchor=chk.vector(_required(merged, "anchor", where), f"{where}.anchor", d,
-                              low=-MAX_LENGTH, high=MAX_LENGTH),
-            attachment=chk.vector(_required(merged, "attachment", where),
-                                  f"{where}.attachment", d, low=-MAX_LENGTH, high=MAX_LENGTH),
+            anchor=_coords(_required(merged, "anchor", where), f"{where}.anchor", d),
+            attachment=_coords(_required(merged, "attachment", where), f"{where}.attachment",
+                               d),
             k_s=chk.number(_required(merged, "k_s", where), f"{where}.k_s", low=0.0,
                            low_open=True, high=MAX_SPECIFIC_STIFFNESS),
             f_c=chk.number(merged.get("f_c", 0.0), f"{where}.f_c", low=0.0),
@@ -169,23 +174,21 @@ def _parse(data: dict[str, Any], source: str) -> tuple[Robot, np.ndarray | None,
                                           low=-360.0, high=360.0))
             direction = np.array([math.cos(ang), math.sin(ang)])
         else:
-            direction = chk.vector(_required(merged, "direction", where),
-                                   f"{where}.direction", d, low=-MAX_LENGTH, high=MAX_LENGTH)
+            direction = _coords(_required(merged, "direction", where), f"{where}.direction",
+                                d)
         norm = float(np.linalg.norm(direction))
         if norm < 1e-12:
             raise SettingsError(f"{where}.direction", "must have a non-zero length",
                                 direction.tolist())
         thrusters.append(Thruster(
-            position=chk.vector(_required(merged, "position", where), f"{where}.position", d,
-                                low=-MAX_LENGTH, high=MAX_LENGTH),
+            position=_coords(_required(merged, "position", where), f"{where}.position", d),
             direction=direction / norm,
             T_max=chk.number(_required(merged, "T_max", where), f"{where}.T_max", low=0.0,
                              low_open=True, high=MAX_THRUST),
         ))
 
     eq = _keys(data.get("equilibrium", {}), _EQ_KEYS, "equilibrium")
-    pose = (chk.vector(eq["pose"], "equilibrium.pose", n, low=-MAX_LENGTH, high=MAX_LENGTH)
-            if "pose" in eq else None)
+    pose = _coords(eq["pose"], "equilibrium.pose", n) if "pose" in eq else None
     tension_min = chk.number(eq.get("tension_min", 1.0), "equilibrium.tension_min", low=0.0)
     free = [c.free_length for c in cables]
     if any(f is not None for f in free) and not all(f is not None for f in free):

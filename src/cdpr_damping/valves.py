@@ -552,6 +552,8 @@ class ValveDriver:
         -------
         list of (float, float)
         """
+        if not self.times[i]:  # no edge yet: never opened (the filter asks every frame)
+            return []
         s = self.settings
         d_on, d_off = s.effective_delays()
         return self.intervals(i, t_a, t_b, d_on - s.delay_open, d_off - s.delay_close)

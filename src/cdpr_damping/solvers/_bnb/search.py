@@ -243,11 +243,11 @@ def search(H, f, W, c, semi, lo, hi, on_cost, cands, lam0, opts, lim, x_best, x_
                 for i in range(n):
                     if fixed[i] == 1:
                         charge += on_cost[i]
-                # root=True as a runtime bool: a literal True would compile maximise_dual
-                # a second time, for the type Literal[bool](True)
+                # np.bool_, not a literal True (which would compile maximise_dual a second
+                # time, for the type Literal[bool](True))
                 g2, _pr, timed = maximise_dual(W, c_leaf, eps, fixed, lam, ub - charge,
-                                               opts.max_newton, n >= 0, opts, lim, st, s, x,
-                                               z, r, d, lam_t, u_dir, lo, hi)
+                                               opts.max_newton, np.bool_(True), opts, lim, st,
+                                               s, x, z, r, d, lam_t, u_dir, lo, hi)
                 g2 += charge
                 for i in range(n):
                     v[i] = 0.0 if fixed[i] == 0 else min(max(x[i], lo[i]), hi[i])
