@@ -76,7 +76,7 @@ def local_search(H, f, x, max_moves, two_flip, lim, st):
             si = 1.0 - 2.0 * x[idx]
             x[idx] = 1.0 - x[idx]
             for j in range(n):
-                g[j] += si * H[j, idx]
+                g[j] += si * H[idx, j]
             st["heuristic_ops"] += float(n)
         val += best
         if (mv & 15) == 15 and exhausted(lim, st):
@@ -281,7 +281,7 @@ def shift_search(H, f, x, b, max_len, max_rounds, lim, st):
             if dv != 0.0:
                 x[j] = y[j]
                 for q in range(n):
-                    g[q] += dv * H[q, j]
+                    g[q] += dv * H[j, q]
                 st["heuristic_ops"] += float(n)
         st["heuristic_ops"] += float(2 * n)
         val += best

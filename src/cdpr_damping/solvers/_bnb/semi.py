@@ -147,7 +147,7 @@ def sc_descent(H, f, v, lo, hi, on_cost, max_moves, lim, st):
         dv = bt - v[bi]
         v[bi] = bt
         for j in range(n):
-            g[j] += dv * H[j, bi]
+            g[j] += dv * H[bi, j]
         st["heuristic_ops"] += float(n)
         val += best
     return sc_objective(H, f, v, on_cost, st)
