@@ -27,6 +27,23 @@ def test_work_moves_the_deadline_to_the_work_budget(scenario):
     assert BUDGETS == ("work", "wall")
 
 
+def test_the_on_time_search_gets_its_share_of_the_deadline(scenario):
+    """bnb's semi-continuous search varies more in time per unit of work: a deadline is worth
+    DEADLINE_SHARE["semi"] of it in work (the binary search gets all of it); Gurobi's
+    WorkLimit has its own calibration and gets the deadline unchanged."""
+    from cdpr_damping.solvers.bnb import DEADLINE_SHARE, work_for_deadline
+
+    assert 0.0 < DEADLINE_SHARE["semi"] < DEADLINE_SHARE["binary"] == 1.0
+    ot = scenario.controller("MPC").with_params(input="on-time")
+    work = with_budget(ot, "work")
+    assert work.settings.time_limit is None
+    assert work.settings.work_limit == pytest.approx(0.005 * DEADLINE_SHARE["semi"])
+    assert work.settings.work_limit == work_for_deadline(0.005, semi=True)
+    assert with_budget(ot, "wall") is ot
+    grb = ot.with_params(solver="gurobi")
+    assert with_budget(grb, "work").settings.work_limit == 0.005
+
+
 def test_bad_budgets_are_refused_before_anything_runs(scenario):
     with pytest.raises(SettingsError, match="budget"):
         with_budget(scenario.controller("MPC"), "cpu")

@@ -264,8 +264,11 @@ def with_budget(spec: ControllerSpec, budget: str = "work") -> ControllerSpec:
     spec : ControllerSpec
     budget : {"work", "wall"}
         ``"work"``: an MPC's per-step ``time_limit`` becomes the deterministic
-        ``work_limit`` of the same length (nominal s) and no wall-clock limit is left, so
-        the plans are the same on any machine and any load; ``"wall"``: unchanged.
+        ``work_limit`` it is worth (nominal s; for bnb
+        :func:`~cdpr_damping.solvers.bnb.work_for_deadline`: the same length for binary
+        inputs, 80 % of it for on-time inputs, so that the step fits the deadline at p99)
+        and no wall-clock limit is left, so the plans are the same on any machine and any
+        load; ``"wall"``: unchanged.
 
     Returns
     -------
@@ -291,6 +294,10 @@ def with_budget(spec: ControllerSpec, budget: str = "work") -> ControllerSpec:
         raise SettingsError("budget", f"controller {spec.name}: solver 'daqp' has no "
                             "deterministic work budget; use the wall clock (--budget wall or "
                             "--time-limit S)", budget)
+    if settings.solver == "bnb":  # type: ignore[attr-defined]
+        from .solvers.bnb import work_for_deadline
+
+        limit = work_for_deadline(limit, semi=settings.input == "on-time")  # type: ignore[attr-defined]
     return spec.with_params(work_limit=limit, time_limit=None)
 
 

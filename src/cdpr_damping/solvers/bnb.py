@@ -122,7 +122,8 @@ from ._bnb.options import BnBOptions, Limits, make_options, new_stats, resolve, 
 from ._bnb.search import search
 from ._common import BOUND_OPTIONS, STATUSES, MIQPSolver, Solution, optimality_tolerance
 
-__all__ = ["SEMI_WORK_WEIGHTS", "WORK_WEIGHTS", "BnBOptions", "BnBSolver", "infer_block_size"]
+__all__ = ["DEADLINE_SHARE", "SEMI_WORK_WEIGHTS", "WORK_WEIGHTS", "BnBOptions", "BnBSolver",
+           "infer_block_size", "work_for_deadline"]
 
 #: Calibration of the work budget: nominal seconds per counted operation of each kind
 #: (tree bookkeeping, dual evaluations, Newton systems, heuristic moves) and per kernel call
@@ -138,6 +139,35 @@ WORK_WEIGHTS: tuple[float, ...] = (0.0, 2.398e-10, 2.059e-10, 7.502e-10, 2.931e-
 #: heavily loaded: the fits of three runs differed by up to 40 % per counter; the call and
 #: pair counters are absorbed by the others).
 SEMI_WORK_WEIGHTS: tuple[float, ...] = (7.891e-09, 4.411e-10, 2.443e-10, 4.734e-10, 0.0, 0.0)
+
+#: The share of a per-step deadline that the deterministic work budget is worth, per kind of
+#: variables (:func:`work_for_deadline`). The weights are fitted at the median time per
+#: operation; a budget must fit the deadline at the p99 of the steps, with everything of the
+#: step around the search (0.2-0.5 ms). Measured with ``python benchmarks/step_time.py``
+#: (closed loops at N = 40, idle and beside a CPU-burning neighbour): the binary search's
+#: time per nominal second is 1.0-1.2 at p99, which a whole deadline fits (p99 4.7 ms
+#: for 5 ms); the semi-continuous search's is 1.4-1.5 (its start heuristics and dual
+#: evaluations vary more with the instance than their counts), so it gets 60 %.
+DEADLINE_SHARE: dict[str, float] = {"binary": 1.0, "semi": 0.8}
+
+
+def work_for_deadline(deadline: float, semi: bool = False) -> float:
+    """The work budget (nominal s) that a per-step deadline (s) is worth.
+
+    Parameters
+    ----------
+    deadline : float
+        Time the step may take, s.
+    semi : bool
+        Semi-continuous variables (the on-time MPC) rather than binary ones.
+
+    Returns
+    -------
+    float
+        ``deadline`` times :data:`DEADLINE_SHARE` of the kind of variables.
+    """
+    return deadline * DEADLINE_SHARE["semi" if semi else "binary"]
+
 
 _WARM = False
 

@@ -139,9 +139,12 @@ def sc_descent(H, f, v, lo, hi, on_cost, max_moves, lim, st):
                     best = dl
                     bi = i
                     bt = 0.0
-        # a scan costs about 3.5 binary flip evaluations (a division, two candidates):
-        # measured on the on-time MPC instances, thread CPU time against the counted work
-        st["heuristic_ops"] += float(4 * n)
+        # a scan costs about 7.5 binary flip evaluations (a division, two candidates,
+        # branches the data decide): measured as the thread CPU time of this descent alone
+        # from the start candidates of the on-time MPC's closed loops (planar and spatial,
+        # N = 40): 1.1-1.4 s per nominal s when a move counted 6 n, against 0.85 for the
+        # rest of the search
+        st["heuristic_ops"] += 7.5 * n
         if bi < 0:
             break
         dv = bt - v[bi]
