@@ -40,8 +40,11 @@ def test_the_on_time_search_gets_its_share_of_the_deadline(scenario):
     assert work.settings.work_limit == pytest.approx(0.005 * DEADLINE_SHARE["semi"])
     assert work.settings.work_limit == work_for_deadline(0.005, semi=True)
     assert with_budget(ot, "wall") is ot
-    grb = ot.with_params(solver="gurobi")
-    assert with_budget(grb, "work").settings.work_limit == 0.005
+    from cdpr_damping.solvers import available_solvers
+
+    if "gurobi" in available_solvers:
+        grb = ot.with_params(solver="gurobi")
+        assert with_budget(grb, "work").settings.work_limit == 0.005
 
 
 def test_bad_budgets_are_refused_before_anything_runs(scenario):

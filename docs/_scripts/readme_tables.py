@@ -9,7 +9,7 @@ Each table sits in README.md between ``<!-- table NAME: ... -->`` and ``<!-- end
 and is the verbatim output of ``cdpr-damping ARGS`` (the deterministic part: the Table 3 block
 and the closed-loop cost block; the solver statistics that follow give wall-clock solve times,
 which depend on the machine, and are left out). The MPC rows run under the default work budget
-(the deterministic solver work equal to the 5 ms deadline), so the tables are the same on any
+(the deterministic solver work the 5 ms deadline is worth), so the tables are the same on any
 machine and any load. ``tests/test_readme.py`` fails, naming this command, when the README's
 main-job table differs from what ``cdpr-damping compare`` prints.
 """

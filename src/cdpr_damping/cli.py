@@ -400,7 +400,7 @@ def _mpc_changes(args) -> dict:
 
 
 def _budget(args) -> str:
-    """compare's MPC budget: the work budget equal to the scenario's deadline by default (the
+    """compare's MPC budget: the work budget the scenario's deadline is worth by default (the
     same table on any machine); the wall clock when asked (--budget wall, or --time-limit)."""
     if args.budget is not None:
         return args.budget
@@ -438,7 +438,7 @@ def cmd_compare(args) -> int:
     budget = _budget(args)
     if not args.quiet:
         print(f"MPC solver budget: {budget} (" + (
-            "deterministic work equal to the deadline: the same table on any machine; "
+            "the deterministic work the deadline is worth: the same table on any machine; "
             "--budget wall or --time-limit S for the wall clock)" if budget == "work" else
             "the wall-clock deadline: results depend on the machine's speed and load)"),
             file=sys.stderr)
@@ -700,7 +700,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--solver", help="MIQP backend of the MPC rows (default: the scenario's)")
     c.add_argument("--budget", choices=("work", "wall"),
                    help="how the MPC deadline is enforced: work (default: the deterministic "
-                        "solver work of the same length, the same table on any machine) or "
+                        "solver work the deadline is worth, the same table on any machine) or "
                         "wall (the wall clock; results depend on the machine's load)")
     c.add_argument("--time-limit", type=nonnegative,
                    help="MPC solver deadline per step on the wall clock, s (0: none; implies "
