@@ -1,4 +1,4 @@
-"""Where a control step of the MPC spends its time, at N = 40 on the 5 ms work budget.
+"""Where a control step of the MPC spends its time, at N = 40 on the 5 ms deadline's work budget.
 
 Usage::
 
@@ -8,7 +8,8 @@ Usage::
 
 Cases (each the closed loop of a shipped scenario, the MPC on the deterministic work
 budget of :func:`cdpr_damping.experiment.with_budget`, ``time_limit = 5 ms`` turned into
-``work_limit = 5 ms``, no deadline): ``planar`` and ``planar-ot`` are ``real-robot``'s
+the work it is worth, ``work_limit = 5 ms`` binary and 4 ms on-time, no deadline):
+``planar`` and ``planar-ot`` are ``real-robot``'s
 ``MPC`` (binary) and ``MPC-ot`` (on-time, ``w_s = 2``), 4 valves x 40 steps; ``spatial``
 and ``spatial-ot`` are ``spatial-demo``'s ``MPC`` (8 valves x 40 steps) and the same with
 ``input = "on-time"``, ``switch_penalty = 0.5`` (as ``benchmarks/ontime.py``).

@@ -28,9 +28,9 @@ def test_work_moves_the_deadline_to_the_work_budget(scenario):
 
 
 def test_the_on_time_search_gets_its_share_of_the_deadline(scenario):
-    """bnb's semi-continuous search varies more in time per unit of work: a deadline is worth
-    DEADLINE_SHARE["semi"] of it in work (the binary search gets all of it); Gurobi's
-    WorkLimit has its own calibration and gets the deadline unchanged."""
+    """With bnb, an on-time MPC's deadline is worth DEADLINE_SHARE["semi"] of it in work (the
+    binary search keeps all of it); Gurobi's WorkLimit has its own calibration and gets the
+    deadline unchanged."""
     from cdpr_damping.solvers.bnb import DEADLINE_SHARE, work_for_deadline
 
     assert 0.0 < DEADLINE_SHARE["semi"] < DEADLINE_SHARE["binary"] == 1.0

@@ -78,7 +78,9 @@ as on an idle one, on every run. A Newton iteration that would likely overrun a 
 hand-written loops, not BLAS/LAPACK, so that a multi-threaded BLAS cannot oversubscribe the
 CPU. The Python wrapper stops the search 0.4 ms (or 10 %) before ``time_limit`` and, alike,
 before ``work_limit``, so that ``work_limit = time_limit`` costs about as much on the
-calibration machine.
+calibration machine at the median. What a per-step deadline is worth in work, so that the
+step fits it at the p99 (:func:`work_for_deadline`, :data:`DEADLINE_SHARE`), is what the
+closed loops run on by default (:func:`cdpr_damping.experiment.with_budget`).
 
 *Tolerances.* A node is pruned when its bound is ``>= UB - tol`` with
 ``tol = max(atol, rtol |UB|)`` (defaults ``1e-6 * max(1, |UB|)``); when the tree is exhausted
@@ -142,12 +144,13 @@ SEMI_WORK_WEIGHTS: tuple[float, ...] = (7.891e-09, 4.411e-10, 2.443e-10, 4.734e-
 
 #: The share of a per-step deadline that the deterministic work budget is worth, per kind of
 #: variables (:func:`work_for_deadline`). The weights are fitted at the median time per
-#: operation; a budget must fit the deadline at the p99 of the steps, with everything of the
-#: step around the search (0.2-0.5 ms). Measured with ``python benchmarks/step_time.py``
-#: (closed loops at N = 40, idle and beside a CPU-burning neighbour): the binary search's
-#: time per nominal second is 1.0-1.2 at p99, which a whole deadline fits (p99 4.7 ms
-#: for 5 ms); the semi-continuous search's is 1.4-1.5 (its start heuristics and dual
-#: evaluations vary more with the instance than their counts), so it gets 60 %.
+#: operation (about 0.8 s of thread CPU per nominal s in the closed loops), the budget must
+#: fit the deadline at the p99 of the steps, with the rest of the step (0.2-0.3 ms at p99).
+#: Measured with ``python benchmarks/step_time.py`` (N = 40, idle and beside a CPU burner):
+#: at 80 % the on-time MPC's step p99 is 3.3-4.1 ms, 5.2-5.4 ms in the machine's slow
+#: phases (2-5 % of the steps 40 % slower). The binary search keeps its whole deadline (p99
+#: 4.0-4.8 ms, 6.3 ms in a slow phase): every binary result of the package was computed on
+#: it, and 80 % would change them all.
 DEADLINE_SHARE: dict[str, float] = {"binary": 1.0, "semi": 0.8}
 
 
