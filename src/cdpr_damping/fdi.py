@@ -27,7 +27,9 @@ error as part of the offset, and what remains is the same for a valve stuck clos
 stuck open; such a valve is declared ``"failed"`` and is no longer used (``learn_time``).
 When the filter, once converged, resynchronises (it lost track: a kick, or a fault's first
 frames), every test window starts again: the residuals before describe errors it no longer
-has, and a kick would otherwise read as a stuck-open valve.
+has, and a kick would otherwise read as a stuck-open valve. With ``start_error``, each window
+also estimates the filter's motion error at its start, jointly with the fault sizes (a
+nuisance parameter of the GLR).
 """
 
 from __future__ import annotations
@@ -106,6 +108,16 @@ class FaultDetectionSettings(Settings):
         losing track (its innovations are not white before); with any estimator, none for
         ``holdoff`` seconds after a declaration (the estimator settles on its new valve
         model), s.
+    start_error : bool
+        With a Kalman filter: estimate the error of its motion estimate (pose, velocity) at
+        each window's start jointly with every fault size, the fault's signature projected
+        off the span of that error's responses (default false). It removes most false alarms
+        after kicks and fast transients, while the filter's error exceeds its steady
+        covariance, and costs the detection of weak faults under controllers that open a
+        valve only for short pulses (measured in the manual's fault-detector page: with
+        ``window = 0.3``, no false alarm of MPC and MPC-ws in 5.3 min each where the default
+        had 4 and 5, degraded valves found within 1 s under PWM and ST in 55 and 36 % of the
+        runs instead of 91 and 82 %). Not used with the exact state.
     learn_time : float or None
         With a Kalman filter that learns the rest-pose offset: for this long after the tests
         begin, a declared valve is ``"failed"`` (kind unknown) rather than stuck closed,
@@ -132,11 +144,12 @@ class FaultDetectionSettings(Settings):
     margin: float = 10.0
     windows: int = 4
     holdoff: float = 0.3
+    start_error: bool = False
     learn_time: float | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        for name in ("detect", "reconfigure"):
+        for name in ("detect", "reconfigure", "start_error"):
             set_(self, name, chk.boolean(getattr(self, name), name))
         set_(self, "window", chk.number(self.window, "window", low=0.0, low_open=True,
                                         high=10.0))
@@ -219,7 +232,7 @@ def _complement(intervals: list[tuple[float, float]], t_a: float, t_b: float
 class _Window:
     """Accumulators of one GLR window for every hypothesis, and of the unknown impulse."""
 
-    def __init__(self, n_h: int, nz: int, n_a: int):
+    def __init__(self, n_h: int, nz: int, n_a: int, n_motion: int):
         self.e = np.zeros((n_h, nz))   # signature filter states (prior errors)
         self.A = np.zeros(n_h)         # sum s' S^-1 r
         self.B = np.zeros(n_h)         # sum s' S^-1 s
@@ -230,6 +243,14 @@ class _Window:
         self.Ai = np.zeros(n_a)
         self.Bi = np.zeros((n_a, n_a))
         self.impulse_from: float | None = None
+        # the unknown error of the motion estimate (pose, velocity) at the window's start,
+        # propagated through the filter's own error dynamics: a nuisance estimated jointly
+        # with every fault size (not the slow states, such as the learnt offset: an error of
+        # those is a nearly constant force, as a valve fault is)
+        self.e0 = np.eye(n_motion, nz)
+        self.A0 = np.zeros(n_motion)              # sum s0' S^-1 r
+        self.B0 = np.zeros((n_motion, n_motion))  # sum s0' S^-1 s0
+        self.C0 = np.zeros((n_motion, n_h))       # sum s0' S^-1 s (with every hypothesis)
 
     def clear(self) -> None:
         """Empty accumulators (the window starts again)."""
@@ -240,6 +261,25 @@ class _Window:
         self.Ai[:] = 0.0
         self.Bi[:] = 0.0
         self.impulse_from = None
+        self.e0[:] = np.eye(*self.e0.shape)
+        self.A0[:] = 0.0
+        self.B0[:] = 0.0
+        self.C0[:] = 0.0
+
+    def tests(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, B)`` of every hypothesis with the motion error at the window's start
+        estimated jointly: ``A - C0' B0^+ A0`` and ``B - diag(C0' B0^+ C0)`` (the fault's
+        signature projected off the span of that error's responses). Without a filter
+        (``B0 = 0``) the plain ``A``, ``B``."""
+        if not np.any(self.B0):
+            return self.A, self.B
+        lam, V = np.linalg.eigh(0.5 * (self.B0 + self.B0.T))
+        keep = lam > 1e-9 * max(float(lam.max()), 1e-300)
+        Vk = V[:, keep] / np.sqrt(lam[keep])       # B0^+ = Vk Vk'
+        a0, c0 = Vk.T @ self.A0, Vk.T @ self.C0
+        A = self.A - c0.T @ a0
+        B = self.B - np.einsum("rh,rh->h", c0, c0)
+        return A, np.where(B > 1e-12 * self.B, B, 0.0)
 
 
 class FaultDetector:
@@ -302,7 +342,9 @@ class FaultDetector:
         #: what the detector has found of each valve
         self.health = ValveHealth.nominal(self.n_a)
         self.detections: list[Detection] = []
-        self._windows = [_Window(self.n_h, nz, self.n_a) for _ in range(settings.windows)]
+        self._windows = [_Window(self.n_h, nz, self.n_a,
+                                 2 * robot.n if settings.start_error else 0)
+                         for _ in range(settings.windows)]
         from scipy.stats import chi2  # here: scipy.stats takes 0.3 s to import
 
         self._chi2 = chi2
@@ -417,6 +459,15 @@ class FaultDetector:
                 w.e[:] = 0.0                       # the state is the truth again
             elif accepted:
                 w.e = w.e - s @ gain.T
+            if gain is not None and w.e0.shape[0]:  # the motion error at the start
+                w.e0 = w.e0 @ PhiT
+                s0 = w.e0 @ H.T                    # (2 n, m)
+                S0 = s0 @ S_inv
+                w.A0 += S0 @ r
+                w.B0 += S0 @ s0.T
+                w.C0 += S0 @ s.T
+                if accepted:
+                    w.e0 = w.e0 - s0 @ gain.T
             if w.impulse_from is None and spike:
                 w.impulse_from = t_a  # the impulse began within this interval
             if w.impulse_from is not None:
@@ -461,9 +512,10 @@ class FaultDetector:
         for w in self._windows:
             if w.count < self.min_count:
                 continue
+            A, B = w.tests()
             with np.errstate(divide="ignore", invalid="ignore"):
-                size = np.where(w.B > 0, w.A / w.B, 0.0)
-                g = np.where(w.B > 0, w.A**2 / w.B, 0.0) / self._scale
+                size = np.where(B > 0, A / B, 0.0)
+                g = np.where(B > 0, A**2 / B, 0.0) / self._scale
             g[self._done] = 0.0
             g_all = np.maximum(g_all, np.where(size > 0, g, 0.0))
             plausible = (size >= self._lo) & (size <= MAX_SIZE)
