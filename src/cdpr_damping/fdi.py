@@ -115,9 +115,10 @@ class FaultDetectionSettings(Settings):
         after kicks and fast transients, while the filter's error exceeds its steady
         covariance, and costs the detection of weak faults under controllers that open a
         valve only for short pulses (measured in the manual's fault-detector page: with
-        ``window = 0.3``, no false alarm of MPC and MPC-ws in 5.3 min each where the default
-        had 4 and 5, degraded valves found within 1 s under PWM and ST in 55 and 36 % of the
-        runs instead of 91 and 82 %). Not used with the exact state.
+        ``window = 0.3``, no false alarm of MPC and MPC-ws in 5.3 min each where the same
+        windows without it had 4 and 5; degraded valves found within 1 s under PWM and ST in
+        55 and 36 % of the runs, against 91 and 82 % with the defaults). Not used with the
+        exact state.
     learn_time : float or None
         With a Kalman filter that learns the rest-pose offset: for this long after the tests
         begin, a declared valve is ``"failed"`` (kind unknown) rather than stuck closed,
