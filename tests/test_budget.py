@@ -37,7 +37,7 @@ def test_the_on_time_search_gets_its_share_of_the_deadline(scenario):
     ot = scenario.controller("MPC").with_params(input="on-time")
     work = with_budget(ot, "work")
     assert work.settings.time_limit is None
-    assert work.settings.work_limit == pytest.approx(0.005 * DEADLINE_SHARE["semi"])
+    assert work.settings.work_limit == pytest.approx(0.004)  # the documented 4 ms of 5
     assert work.settings.work_limit == work_for_deadline(0.005, semi=True)
     assert with_budget(ot, "wall") is ot
     from cdpr_damping.solvers import available_solvers

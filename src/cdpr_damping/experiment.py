@@ -9,9 +9,11 @@
 * :func:`compare` does both for every (or some) controller, plus reference rows (the MPC
   solved by another backend, or a saved run log of one);
 * :func:`with_budget` is the one definition of how an MPC's per-step deadline is enforced
-  off line: by default (``budget = "work"``) as the deterministic solver work budget of the
-  same length, so that a comparison gives the same table on any machine and any load; the
-  wall clock (``budget = "wall"``) is the explicit choice for real-time behaviour.
+  off line: by default (``budget = "work"``) as the deterministic solver work budget that
+  deadline is worth (:func:`cdpr_damping.solvers.bnb.work_for_deadline`: the same length
+  for binary inputs, 80 % of it for on-time inputs), so that a comparison gives the same
+  table on any machine and any load; the wall clock (``budget = "wall"``) is the explicit
+  choice for real-time behaviour.
 """
 
 from __future__ import annotations
@@ -266,7 +268,8 @@ def with_budget(spec: ControllerSpec, budget: str = "work") -> ControllerSpec:
         ``"work"``: an MPC's per-step ``time_limit`` becomes the deterministic
         ``work_limit`` it is worth (nominal s; for bnb
         :func:`~cdpr_damping.solvers.bnb.work_for_deadline`: the same length for binary
-        inputs, 80 % of it for on-time inputs, so that the step fits the deadline at p99)
+        inputs, 80 % of it for on-time inputs, so that the step fits the deadline at p99
+        outside the machine's slow phases, measured by ``benchmarks/step_time.py``)
         and no wall-clock limit is left, so the plans are the same on any machine and any
         load; ``"wall"``: unchanged.
 

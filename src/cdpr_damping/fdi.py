@@ -117,8 +117,9 @@ class FaultDetectionSettings(Settings):
         valve only for short pulses (measured in the manual's fault-detector page: with
         ``window = 0.3``, no false alarm of MPC and MPC-ws in 5.3 min each where the same
         windows without it had 4 and 5; degraded valves found within 1 s under PWM and ST in
-        55 and 36 % of the runs, against 91 and 82 % with the defaults). Not used with the
-        exact state.
+        55 and 36 % of the runs, against 64 and 55 % with the same windows without it and 91
+        and 82 % with the defaults, of 11 degraded runs each). The impulse rival is tested
+        on the plain statistics. Not used with the exact state.
     learn_time : float or None
         With a Kalman filter that learns the rest-pose offset: for this long after the tests
         begin, a declared valve is ``"failed"`` (kind unknown) rather than stuck closed,
@@ -268,10 +269,16 @@ class _Window:
         self.C0[:] = 0.0
 
     def tests(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(A, B)`` of every hypothesis with the motion error at the window's start
-        estimated jointly: ``A - C0' B0^+ A0`` and ``B - diag(C0' B0^+ C0)`` (the fault's
-        signature projected off the span of that error's responses). Without a filter
-        (``B0 = 0``) the plain ``A``, ``B``."""
+        """The GLR accumulators of every hypothesis, the motion error at the window's start
+        estimated jointly (the fault's signature projected off the span of that error's
+        responses).
+
+        Returns
+        -------
+        A, B : ndarray, shape (n_h,)
+            ``A - C0' B0^+ A0`` and ``B - diag(C0' B0^+ C0)``; the plain ``A``, ``B`` when
+            there is no nuisance (``start_error`` off, or the exact state: ``B0 = 0``).
+        """
         if not np.any(self.B0):
             return self.A, self.B
         lam, V = np.linalg.eigh(0.5 * (self.B0 + self.B0.T))

@@ -142,8 +142,8 @@ def sc_descent(H, f, v, lo, hi, on_cost, max_moves, lim, st):
         # a scan costs about 7.5 binary flip evaluations (a division, two candidates,
         # branches the data decide): measured as the thread CPU time of this descent alone
         # from the start candidates of the on-time MPC's closed loops (planar and spatial,
-        # N = 40): 1.1-1.4 s per nominal s when a move counted 6 n, against 0.85 for the
-        # rest of the search
+        # N = 40): 1.1-1.4 s per nominal s when a scan counted 5 n (6 n a move with the
+        # update; 4 n before), against 0.85 for the rest of the search
         st["heuristic_ops"] += 7.5 * n
         if bi < 0:
             break
