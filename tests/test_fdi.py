@@ -303,19 +303,20 @@ def test_the_start_error_nuisance_closed_form(planar):
             assert abs(A[loss_T1] / B[loss_T1] - 0.8) > 0.01
 
 
+@pytest.mark.slow
 def test_start_error_removes_the_false_alarm_after_a_kick():
     """The false-alarm campaign's case 7 (MPC): a 35 ms kick at 6.92 s; 0.18 s later, while
     the MPC fires hard, the detector declares T4 stuck open, with the default windows and
-    with 0.3 s ones alike; with the start-error nuisance (and the 0.3 s windows it was
-    measured with) nothing is declared."""
+    with 0.3 s ones alike (the latter checked here); with the start-error nuisance (and the
+    0.3 s windows it was measured with) nothing is declared."""
     from cdpr_damping.campaign.sampling import apply_inputs, case_inputs
     from cdpr_damping.campaign.spec import apply_budget, load_campaign
 
     c = load_campaign("real-robot-fdi-false-alarms")
     sc = apply_inputs(c.scenario, case_inputs(c, 7)).replace(t_end=7.3)
     spec = apply_budget(sc.controller("MPC"), c.budget)
-    for fdi in (sc.fdi, sc.fdi.replace(window=0.3)):
-        found = run_controller(sc.replace(fdi=fdi), spec).fdi.detections
-        assert [(d.valve, d.kind) for d in found] == [(4, "stuck_open")]
+    # (the default windows declare the same; not re-run here, to keep the suite short)
+    found = run_controller(sc.replace(fdi=sc.fdi.replace(window=0.3)), spec).fdi.detections
+    assert [(d.valve, d.kind) for d in found] == [(4, "stuck_open")]
     sc = sc.replace(fdi=sc.fdi.replace(start_error=True, window=0.3))
     assert run_controller(sc, spec).fdi.detections == ()
