@@ -31,6 +31,7 @@ def test_the_on_time_search_gets_its_share_of_the_deadline(scenario):
     """With bnb, an on-time MPC's deadline is worth DEADLINE_SHARE["semi"] of it in work (the
     binary search keeps all of it); Gurobi's WorkLimit has its own calibration and gets the
     deadline unchanged."""
+    from cdpr_damping.solvers import available_solvers
     from cdpr_damping.solvers.bnb import DEADLINE_SHARE, work_for_deadline
 
     assert 0.0 < DEADLINE_SHARE["semi"] < DEADLINE_SHARE["binary"] == 1.0
@@ -40,8 +41,6 @@ def test_the_on_time_search_gets_its_share_of_the_deadline(scenario):
     assert work.settings.work_limit == pytest.approx(0.004)  # the documented 4 ms of 5
     assert work.settings.work_limit == work_for_deadline(0.005, semi=True)
     assert with_budget(ot, "wall") is ot
-    from cdpr_damping.solvers import available_solvers
-
     if "gurobi" in available_solvers:
         grb = ot.with_params(solver="gurobi")
         assert with_budget(grb, "work").settings.work_limit == 0.005

@@ -159,13 +159,13 @@ def test_learn_time_is_checked():
     assert FaultDetectionSettings(learn_time=None).learn_time is None
 
 
-def _detector(planar):
+def _detector(planar, **settings):
     from cdpr_damping import linearize
     from cdpr_damping.actuators import ActuatorBelief
     from cdpr_damping.fdi import ResidualMonitor
     from cdpr_damping.valves import ValveSettings
 
-    monitor = ResidualMonitor(FaultDetectionSettings(), planar, linearize(planar),
+    monitor = ResidualMonitor(FaultDetectionSettings(**settings), planar, linearize(planar),
                               ValveSettings(), ActuatorBelief(planar.T_max), np.full(3, 0.01),
                               0.01)
     return monitor.detector
@@ -241,19 +241,6 @@ def test_a_kick_is_not_read_as_a_valve_fault_with_the_exact_state():
     assert found[0][3] < 1.1
 
 
-def _start_error_detector(planar, **settings):
-    from cdpr_damping import linearize
-    from cdpr_damping.actuators import ActuatorBelief
-    from cdpr_damping.fdi import ResidualMonitor
-    from cdpr_damping.valves import ValveSettings
-
-    settings = {"start_error": True, **settings}
-    monitor = ResidualMonitor(FaultDetectionSettings(**settings), planar,
-                              linearize(planar), ValveSettings(),
-                              ActuatorBelief(planar.T_max), np.full(3, 0.01), 0.01)
-    return monitor.detector
-
-
 def _filter_stream(det, size, hyp, x0, steps=8, h=0.01):
     """Innovations of a filter whose error starts at ``x0`` and is driven by hypothesis
     ``hyp``'s fault input times ``size`` (no noise), fed to ``det``; returns ``det``."""
@@ -285,15 +272,14 @@ def test_the_start_error_nuisance_closed_form(planar):
     not. A transient plus a fault of known size: the joint estimate recovers that size
     exactly, where the plain estimate is biased by the transient."""
     x0 = np.random.default_rng(4).standard_normal(2 * planar.n) * 1e-3
-    w = _filter_stream(_start_error_detector(planar), 0.0, 0, x0)._windows[0]
+    w = _filter_stream(_detector(planar, start_error=True), 0.0, 0, x0)._windows[0]
     assert w.count == 8 and w.B0.shape == (2 * planar.n, 2 * planar.n)
     A, B = w.tests()
     assert np.max(np.abs(w.A)) > 1.0             # the plain fault fits see something
     assert np.max(np.abs(A)) <= 1e-6 * np.max(np.abs(w.A))
     loss_T1 = 0
     never = {"persistence": 10**6}  # no declaration (it would restart the windows)
-    for det in (_start_error_detector(planar, **never),
-                _start_error_detector(planar, start_error=False, **never)):
+    for det in (_detector(planar, start_error=True, **never), _detector(planar, **never)):
         w = _filter_stream(det, 0.8, loss_T1, 0.3 * x0)._windows[0]
         A, B = w.tests()
         if det.settings.start_error:

@@ -231,6 +231,15 @@ def _complement(intervals: list[tuple[float, float]], t_a: float, t_b: float
     return out
 
 
+def _range_basis(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvectors and eigenvalues of the symmetric PSD ``B`` on its numerical range (the
+    eigenvalues above 1e-9 of the largest): ``B^+ = V diag(1 / lam) V'``. Empty when ``B``
+    is zero."""
+    lam, V = np.linalg.eigh(0.5 * (B + B.T))
+    keep = lam > 1e-9 * max(float(lam.max()), 1e-300)
+    return V[:, keep], lam[keep]
+
+
 class _Window:
     """Accumulators of one GLR window for every hypothesis, and of the unknown impulse."""
 
@@ -281,9 +290,8 @@ class _Window:
         """
         if not np.any(self.B0):
             return self.A, self.B
-        lam, V = np.linalg.eigh(0.5 * (self.B0 + self.B0.T))
-        keep = lam > 1e-9 * max(float(lam.max()), 1e-300)
-        Vk = V[:, keep] / np.sqrt(lam[keep])       # B0^+ = Vk Vk'
+        V, lam = _range_basis(self.B0)
+        Vk = V / np.sqrt(lam)                      # B0^+ = Vk Vk'
         a0, c0 = Vk.T @ self.A0, Vk.T @ self.C0
         A = self.A - c0.T @ a0
         B = self.B - np.einsum("rh,rh->h", c0, c0)
@@ -500,13 +508,12 @@ class FaultDetector:
         valve hypothesis of statistic ``g_valve`` (one degree of freedom)."""
         if w.impulse_from is None or not np.any(w.Bi):
             return False
-        lam, V = np.linalg.eigh(0.5 * (w.Bi + w.Bi.T))
-        keep = lam > 1e-9 * max(float(lam.max()), 1e-300)
-        rank = int(keep.sum())
+        V, lam = _range_basis(w.Bi)
+        rank = len(lam)
         if rank == 0:
             return False
-        proj = V[:, keep].T @ w.Ai
-        g_imp = float(np.sum(proj**2 / lam[keep])) / self._scale
+        proj = V.T @ w.Ai
+        g_imp = float(np.sum(proj**2 / lam)) / self._scale
         return bool(self._chi2.logsf(g_imp, rank) <= self._chi2.logsf(g_valve, 1))
 
     def _decide(self, t_b: float) -> list[Detection]:
