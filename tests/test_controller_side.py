@@ -73,7 +73,8 @@ st = hypothesis.strategies
 
 @st.composite
 def _scenarios(draw):
-    """Paper-table3 (1 s) with a tank or not, one or two faults, kicks, noisy sensing."""
+    """Paper-table3 (1 s) with a tank or not, one or two faults, kicks, noisy sensing (with the
+    detector's start-error nuisance or not)."""
     from cdpr_damping.disturbances import Kick
     from cdpr_damping.estimation import EstimatorSettings
     from cdpr_damping.sensing import SensorSettings
@@ -98,6 +99,10 @@ def _scenarios(draw):
                                            seed=draw(st.integers(0, 1000)))
         changes["estimator"] = EstimatorSettings(type="kalman",
                                                  process_noise=[0.005, 0.005, 0.0005])
+        if draw(st.booleans()):  # the filter's start error as a nuisance of the tests
+            from cdpr_damping.fdi import FaultDetectionSettings
+
+            changes["fdi"] = FaultDetectionSettings(start_error=True, window=0.3)
     controller = draw(st.sampled_from(["PWM", "MPC"]))
     return changes, controller
 
