@@ -74,12 +74,15 @@ st = hypothesis.strategies
 @st.composite
 def _scenarios(draw):
     """Paper-table3 (1 s) with a tank or not, one or two faults, kicks, noisy sensing (with the
-    detector's start-error nuisance or not)."""
+    detector's start-error nuisance or not), the detector learning the damping error or
+    not."""
     from cdpr_damping.disturbances import Kick
     from cdpr_damping.estimation import EstimatorSettings
+    from cdpr_damping.fdi import FaultDetectionSettings
     from cdpr_damping.sensing import SensorSettings
 
     changes: dict = {"t_end": 1.0}
+    fdi: dict = {}
     if draw(st.booleans()):
         changes["tank"] = TankSettings(volume=draw(st.sampled_from([0.5e-3, 1e-3])),
                                        pressure=20e5,
@@ -100,9 +103,11 @@ def _scenarios(draw):
         changes["estimator"] = EstimatorSettings(type="kalman",
                                                  process_noise=[0.005, 0.005, 0.0005])
         if draw(st.booleans()):  # the filter's start error as a nuisance of the tests
-            from cdpr_damping.fdi import FaultDetectionSettings
-
-            changes["fdi"] = FaultDetectionSettings(start_error=True, window=0.3)
+            fdi.update(start_error=True, window=0.3)
+    if draw(st.booleans()):  # the damping error learnt (either residual)
+        fdi["damping_error"] = 1.0
+    if fdi:
+        changes["fdi"] = FaultDetectionSettings(**fdi)
     controller = draw(st.sampled_from(["PWM", "MPC"]))
     return changes, controller
 

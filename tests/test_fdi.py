@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cdpr_damping import load_scenario, run_controller
+from cdpr_damping import linearize, load_scenario, run_controller
 from cdpr_damping.controllability import wrench_cone
 from cdpr_damping.fdi import FaultDetectionSettings
 from cdpr_damping.kinematics import W_ax
@@ -160,15 +160,23 @@ def test_learn_time_is_checked():
 
 
 def _detector(planar, **settings):
-    from cdpr_damping import linearize
     from cdpr_damping.actuators import ActuatorBelief
     from cdpr_damping.fdi import ResidualMonitor
     from cdpr_damping.valves import ValveSettings
 
-    monitor = ResidualMonitor(FaultDetectionSettings(**settings), planar, linearize(planar),
+    model = linearize(planar)
+    monitor = ResidualMonitor(FaultDetectionSettings(**settings), planar, model,
                               ValveSettings(), ActuatorBelief(planar.T_max), np.full(3, 0.01),
                               0.01)
-    return monitor.detector
+    det = monitor.detector
+    if det.settings.start_error:  # the start-error nuisance, as a filter's monitor asks
+        from cdpr_damping.fdi import FaultDetector
+
+        n = planar.n
+        G = np.vstack([np.zeros((n, n)), np.linalg.inv(model.M)])
+        det = FaultDetector(det.settings, planar, det.driver, det.propagator, det.nz, 0.01,
+                            det.belief, G, motion_error=True)
+    return det
 
 
 def _set(det, stats):
@@ -241,27 +249,45 @@ def test_a_kick_is_not_read_as_a_valve_fault_with_the_exact_state():
     assert found[0][3] < 1.1
 
 
-def _filter_stream(det, size, hyp, x0, steps=8, h=0.01):
+def _filter_stream(det, size, hyp, x0, steps=8, h=0.01, damping=0.0, gain=True,
+                   fault_from=0):
     """Innovations of a filter whose error starts at ``x0`` and is driven by hypothesis
-    ``hyp``'s fault input times ``size`` (no noise), fed to ``det``; returns ``det``."""
+    ``hyp``'s fault input times ``size`` (from step ``fault_from`` on) and by a cable
+    damping error ``damping`` times the model's (the force ``-damping D_x v`` on rates
+    ``v`` that vary, handed to the detector; no noise), fed to ``det``; returns ``det``.
+    ``gain=False``: the exact-state residual (the one-step response; the state is the
+    truth again after each step); ``"stable"``: an alpha-beta gain (a stable filter, for
+    long streams), else a random one."""
     from cdpr_damping.controllers.base import ValveCommand
+    from cdpr_damping.estimation import ModalPropagator
+    from cdpr_damping.statics import damping_matrix
 
-    n_a = det.n_a
+    n_a, n = det.n_a, det.robot.n
     det.driver.command(0.0, 0.0, 1.0, ValveCommand(np.zeros(n_a), np.ones(n_a)))  # all open
     rng = np.random.default_rng(3)
-    Hm = np.hstack([np.eye(3), np.zeros((3, 3))])  # pose measured
-    K = 0.3 * rng.standard_normal((det.nz, 3))     # any gain: the algebra is the same
-    S_inv = np.diag([1e8, 1e8, 1e7])
+    Hm = np.hstack([np.eye(3), np.zeros((3, 3))]) if gain else np.eye(2 * n)
+    K = 0.3 * rng.standard_normal((det.nz, 3)) if gain else None  # any gain: same algebra
+    if gain == "stable":
+        K = np.vstack([0.5 * np.eye(n), 0.1 / h * np.eye(n)])
+    S_inv = np.diag([1e8, 1e8, 1e7]) if gain else np.diag(np.r_[np.full(n, 1e12),
+                                                                 np.full(n, 1e8)])
+    # a force enters the rates through M^-1, independently of the detector's own map
+    Minv = np.linalg.inv(linearize(det.robot).M)
+    force = ModalPropagator(det.propagator.A, np.vstack([np.zeros((n, n)), Minv]))
+    D = damping_matrix(det.robot)
     x = np.array(x0, float)
     for k in range(steps):
         t_a, t_b = k * h, (k + 1) * h
         pulses = det._fault_inputs(t_a, t_b)[hyp]
         x = det.propagator.transition(h) @ x
-        if size and pulses:
+        if size and pulses and k >= fault_from:
             x = x + size * det.propagator.propagate(np.zeros(det.nz), h, pulses)
+        v = np.array([0.2 * np.cos(7.0 * t_a), -0.1 * np.cos(3.0 * t_a), 0.5 * np.sin(11.0 * t_a)])
+        f = -damping * D @ v
+        x = x + force.propagate(np.zeros(det.nz), h, [(j, 0.0, h, f[j]) for j in range(n)])
         nu = Hm @ x
-        det.step(t_a, t_b, nu, S_inv, Hm, K, True)
-        x = x - K @ nu
+        det.step(t_a, t_b, nu, S_inv, Hm, K, True, v)
+        x = x - K @ nu if gain else 0.0 * x
     return det
 
 
@@ -290,6 +316,57 @@ def test_the_start_error_nuisance_closed_form(planar):
 
 
 @pytest.mark.slow
+def test_the_damping_error_removes_the_false_alarm_after_a_kick():
+    """The false-alarm campaign's case 6 (MPC; the robot as built damps 1.5 times as much as
+    its model): a 49 ms kick at 4.57 s; 0.45 s later, while the MPC fires hard, the default
+    detector declares T4 stuck closed. With the damping error learnt (``damping_error =
+    1``), nothing is declared."""
+    from cdpr_damping.campaign.sampling import apply_inputs, case_inputs
+    from cdpr_damping.campaign.spec import apply_budget, load_campaign
+
+    c = load_campaign("real-robot-fdi-false-alarms")
+    sc = apply_inputs(c.scenario, case_inputs(c, 6)).replace(t_end=5.2)
+    assert sc.plant.f_c == pytest.approx(1.5) and sc.fdi.damping_error == 0
+    spec = apply_budget(sc.controller("MPC"), c.budget)
+    assert [(d.valve, d.kind) for d in run_controller(sc, spec).fdi.detections] == [
+        (4, "stuck_closed")]
+    on = sc.replace(fdi=sc.fdi.replace(damping_error=1.0))
+    assert run_controller(on, spec).fdi.detections == ()
+
+
+@pytest.mark.parametrize("gain", ["stable", False], ids=["kalman", "exact-state"])
+def test_the_learnt_damping_error(planar, gain):
+    """``damping_error``, with either residual: residuals generated by the filter recursion
+    (or the one-step response) under a robot with 1.5 times the model's cable damping, on
+    varying rates, no noise. The learnt error is the ridge estimate of a noiseless fit:
+    ``0.5 B / (B + 1 / sigma^2)`` with ``B`` its information, near 0.5 with a weak prior.
+    Then a loss of known size on T2: the windows estimate it within 2 % once the error is
+    learnt, where the detector without it is biased by more than 10 %."""
+    never = {"persistence": 10**6}  # no declaration (it would restart the windows)
+    x0 = np.zeros(2 * planar.n)
+    for sigma in (0.3, 10.0):
+        det = _filter_stream(_detector(planar, damping_error=sigma, **never), 0.0, 0, x0,
+                             steps=300, damping=0.5, gain=gain)
+        B = det._model_B
+        assert B > 0 and det.damping_estimate == pytest.approx(
+            0.5 * B / (B + sigma**-2), rel=1e-6)
+    assert det.damping_estimate == pytest.approx(0.5, abs=2e-3)   # (the weak prior)
+    loss_T2, start, steps = 1, 300, 315
+    for sigma in (10.0, 0.0):
+        det = _filter_stream(_detector(planar, damping_error=sigma, **never), 0.8, loss_T2,
+                             x0, steps=steps, damping=0.5, gain=gain, fault_from=start)
+        fresh = [w for w in det._windows if det.min_count <= w.count <= steps - start]
+        assert fresh  # a window that began with the fault
+        A, B = fresh[0].tests()
+        size = A[loss_T2] / B[loss_T2]
+        if sigma:
+            assert size == pytest.approx(0.8, rel=0.02)
+        else:
+            assert fresh[0].B0.shape == (0, 0) and abs(size - 0.8) > 0.08
+
+
+
+@pytest.mark.slow
 def test_start_error_removes_the_false_alarm_after_a_kick():
     """The false-alarm campaign's case 7 (MPC): a 35 ms kick at 6.92 s; 0.18 s later, while
     the MPC fires hard, the detector declares T4 stuck open, with the default windows and
@@ -302,7 +379,8 @@ def test_start_error_removes_the_false_alarm_after_a_kick():
     sc = apply_inputs(c.scenario, case_inputs(c, 7)).replace(t_end=7.3)
     spec = apply_budget(sc.controller("MPC"), c.budget)
     # (the default windows declare the same; not re-run here, to keep the suite short)
-    found = run_controller(sc.replace(fdi=sc.fdi.replace(window=0.3)), spec).fdi.detections
+    sc = sc.replace(fdi=sc.fdi.replace(window=0.3))
+    found = run_controller(sc, spec).fdi.detections
     assert [(d.valve, d.kind) for d in found] == [(4, "stuck_open")]
-    sc = sc.replace(fdi=sc.fdi.replace(start_error=True, window=0.3))
+    sc = sc.replace(fdi=sc.fdi.replace(start_error=True))
     assert run_controller(sc, spec).fdi.detections == ()

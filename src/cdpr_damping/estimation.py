@@ -282,6 +282,9 @@ class Innovation:
         Whether the filter's covariance had reached the steady one before this frame.
     resyncs : int
         Resynchronisations so far (including one on this frame).
+    rates : ndarray, shape (n,) or None
+        The filter's mean rates over ``[t_prev, t)`` (m/s, rad/s): the mean of its estimate
+        at ``t_prev`` and its prediction at ``t``.
     """
 
     t_prev: float
@@ -294,6 +297,7 @@ class Innovation:
     rejected_in_a_row: int
     converged: bool
     resyncs: int
+    rates: np.ndarray | None = None
 
 
 @runtime_checkable
@@ -712,6 +716,7 @@ class KalmanFilter(_Estimates):
             return None  # older than the state: ignored (frames arrive in order)
         t_prev = self.t
         z = self._predict(frame.t) if h > 0 else self.z
+        rates = 0.5 * (self.z[self.n: self.nx] + z[self.n: self.nx])
         if self._tv and h > 0:
             Phi, Qd = _cached_van_loan(self, round(h, 12))
             self.P = Phi @ self.P @ Phi.T + Qd
@@ -736,7 +741,7 @@ class KalmanFilter(_Estimates):
                 self.rejected += 1
                 self._in_a_row += 1
                 return Innovation(t_prev, frame.t, nu, S_inv, self.H, K, False,
-                                  self._in_a_row, self.converged, self.resyncs)
+                                  self._in_a_row, self.converged, self.resyncs, rates)
             # the filter lost track of the motion, not the sensor: take the frame with a fresh
             # uncertainty of the pose and rates. Once the filter has converged, the slow states
             # (rest-pose offset, IMU biases) keep theirs: losing the motion (a kick, a failed
@@ -752,7 +757,7 @@ class KalmanFilter(_Estimates):
             self.resyncs += 1
         self._in_a_row = 0
         out = Innovation(t_prev, frame.t, nu, S_inv, self.H, K, True, 0, self.converged,
-                         self.resyncs)
+                         self.resyncs, rates)
         self.z = self.z + K @ nu
         if self._tv:
             IKH = np.eye(self.nz) - K @ self.H

@@ -120,6 +120,23 @@ class FaultDetectionSettings(Settings):
         55 and 36 % of the runs, against 64 and 55 % with the same windows without it and 91
         and 82 % with the defaults, of 11 degraded runs each). The impulse rival is tested
         on the plain statistics. Not used with the exact state.
+    damping_error : float
+        Prior standard deviation of the robot's cable damping against the model's, as a
+        fraction of it (1.0: the robot may damp twice or not at all as much); 0 (the
+        default): not estimated. With it, the detector learns the damping's scale error
+        ``delta`` over the run (from the start, with either residual: the residuals' fit to
+        their response to the force ``-delta D_x v``, ``D_x`` the nominal robot's
+        linearised cable damping, ``v`` the rates; memory ``model_memory``), tests the
+        residuals corrected by the learnt error's response, and estimates what remains of it
+        in each window jointly with every fault size and the unknown impulse, with the
+        learnt estimate's information as prior. Cable damping is the least known parameter
+        of a robot as built, and its error is a force that follows the velocity, as a
+        damping controller's firing does: in the false-alarm campaign's runs (the robot
+        damps 1.5 times as much as its model) it was the force behind most of the MPCs'
+        false alarms after kicks. It costs stuck-open detection time and the detection of
+        degraded valves under the MPCs (measured in the manual's fault-detector page).
+    model_memory : float
+        Time constant of the exponential memory of the learnt damping error, s.
     learn_time : float or None
         With a Kalman filter that learns the rest-pose offset: for this long after the tests
         begin, a declared valve is ``"failed"`` (kind unknown) rather than stuck closed,
@@ -147,6 +164,8 @@ class FaultDetectionSettings(Settings):
     windows: int = 4
     holdoff: float = 0.3
     start_error: bool = False
+    damping_error: float = 0.0
+    model_memory: float = 20.0
     learn_time: float | None = None
 
     def __post_init__(self) -> None:
@@ -162,6 +181,10 @@ class FaultDetectionSettings(Settings):
         if self.learn_time is not None:
             set_(self, "learn_time", chk.number(self.learn_time, "learn_time", low=0.0))
         set_(self, "margin", chk.number(self.margin, "margin", low=0.0))
+        set_(self, "damping_error", chk.number(self.damping_error, "damping_error", low=0.0,
+                                               high=10.0))
+        set_(self, "model_memory", chk.number(self.model_memory, "model_memory", low=0.0,
+                                              low_open=True))
         set_(self, "bias_time", chk.number(self.bias_time, "bias_time", low=0.0,
                                            low_open=True))
         set_(self, "windows", chk.integer(self.windows, "windows", low=1, high=16))
@@ -243,7 +266,8 @@ def _range_basis(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _Window:
     """Accumulators of one GLR window for every hypothesis, and of the unknown impulse."""
 
-    def __init__(self, n_h: int, nz: int, n_a: int, n_motion: int):
+    def __init__(self, n_h: int, nz: int, n_a: int, n_motion: int,
+                 model_std: tuple[float, ...] = ()):
         self.e = np.zeros((n_h, nz))   # signature filter states (prior errors)
         self.A = np.zeros(n_h)         # sum s' S^-1 r
         self.B = np.zeros(n_h)         # sum s' S^-1 s
@@ -254,14 +278,23 @@ class _Window:
         self.Ai = np.zeros(n_a)
         self.Bi = np.zeros((n_a, n_a))
         self.impulse_from: float | None = None
-        # the unknown error of the motion estimate (pose, velocity) at the window's start,
-        # propagated through the filter's own error dynamics: a nuisance estimated jointly
-        # with every fault size (not the slow states, such as the learnt offset: an error of
-        # those is a nearly constant force, as a valve fault is)
-        self.e0 = np.eye(n_motion, nz)
-        self.A0 = np.zeros(n_motion)              # sum s0' S^-1 r
-        self.B0 = np.zeros((n_motion, n_motion))  # sum s0' S^-1 s0
-        self.C0 = np.zeros((n_motion, n_h))       # sum s0' S^-1 s (with every hypothesis)
+        # nuisances estimated jointly with every fault size: the unknown error of the motion
+        # estimate (pose, velocity) at the window's start, propagated through the filter's
+        # own error dynamics (not the slow states, such as the learnt offset: an error of
+        # those is a nearly constant force, as a valve fault is), then the scale errors of
+        # the model (forces that follow the motion)
+        self.n_motion = n_motion
+        n_nu = n_motion + len(model_std)
+        # the model errors' prior (a Gaussian of these standard deviations): their precisions
+        # regularise the joint estimate (the motion error at the start has none)
+        self.prior = np.concatenate([np.zeros(n_motion),
+                                     1.0 / np.asarray(model_std, float) ** 2])
+        self.e0 = np.zeros((n_nu, nz))
+        self.e0[:n_motion, :n_motion] = np.eye(n_motion)
+        self.A0 = np.zeros(n_nu)              # sum s0' S^-1 r
+        self.B0 = np.zeros((n_nu, n_nu))      # sum s0' S^-1 s0
+        self.C0 = np.zeros((n_nu, n_h))       # sum s0' S^-1 s (with every hypothesis)
+        self.C0i = np.zeros((n_nu, n_a))      # sum s0' S^-1 si (with the impulse)
 
     def clear(self) -> None:
         """Empty accumulators (the window starts again)."""
@@ -272,30 +305,53 @@ class _Window:
         self.Ai[:] = 0.0
         self.Bi[:] = 0.0
         self.impulse_from = None
-        self.e0[:] = np.eye(*self.e0.shape)
+        m = self.n_motion
+        self.e0[:] = 0.0
+        self.e0[:m, :m] = np.eye(m)
         self.A0[:] = 0.0
         self.B0[:] = 0.0
         self.C0[:] = 0.0
+        self.C0i[:] = 0.0
 
     def tests(self) -> tuple[np.ndarray, np.ndarray]:
-        """The GLR accumulators of every hypothesis, the motion error at the window's start
-        estimated jointly (the fault's signature projected off the span of that error's
-        responses).
+        """The GLR accumulators of every hypothesis, the nuisances (the motion error at the
+        window's start, the model's scale errors) estimated jointly: the fault's signature
+        projected off the span of the nuisances' responses.
 
         Returns
         -------
         A, B : ndarray, shape (n_h,)
             ``A - C0' B0^+ A0`` and ``B - diag(C0' B0^+ C0)``; the plain ``A``, ``B`` when
-            there is no nuisance (``start_error`` off, or the exact state: ``B0 = 0``).
+            there is no nuisance (none chosen, or no response yet: ``B0 = 0``).
         """
         if not np.any(self.B0):
             return self.A, self.B
-        V, lam = _range_basis(self.B0)
-        Vk = V / np.sqrt(lam)                      # B0^+ = Vk Vk'
+        V, lam = _range_basis(self.B0 + np.diag(self.prior))
+        Vk = V / np.sqrt(lam)                      # (B0 + P)^+ = Vk Vk'
         a0, c0 = Vk.T @ self.A0, Vk.T @ self.C0
         A = self.A - c0.T @ a0
         B = self.B - np.einsum("rh,rh->h", c0, c0)
         return A, np.where(B > 1e-12 * self.B, B, 0.0)
+
+    def impulse_tests(self) -> tuple[np.ndarray, np.ndarray]:
+        """The unknown impulse's accumulators, the model errors estimated jointly (not the
+        motion error at the start: an impulse is one, seen from after it).
+
+        Returns
+        -------
+        Ai : ndarray, shape (n_a,)
+        Bi : ndarray, shape (n_a, n_a)
+            ``Ai - Ci' B0m^+ A0m`` and ``Bi - Ci' B0m^+ Ci`` over the model-error rows;
+            the plain ones when there are none.
+        """
+        m = self.n_motion
+        B0 = self.B0[m:, m:]
+        if not np.any(B0):
+            return self.Ai, self.Bi
+        V, lam = _range_basis(B0 + np.diag(self.prior[m:]))
+        Vk = V / np.sqrt(lam)
+        a0, c0 = Vk.T @ self.A0[m:], Vk.T @ self.C0i[m:]
+        return self.Ai - c0.T @ a0, self.Bi - c0.T @ c0
 
 
 class FaultDetector:
@@ -318,6 +374,13 @@ class FaultDetector:
     belief : ActuatorBelief, optional
         The controller side's actuator belief: the thrust of each valve under the tank (its
         health is the detector's own :attr:`health`, what it found).
+    force_input : ndarray, shape (nz, n), optional
+        How a generalised force (N, N m) enters the derivative of the model's state: the
+        model errors' forces enter through it (``damping_error``; without it, no model-error
+        nuisance).
+    motion_error : bool
+        Estimate the motion error at each window's start (``start_error``; only the
+        monitor of a Kalman filter's innovations asks for it).
 
     Notes
     -----
@@ -336,7 +399,8 @@ class FaultDetector:
 
     def __init__(self, settings: FaultDetectionSettings, robot: Robot, driver: ValveDriver,
                  propagator: Any, nz: int, frame_period: float,
-                 belief: ActuatorBelief | None = None):
+                 belief: ActuatorBelief | None = None, force_input: np.ndarray | None = None,
+                 motion_error: bool = False):
         self.settings = settings
         self.belief = ActuatorBelief(robot.T_max) if belief is None else belief
         self.robot = robot
@@ -358,8 +422,25 @@ class FaultDetector:
         #: what the detector has found of each valve
         self.health = ValveHealth.nominal(self.n_a)
         self.detections: list[Detection] = []
+        # the damping error's force -delta D_x v, through its own propagator; delta learnt over
+        # the run (its response, information and fit, with exponential memory)
+        self._force_prop: Any = None
+        self._damping: np.ndarray | None = None
+        if settings.damping_error > 0 and force_input is not None:
+            from .estimation import ModalPropagator
+            from .statics import damping_matrix
+
+            self._damping = damping_matrix(robot)
+            self._force_prop = ModalPropagator(propagator.A, force_input)
+        self._model_sig = np.zeros(nz)    # response of a unit damping error (memory: the run)
+        self._model_A = self._model_B = 0.0
+        self._model_prior = 1.0 / settings.damping_error ** 2 if settings.damping_error else 0.0
+        #: the learnt scale error of the cable damping (0.5: the robot damps 1.5 times as much
+        #: as the model); 0 when not estimated
+        self.damping_estimate = 0.0
+        model_std = () if self._damping is None else (settings.damping_error,)
         self._windows = [_Window(self.n_h, nz, self.n_a,
-                                 2 * robot.n if settings.start_error else 0)
+                                 2 * robot.n if motion_error else 0, model_std)
                          for _ in range(settings.windows)]
         from scipy.stats import chi2  # here: scipy.stats takes 0.3 s to import
 
@@ -414,7 +495,8 @@ class FaultDetector:
         return [[(i, a - t_a, b - t_a, 1.0)] for i in range(self.n_a)]
 
     def step(self, t_a: float, t_b: float, r: np.ndarray, S_inv: np.ndarray,
-             H: np.ndarray, gain: np.ndarray | None, accepted: bool) -> list[Detection]:
+             H: np.ndarray, gain: np.ndarray | None, accepted: bool,
+             rates: np.ndarray | None = None, test: bool = True) -> list[Detection]:
         """One residual ``r`` at ``t_b`` (covering ``[t_a, t_b)``); returns a declaration.
 
         Parameters
@@ -432,6 +514,12 @@ class FaultDetector:
             the state is reset to the truth at each residual (exact state).
         accepted : bool
             Whether the filter took this residual (else its signature filters only predict).
+        rates : ndarray, shape (n,), optional
+            The platform's mean rates over ``[t_a, t_b)`` (m/s, rad/s): the regressor of the
+            damping error (without them, that nuisance gets no response on this interval).
+        test : bool
+            Test (default); else only learn the damping error from this residual (before the
+            tests begin: a Kalman filter not yet converged).
 
         Returns
         -------
@@ -440,7 +528,33 @@ class FaultDetector:
         """
         if not self.settings.detect:
             return []
-        if t_b < self._quiet_until:
+        h = t_b - t_a
+        zero = np.zeros(self.nz)
+        PhiT = self.propagator.transition(h).T
+        U0 = None  # the model errors' responses over the interval (unit scale errors)
+        if self._damping is not None and rates is not None:
+            f = -self._damping @ np.asarray(rates, float)
+            U0 = self._force_prop.propagate(zero, h, [(j, 0.0, h, float(f[j]))
+                                                     for j in range(len(f)) if f[j] != 0.0])
+        if U0 is not None:
+            # the damping error learnt over the run: the residual is corrected by the response
+            # of what was learnt before it (ridge estimate, the prior's precision added)
+            g = self._model_sig @ PhiT + U0
+            sg = H @ g
+            delta = self._model_A / (self._model_B + self._model_prior)
+            if accepted:
+                lam = np.exp(-h / self.settings.model_memory)
+                Sg = sg @ S_inv
+                self._model_A = lam * self._model_A + float(Sg @ r)
+                self._model_B = lam * self._model_B + float(Sg @ sg)
+            r = r - delta * sg
+            self.damping_estimate = self._model_A / (self._model_B + self._model_prior)
+            if gain is None:
+                g = zero
+            elif accepted:
+                g = g - gain @ sg
+            self._model_sig = g
+        if not test or t_b < self._quiet_until:
             return []
         m = len(r)
         nis = float(r @ S_inv @ r) / m
@@ -450,13 +564,10 @@ class FaultDetector:
         if accepted and np.isfinite(nis):  # slow running scale of the normalised variance
             self._scale = max(1.0, 0.995 * self._scale + 0.005 * min(nis, 25.0))
         inputs = self._fault_inputs(t_a, t_b)
-        h = t_b - t_a
         # the signature filters are linear: e <- Phi(h) e + (response to the fault input),
         # the same response for every window
-        zero = np.zeros(self.nz)
         U = np.array([self.propagator.propagate(zero, h, inputs[k]) if inputs[k] else zero
                       for k in range(self.n_h)])
-        PhiT = self.propagator.transition(h).T
         Ui_cache: dict[float, np.ndarray] = {}
         for w in self._windows:
             w.count += 1
@@ -475,14 +586,18 @@ class FaultDetector:
                 w.e[:] = 0.0                       # the state is the truth again
             elif accepted:
                 w.e = w.e - s @ gain.T
-            if gain is not None and w.e0.shape[0]:  # the motion error at the start
+            if w.e0.shape[0]:  # the nuisances: motion error at the start, model errors
                 w.e0 = w.e0 @ PhiT
-                s0 = w.e0 @ H.T                    # (2 n, m)
+                if U0 is not None:
+                    w.e0[w.n_motion:] += U0
+                s0 = w.e0 @ H.T                    # (n_nu, m)
                 S0 = s0 @ S_inv
                 w.A0 += S0 @ r
                 w.B0 += S0 @ s0.T
                 w.C0 += S0 @ s.T
-                if accepted:
+                if gain is None:
+                    w.e0[:] = 0.0
+                elif accepted:
                     w.e0 = w.e0 - s0 @ gain.T
             if w.impulse_from is None and spike:
                 w.impulse_from = t_a  # the impulse began within this interval
@@ -497,6 +612,8 @@ class FaultDetector:
                 Si = si @ S_inv
                 w.Ai += Si @ r
                 w.Bi += Si @ si.T
+                if w.e0.shape[0]:
+                    w.C0i += S0 @ si.T
                 if gain is None:
                     w.ei[:] = 0.0
                 elif accepted:
@@ -508,11 +625,12 @@ class FaultDetector:
         valve hypothesis of statistic ``g_valve`` (one degree of freedom)."""
         if w.impulse_from is None or not np.any(w.Bi):
             return False
-        V, lam = _range_basis(w.Bi)
+        Ai, Bi = w.impulse_tests()
+        V, lam = _range_basis(Bi)
         rank = len(lam)
         if rank == 0:
             return False
-        proj = V.T @ w.Ai
+        proj = V.T @ Ai
         g_imp = float(np.sum(proj**2 / lam)) / self._scale
         return bool(self._chi2.logsf(g_imp, rank) <= self._chi2.logsf(g_valve, 1))
 
@@ -527,6 +645,8 @@ class FaultDetector:
         for w in self._windows:
             if w.count < self.min_count:
                 continue
+            if w.prior.size > w.n_motion:  # what remains of the learnt damping error
+                w.prior[w.n_motion:] = self._model_B + self._model_prior
             A, B = w.tests()
             with np.errstate(divide="ignore", invalid="ignore"):
                 size = np.where(B > 0, A / B, 0.0)
@@ -736,8 +856,11 @@ class InnovationMonitor(FaultMonitor):
                  belief: ActuatorBelief):
         super().__init__()
         self.settings = settings
+        force_input = np.zeros((estimator.nz, robot.n))
+        force_input[: estimator.nx] = estimator.Ex  # a force enters the rates through M^-1
         self.detector = FaultDetector(settings, robot, estimator.driver, estimator.prop,
-                                      estimator.nz, estimator.period, belief)
+                                      estimator.nz, estimator.period, belief, force_input,
+                                      motion_error=settings.start_error)
         self._has_offset = "offset" in estimator.slices
         self._learning_time = estimator.learning_time
         self._testing = False
@@ -773,7 +896,11 @@ class InnovationMonitor(FaultMonitor):
         # then only predicted: no innovation)
         t_prev, self._t_seen = (t_prev if self._t_seen is None else self._t_seen), t
         if t < self.settings.holdoff or not (inn.converged or inn.resyncs):
-            return []  # not before the filter has first converged or resynchronised
+            # not before the filter has first converged or resynchronised (the model errors
+            # are learnt from the start)
+            self.detector.step(t_prev, t, inn.nu, inn.S_inv, inn.H, inn.gain, inn.accepted,
+                               inn.rates, test=False)
+            return []
         if not self._testing:
             self._testing = True
             if self._has_offset:
@@ -793,7 +920,8 @@ class InnovationMonitor(FaultMonitor):
         nu = inn.nu
         if not inn.accepted and inn.rejected_in_a_row <= 1:
             nu = np.zeros_like(nu)  # an isolated rejected frame is an outlier: no evidence
-        return self.detector.step(t_prev, t, nu, inn.S_inv, inn.H, inn.gain, inn.accepted)
+        return self.detector.step(t_prev, t, nu, inn.S_inv, inn.H, inn.gain, inn.accepted,
+                                  inn.rates)
 
 
 class ResidualMonitor(FaultMonitor):
@@ -829,7 +957,7 @@ class ResidualMonitor(FaultMonitor):
         super().__init__()
         self.settings = settings
         self.belief = belief
-        n = robot.n
+        n = self.robot_n = robot.n
         A, B = continuous_matrices(model.M, model.K_x, damping_matrix(robot), model.W_ax)
         Minv = np.linalg.inv(model.M)
         self.driver = ValveDriver(robot.n_a, told)
@@ -841,7 +969,7 @@ class ResidualMonitor(FaultMonitor):
         floor = np.concatenate([np.full(n, 1e-9), np.full(n, 1e-7)]) ** 2
         self.S_inv = np.linalg.inv(Qd + np.diag(floor))
         self.H = np.eye(2 * n)
-        self.detector = FaultDetector(settings, robot, self.driver, prop, 2 * n, Ts, belief)
+        self.detector = FaultDetector(settings, robot, self.driver, prop, 2 * n, Ts, belief, G)
         self._last: tuple[float, np.ndarray] | None = None
         self._bias = np.zeros(2 * n)  # running mean of the residual (the model's offset)
         self._seen = 0
@@ -887,8 +1015,10 @@ class ResidualMonitor(FaultMonitor):
             # must not be absorbed before it is tested)
             alpha = 1.0 / self._seen if self._seen <= BIAS_START else self._alpha
             self._bias += alpha * (r - self._bias)
+            n = self.robot_n
+            rates = 0.5 * (s0[n:] + np.asarray(state, float)[n:])
             self._found(self.detector.step(t0, t, r - self._bias if self._seen > 1 else 0 * r,
-                                           self.S_inv, self.H, None, True), out)
+                                           self.S_inv, self.H, None, True, rates), out)
         self._last = (t, np.array(state, float))
         return out
 
