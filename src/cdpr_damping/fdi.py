@@ -29,7 +29,9 @@ When the filter, once converged, resynchronises (it lost track: a kick, or a fau
 frames), every test window starts again: the residuals before describe errors it no longer
 has, and a kick would otherwise read as a stuck-open valve. With ``start_error``, each window
 also estimates the filter's motion error at its start, jointly with the fault sizes (a
-nuisance parameter of the GLR).
+nuisance parameter of the GLR). With ``damping_error``, the detector learns the robot's cable
+damping against the model's from the run's residuals, tests the residuals corrected by it,
+and estimates what remains of it in each window jointly with the fault sizes.
 """
 
 from __future__ import annotations
