@@ -357,7 +357,7 @@ def test_the_learnt_damping_error(planar, gain):
                              x0, steps=steps, damping=0.5, gain=gain, fault_from=start)
         fresh = [w for w in det._windows if det.min_count <= w.count <= steps - start]
         assert fresh  # a window that began with the fault
-        A, B = fresh[0].tests()
+        A, B = fresh[0].tests(det._model_B + det._model_prior)  # as the detector tests
         size = A[loss_T2] / B[loss_T2]
         if sigma:
             assert size == pytest.approx(0.8, rel=0.02)

@@ -268,8 +268,7 @@ def _range_basis(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _Window:
     """Accumulators of one GLR window for every hypothesis, and of the unknown impulse."""
 
-    def __init__(self, n_h: int, nz: int, n_a: int, n_motion: int,
-                 model_std: tuple[float, ...] = ()):
+    def __init__(self, n_h: int, nz: int, n_a: int, n_motion: int, n_model: int = 0):
         self.e = np.zeros((n_h, nz))   # signature filter states (prior errors)
         self.A = np.zeros(n_h)         # sum s' S^-1 r
         self.B = np.zeros(n_h)         # sum s' S^-1 s
@@ -286,11 +285,7 @@ class _Window:
         # those is a nearly constant force, as a valve fault is), then the scale errors of
         # the model (forces that follow the motion)
         self.n_motion = n_motion
-        n_nu = n_motion + len(model_std)
-        # the model errors' prior (a Gaussian of these standard deviations): their precisions
-        # regularise the joint estimate (the motion error at the start has none)
-        self.prior = np.concatenate([np.zeros(n_motion),
-                                     1.0 / np.asarray(model_std, float) ** 2])
+        n_nu = n_motion + n_model
         self.e0 = np.zeros((n_nu, nz))
         self.e0[:n_motion, :n_motion] = np.eye(n_motion)
         self.A0 = np.zeros(n_nu)              # sum s0' S^-1 r
@@ -315,43 +310,62 @@ class _Window:
         self.C0[:] = 0.0
         self.C0i[:] = 0.0
 
-    def tests(self) -> tuple[np.ndarray, np.ndarray]:
+    def _nuisance_basis(self, first: int, precision: float) -> np.ndarray | None:
+        """``Vk`` with ``Vk Vk' = (B0 + P)^+`` over the nuisance rows from ``first`` on, ``P``
+        the prior precision (none for the motion error at the start, ``precision`` for
+        the model errors); ``None`` while those rows have no response."""
+        B0 = self.B0[first:, first:]
+        if not np.any(B0):
+            return None
+        prior = np.zeros(len(B0))
+        prior[max(self.n_motion - first, 0):] = precision
+        V, lam = _range_basis(B0 + np.diag(prior))
+        return V / np.sqrt(lam)
+
+    def tests(self, precision: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """The GLR accumulators of every hypothesis, the nuisances (the motion error at the
         window's start, the model's scale errors) estimated jointly: the fault's signature
         projected off the span of the nuisances' responses.
 
+        Parameters
+        ----------
+        precision : float
+            Prior precision of the model errors (what the detector has learnt of them).
+
         Returns
         -------
         A, B : ndarray, shape (n_h,)
-            ``A - C0' B0^+ A0`` and ``B - diag(C0' B0^+ C0)``; the plain ``A``, ``B`` when
-            there is no nuisance (none chosen, or no response yet: ``B0 = 0``).
+            ``A - C0' (B0 + P)^+ A0`` and ``B - diag(C0' (B0 + P)^+ C0)``; the plain ``A``,
+            ``B`` when there is no nuisance (none chosen, or no response yet: ``B0 = 0``).
         """
-        if not np.any(self.B0):
+        Vk = self._nuisance_basis(0, precision)
+        if Vk is None:
             return self.A, self.B
-        V, lam = _range_basis(self.B0 + np.diag(self.prior))
-        Vk = V / np.sqrt(lam)                      # (B0 + P)^+ = Vk Vk'
         a0, c0 = Vk.T @ self.A0, Vk.T @ self.C0
         A = self.A - c0.T @ a0
         B = self.B - np.einsum("rh,rh->h", c0, c0)
         return A, np.where(B > 1e-12 * self.B, B, 0.0)
 
-    def impulse_tests(self) -> tuple[np.ndarray, np.ndarray]:
+    def impulse_tests(self, precision: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """The unknown impulse's accumulators, the model errors estimated jointly (not the
         motion error at the start: an impulse is one, seen from after it).
+
+        Parameters
+        ----------
+        precision : float
+            Prior precision of the model errors.
 
         Returns
         -------
         Ai : ndarray, shape (n_a,)
         Bi : ndarray, shape (n_a, n_a)
-            ``Ai - Ci' B0m^+ A0m`` and ``Bi - Ci' B0m^+ Ci`` over the model-error rows;
-            the plain ones when there are none.
+            ``Ai - Ci' (B0m + P)^+ A0m`` and ``Bi - Ci' (B0m + P)^+ Ci`` over the model-error
+            rows; the plain ones when there are none.
         """
         m = self.n_motion
-        B0 = self.B0[m:, m:]
-        if not np.any(B0):
+        Vk = self._nuisance_basis(m, precision)
+        if Vk is None:
             return self.Ai, self.Bi
-        V, lam = _range_basis(B0 + np.diag(self.prior[m:]))
-        Vk = V / np.sqrt(lam)
         a0, c0 = Vk.T @ self.A0[m:], Vk.T @ self.C0i[m:]
         return self.Ai - c0.T @ a0, self.Bi - c0.T @ c0
 
@@ -440,9 +454,8 @@ class FaultDetector:
         #: the learnt scale error of the cable damping (0.5: the robot damps 1.5 times as much
         #: as the model); 0 when not estimated
         self.damping_estimate = 0.0
-        model_std = () if self._damping is None else (settings.damping_error,)
-        self._windows = [_Window(self.n_h, nz, self.n_a,
-                                 2 * robot.n if motion_error else 0, model_std)
+        self._windows = [_Window(self.n_h, nz, self.n_a, 2 * robot.n if motion_error else 0,
+                                 0 if self._damping is None else 1)
                          for _ in range(settings.windows)]
         from scipy.stats import chi2  # here: scipy.stats takes 0.3 s to import
 
@@ -532,30 +545,13 @@ class FaultDetector:
             return []
         h = t_b - t_a
         zero = np.zeros(self.nz)
-        PhiT = self.propagator.transition(h).T
-        U0 = None  # the model errors' responses over the interval (unit scale errors)
+        PhiT = U0 = None  # U0: the damping error's response over the interval (unit error)
         if self._damping is not None and rates is not None:
+            PhiT = self.propagator.transition(h).T
             f = -self._damping @ np.asarray(rates, float)
             U0 = self._force_prop.propagate(zero, h, [(j, 0.0, h, float(f[j]))
                                                      for j in range(len(f)) if f[j] != 0.0])
-        if U0 is not None:
-            # the damping error learnt over the run: the residual is corrected by the response
-            # of what was learnt before it (ridge estimate, the prior's precision added)
-            g = self._model_sig @ PhiT + U0
-            sg = H @ g
-            delta = self._model_A / (self._model_B + self._model_prior)
-            if accepted:
-                lam = np.exp(-h / self.settings.model_memory)
-                Sg = sg @ S_inv
-                self._model_A = lam * self._model_A + float(Sg @ r)
-                self._model_B = lam * self._model_B + float(Sg @ sg)
-            r = r - delta * sg
-            self.damping_estimate = self._model_A / (self._model_B + self._model_prior)
-            if gain is None:
-                g = zero
-            elif accepted:
-                g = g - gain @ sg
-            self._model_sig = g
+            r = self._learn_damping(r, U0, PhiT, h, S_inv, H, gain, accepted)
         if not test or t_b < self._quiet_until:
             return []
         m = len(r)
@@ -570,6 +566,8 @@ class FaultDetector:
         # the same response for every window
         U = np.array([self.propagator.propagate(zero, h, inputs[k]) if inputs[k] else zero
                       for k in range(self.n_h)])
+        if PhiT is None:
+            PhiT = self.propagator.transition(h).T
         Ui_cache: dict[float, np.ndarray] = {}
         for w in self._windows:
             w.count += 1
@@ -622,12 +620,34 @@ class FaultDetector:
                     w.ei = w.ei - si @ gain.T
         return self._decide(t_b)
 
+    def _learn_damping(self, r: np.ndarray, U0: np.ndarray, PhiT: np.ndarray, h: float,
+                       S_inv: np.ndarray, H: np.ndarray, gain: np.ndarray | None,
+                       accepted: bool) -> np.ndarray:
+        """Learn the damping error from residual ``r`` (``U0``: the response of a unit error
+        over the interval) and return ``r`` corrected by the response of what was learnt
+        before it (ridge estimate, the prior's precision added)."""
+        g = self._model_sig @ PhiT + U0
+        sg = H @ g
+        delta = self._model_A / (self._model_B + self._model_prior)
+        if accepted:
+            lam = np.exp(-h / self.settings.model_memory)
+            Sg = sg @ S_inv
+            self._model_A = lam * self._model_A + float(Sg @ r)
+            self._model_B = lam * self._model_B + float(Sg @ sg)
+        self.damping_estimate = self._model_A / (self._model_B + self._model_prior)
+        if gain is None:
+            g = np.zeros(self.nz)
+        elif accepted:
+            g = g - gain @ sg
+        self._model_sig = g
+        return r - delta * sg
+
     def _impulse_explains(self, w: _Window, g_valve: float) -> bool:
         """Whether an unknown impulse explains window ``w`` at least as significantly as the
         valve hypothesis of statistic ``g_valve`` (one degree of freedom)."""
         if w.impulse_from is None or not np.any(w.Bi):
             return False
-        Ai, Bi = w.impulse_tests()
+        Ai, Bi = w.impulse_tests(self._model_B + self._model_prior)
         V, lam = _range_basis(Bi)
         rank = len(lam)
         if rank == 0:
@@ -647,9 +667,8 @@ class FaultDetector:
         for w in self._windows:
             if w.count < self.min_count:
                 continue
-            if w.prior.size > w.n_motion:  # what remains of the learnt damping error
-                w.prior[w.n_motion:] = self._model_B + self._model_prior
-            A, B = w.tests()
+            # what remains of the learnt damping error: its information so far as prior
+            A, B = w.tests(self._model_B + self._model_prior)
             with np.errstate(divide="ignore", invalid="ignore"):
                 size = np.where(B > 0, A / B, 0.0)
                 g = np.where(B > 0, A**2 / B, 0.0) / self._scale
@@ -959,7 +978,7 @@ class ResidualMonitor(FaultMonitor):
         super().__init__()
         self.settings = settings
         self.belief = belief
-        n = self.robot_n = robot.n
+        n = robot.n
         A, B = continuous_matrices(model.M, model.K_x, damping_matrix(robot), model.W_ax)
         Minv = np.linalg.inv(model.M)
         self.driver = ValveDriver(robot.n_a, told)
@@ -1017,7 +1036,7 @@ class ResidualMonitor(FaultMonitor):
             # must not be absorbed before it is tested)
             alpha = 1.0 / self._seen if self._seen <= BIAS_START else self._alpha
             self._bias += alpha * (r - self._bias)
-            n = self.robot_n
+            n = self.detector.robot.n
             rates = 0.5 * (s0[n:] + np.asarray(state, float)[n:])
             self._found(self.detector.step(t0, t, r - self._bias if self._seen > 1 else 0 * r,
                                            self.S_inv, self.H, None, True, rates), out)
