@@ -65,11 +65,14 @@ def test_detection_of_a_degraded_valve_with_real_sensing(real):
     assert found >= 3
 
 
-@pytest.mark.parametrize("kind", ["stuck_closed", "stuck_open"])
-def test_a_fault_before_the_filter_has_learnt_the_offset_is_failed_kind_unknown(real, kind):
+@pytest.mark.parametrize(("kind", "t"), [("stuck_closed", 0.1), ("stuck_open", 0.05)])
+def test_a_fault_before_the_filter_has_learnt_the_offset_is_failed_kind_unknown(real, kind, t):
     # the filter is tested from about 0.3 s on: a fault at 0.1 s has had its mean learnt as
-    # part of the rest-pose offset, and its kind cannot be told (module docstring)
-    fault = FaultSettings(valve=2, kind=kind, t=0.1)
+    # part of the rest-pose offset, and its kind cannot be told (module docstring). A valve
+    # stuck open that early reads like a kick when the commands change (an impulse of an
+    # onset shortly before the residual spike explains it better than any valve): found
+    # 0.74 s from 0.05 s, not within 3 s from 0.15 s (docs/fault-detector.md)
+    fault = FaultSettings(valve=2, kind=kind, t=t)
     log = run_controller(real.replace(faults=(fault,)), "PWM")
     d = _first(log)
     assert d is not None and d["valve"] == 2 and d["kind"] == "failed"
@@ -332,6 +335,42 @@ def test_the_damping_error_removes_the_false_alarm_after_a_kick():
         (4, "stuck_closed")]
     on = sc.replace(fdi=sc.fdi.replace(damping_error=1.0))
     assert run_controller(on, spec).fdi.detections == ()
+
+
+@pytest.mark.slow
+def test_a_kick_revealed_late_is_not_a_valve_fault():
+    """The false-alarm campaign's case 76 (MPC): a 17 ms kick at 1.526 s, too small for a
+    residual spike; the spike comes 70 ms later, while the MPC fires after the kick. An
+    impulse from that spike on explains little; one of an onset within ``IMPULSE_LEAD``
+    before it (the kick's) explains the window better than any valve. Before the onset was
+    searched, T1 was declared degraded at 1.625 s."""
+    from cdpr_damping import fdi
+    from cdpr_damping.campaign.sampling import apply_inputs, case_inputs
+    from cdpr_damping.campaign.spec import apply_budget, load_campaign
+
+    c = load_campaign("real-robot-fdi-false-alarms")
+    sc = apply_inputs(c.scenario, case_inputs(c, 76)).replace(t_end=2.0)
+    (kick,) = sc.kicks
+    assert kick.t == pytest.approx(1.526, abs=1e-3) and kick.duration < 0.02
+    spec = apply_budget(sc.controller("MPC"), c.budget)
+    spikes, onsets = [], []
+    explains = fdi.FaultDetector._impulse_explains
+
+    def spy(self, w, g_valve):
+        out = explains(self, w, g_valve)
+        if out:
+            spikes.append(w.spike_at)
+            onsets.append(self._onset[np.nanargmin(np.abs(self._onset - kick.t))])
+        return out
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(fdi.FaultDetector, "_impulse_explains", spy)
+    try:
+        assert run_controller(sc, spec).fdi.detections == ()
+    finally:
+        mp.undo()
+    assert spikes and min(spikes) - kick.t > 0.05  # the impulse was the rival, revealed late
+    assert all(abs(o - kick.t) <= 0.005 for o in onsets)  # and the kick's onset a candidate
 
 
 @pytest.mark.parametrize("gain", ["stable", False], ids=["kalman", "exact-state"])

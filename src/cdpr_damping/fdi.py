@@ -63,12 +63,17 @@ BIAS_START = 10
 MAX_SIZE = 1.5
 
 #: Longest external impulse (a kick) the detector tells apart from a valve fault, s: an
-#: unknown wrench acting from a residual spike for at most this long.
+#: unknown wrench acting from its onset for at most this long.
 IMPULSE_MAX = 0.06
 
 #: A residual whose normalised square exceeds the chi-square quantile of this probability
-#: (per residual) starts the impulse hypothesis of each window.
+#: (per residual) makes the impulse a rival of the valve hypotheses in each window.
 IMPULSE_SPIKE = 1e-4
+
+#: How long before the residual spike that reveals it an impulse may have begun, s (the
+#: filter takes a while to show a short kick; the onset is the most significant one from
+#: this long before the spike on).
+IMPULSE_LEAD = 0.1
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,17 +273,18 @@ def _range_basis(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _Window:
     """Accumulators of one GLR window for every hypothesis, and of the unknown impulse."""
 
-    def __init__(self, n_h: int, nz: int, n_a: int, n_motion: int, n_model: int = 0):
+    def __init__(self, n_h: int, nz: int, n_a: int, n_motion: int, n_model: int = 0,
+                 n_onsets: int = 1):
         self.e = np.zeros((n_h, nz))   # signature filter states (prior errors)
         self.A = np.zeros(n_h)         # sum s' S^-1 r
         self.B = np.zeros(n_h)         # sum s' S^-1 s
         self.count = 0
-        # the unknown impulse: a wrench of any direction (the thrusters' columns span it)
-        # acting from a residual spike for at most IMPULSE_MAX
-        self.ei = np.zeros((n_a, nz))
-        self.Ai = np.zeros(n_a)
-        self.Bi = np.zeros((n_a, n_a))
-        self.impulse_from: float | None = None
+        # the unknown impulse of each onset candidate (the detector's shared signatures): a
+        # wrench of any direction (the thrusters' columns span it), over this window
+        self.Ai = np.zeros((n_onsets, n_a))
+        self.Bi = np.zeros((n_onsets, n_a, n_a))
+        self.spike_at: float | None = None  # the first residual spike in this window, s
+        self.t_start = np.inf                # when this window began, s
         # nuisances estimated jointly with every fault size: the unknown error of the motion
         # estimate (pose, velocity) at the window's start, propagated through the filter's
         # own error dynamics (not the slow states, such as the learnt offset: an error of
@@ -291,17 +297,17 @@ class _Window:
         self.A0 = np.zeros(n_nu)              # sum s0' S^-1 r
         self.B0 = np.zeros((n_nu, n_nu))      # sum s0' S^-1 s0
         self.C0 = np.zeros((n_nu, n_h))       # sum s0' S^-1 s (with every hypothesis)
-        self.C0i = np.zeros((n_nu, n_a))      # sum s0' S^-1 si (with the impulse)
+        self.C0i = np.zeros((n_nu, n_onsets, n_a))  # sum s0' S^-1 si (with each impulse)
 
     def clear(self) -> None:
         """Empty accumulators (the window starts again)."""
         self.e[:] = 0.0
         self.A[:] = 0.0
         self.B[:] = 0.0
-        self.ei[:] = 0.0
         self.Ai[:] = 0.0
         self.Bi[:] = 0.0
-        self.impulse_from = None
+        self.spike_at = None
+        self.t_start = np.inf
         m = self.n_motion
         self.e0[:] = 0.0
         self.e0[:m, :m] = np.eye(m)
@@ -347,8 +353,9 @@ class _Window:
         return A, np.where(B > 1e-12 * self.B, B, 0.0)
 
     def impulse_tests(self, precision: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """The unknown impulse's accumulators, the model errors estimated jointly (not the
-        motion error at the start: an impulse is one, seen from after it).
+        """The accumulators of the unknown impulse of every onset candidate, the model errors
+        estimated jointly (not the motion error at the start: an impulse is one, seen from
+        after it).
 
         Parameters
         ----------
@@ -357,17 +364,19 @@ class _Window:
 
         Returns
         -------
-        Ai : ndarray, shape (n_a,)
-        Bi : ndarray, shape (n_a, n_a)
+        Ai : ndarray, shape (n_onsets, n_a)
+        Bi : ndarray, shape (n_onsets, n_a, n_a)
             ``Ai - Ci' (B0m + P)^+ A0m`` and ``Bi - Ci' (B0m + P)^+ Ci`` over the model-error
-            rows; the plain ones when there are none.
+            rows, per onset; the plain ones when there are none.
         """
         m = self.n_motion
         Vk = self._nuisance_basis(m, precision)
         if Vk is None:
             return self.Ai, self.Bi
-        a0, c0 = Vk.T @ self.A0[m:], Vk.T @ self.C0i[m:]
-        return self.Ai - c0.T @ a0, self.Bi - c0.T @ c0
+        a0 = Vk.T @ self.A0[m:]
+        c0 = np.einsum("nr,nka->kra", Vk, self.C0i[m:])   # (n_onsets, rank, n_a)
+        return (self.Ai - np.einsum("kra,r->ka", c0, a0),
+                self.Bi - np.einsum("kra,krb->kab", c0, c0))
 
 
 class FaultDetector:
@@ -406,11 +415,14 @@ class FaultDetector:
     rival of every single-valve hypothesis (while it fits better, none is declared) and is
     not declared itself.
 
-    Beside the valve hypotheses, each window tests an unknown external impulse (a kick):
-    from a residual spike on, a wrench of any direction for at most :data:`IMPULSE_MAX`
-    (``rank`` free parameters). A valve hypothesis is declared only while it explains the
-    residual better than that impulse does, compared by significance (the chi-square tail
-    of each statistic with its degrees of freedom), with either residual.
+    Beside the valve hypotheses, each window tests an unknown external impulse (a kick): a
+    wrench of any direction for at most :data:`IMPULSE_MAX` from its onset (``rank`` free
+    parameters). It is a rival from a residual spike on; its onset is unknown, from
+    :data:`IMPULSE_LEAD` before that spike on (every residual interval starts a candidate;
+    the most significant one is the rival). A valve
+    hypothesis is declared only while it explains the residual better than that impulse
+    does, compared by significance (the chi-square tail of each statistic with its degrees
+    of freedom), with either residual.
     """
 
     def __init__(self, settings: FaultDetectionSettings, robot: Robot, driver: ValveDriver,
@@ -454,13 +466,20 @@ class FaultDetector:
         #: the learnt scale error of the cable damping (0.5: the robot damps 1.5 times as much
         #: as the model); 0 when not estimated
         self.damping_estimate = 0.0
+        # the unknown impulse's onset candidates: every residual interval starts one (the
+        # impulse began within it); each is kept while a window may hold it as a rival (a
+        # window is at most two lengths long, its onset up to IMPULSE_LEAD before the spike)
+        n_onsets = 2 * self.length + int(np.ceil(IMPULSE_LEAD / frame_period)) + 1
+        self._onset = np.full(n_onsets, np.nan)        # onset times, s (NaN: none yet)
+        self._onset_e = np.zeros((n_onsets, self.n_a, nz))  # their signature filter states
+        self._onset_next = 0                           # the slot the next onset takes
         self._windows = [_Window(self.n_h, nz, self.n_a, 2 * robot.n if motion_error else 0,
-                                 0 if self._damping is None else 1)
+                                 0 if self._damping is None else 1, n_onsets)
                          for _ in range(settings.windows)]
         from scipy.stats import chi2  # here: scipy.stats takes 0.3 s to import
 
         self._chi2 = chi2
-        # a residual spike starts the impulse hypothesis (chi-square of the residual's size)
+        # a residual spike makes the impulse a rival (chi-square of the residual's size)
         self._spike = {m: float(chi2.isf(IMPULSE_SPIKE, m)) for m in range(1, nz + 1)}
         self._stagger()
         self._passes = np.zeros(self.n_h, dtype=int)
@@ -500,14 +519,35 @@ class FaultDetector:
         out.append([p for i in range(self.n_a) if self.health.factor[i] > 0 for p in out[i]])
         return out
 
-    def _impulse_inputs(self, t_a: float, t_b: float, start: float
-                        ) -> list[list[tuple[int, float, float, float]]]:
-        """Per thruster column, a unit push over the part of ``[t_a, t_b)`` within
-        ``IMPULSE_MAX`` of ``start`` (the basis of the unknown impulse's wrench)."""
-        a, b = max(t_a, start), min(t_b, start + IMPULSE_MAX)
-        if b <= a:
-            return [[] for _ in range(self.n_a)]
-        return [[(i, a - t_a, b - t_a, 1.0)] for i in range(self.n_a)]
+    def _impulse_responses(self, t_a: float, t_b: float) -> np.ndarray:
+        """Per onset candidate and thruster column, the response over ``[t_a, t_b)`` to a unit
+        push over its part within ``IMPULSE_MAX`` of the onset (the basis of the unknown
+        impulse's wrench), shape ``(n_onsets, n_a, nz)``."""
+        out = np.zeros_like(self._onset_e)
+        cache: dict[tuple[float, float], np.ndarray] = {}
+        zero = np.zeros(self.nz)
+        for k, start in enumerate(self._onset):
+            if not start <= t_a < start + IMPULSE_MAX:  # (NaN: no onset in this slot)
+                continue
+            a, b = t_a, min(t_b, start + IMPULSE_MAX)
+            key = (a, b)
+            if key not in cache:
+                cache[key] = np.array([self.propagator.propagate(
+                    zero, t_b - t_a, [(i, a - t_a, b - t_a, 1.0)]) for i in range(self.n_a)])
+            out[k] = cache[key]
+        return out
+
+    def _new_onset(self, t_a: float) -> None:
+        """An impulse that began within the interval from ``t_a``: the oldest candidate's slot
+        is taken, its signature and every window's accumulators of it start again."""
+        k = self._onset_next
+        self._onset_next = (k + 1) % len(self._onset)
+        self._onset[k] = t_a
+        self._onset_e[k] = 0.0
+        for w in self._windows:
+            w.Ai[k] = 0.0
+            w.Bi[k] = 0.0
+            w.C0i[:, k] = 0.0
 
     def step(self, t_a: float, t_b: float, r: np.ndarray, S_inv: np.ndarray,
              H: np.ndarray, gain: np.ndarray | None, accepted: bool,
@@ -568,7 +608,17 @@ class FaultDetector:
                       for k in range(self.n_h)])
         if PhiT is None:
             PhiT = self.propagator.transition(h).T
-        Ui_cache: dict[float, np.ndarray] = {}
+        # the impulse's signatures, one per onset candidate (the same for every window)
+        self._new_onset(t_a)
+        self._onset_e = self._onset_e @ PhiT + self._impulse_responses(t_a, t_b)
+        si = self._onset_e @ H.T                   # (n_onsets, n_a, m)
+        Si = si @ S_inv
+        SiR = Si @ r
+        SiS = np.einsum("kam,kbm->kab", Si, si)
+        if gain is None:
+            self._onset_e[:] = 0.0
+        elif accepted:
+            self._onset_e = self._onset_e - si @ gain.T
         for w in self._windows:
             w.count += 1
             if w.count <= 0:
@@ -576,6 +626,8 @@ class FaultDetector:
             if w.count > 2 * self.length:  # restart the window (it is 2 lengths long at most)
                 w.clear()
                 w.count = 1
+            if w.count == 1:
+                w.t_start = t_a
             w.e = w.e @ PhiT + U
             s = w.e @ H.T                          # (n_h, m) signatures
             Ss = s @ S_inv
@@ -599,25 +651,12 @@ class FaultDetector:
                     w.e0[:] = 0.0
                 elif accepted:
                     w.e0 = w.e0 - s0 @ gain.T
-            if w.impulse_from is None and spike:
-                w.impulse_from = t_a  # the impulse began within this interval
-            if w.impulse_from is not None:
-                start = w.impulse_from
-                if start not in Ui_cache:
-                    pulses = self._impulse_inputs(t_a, t_b, start)
-                    Ui_cache[start] = np.array([self.propagator.propagate(zero, h, p) if p
-                                                else zero for p in pulses])
-                w.ei = w.ei @ PhiT + Ui_cache[start]
-                si = w.ei @ H.T                    # (n_a, m)
-                Si = si @ S_inv
-                w.Ai += Si @ r
-                w.Bi += Si @ si.T
-                if w.e0.shape[0]:
-                    w.C0i += S0 @ si.T
-                if gain is None:
-                    w.ei[:] = 0.0
-                elif accepted:
-                    w.ei = w.ei - si @ gain.T
+            if w.spike_at is None and spike:
+                w.spike_at = t_a  # the impulse was revealed within this interval
+            w.Ai += SiR
+            w.Bi += SiS
+            if w.e0.shape[0]:
+                w.C0i += np.einsum("nm,kam->nka", S0, si)
         return self._decide(t_b)
 
     def _learn_damping(self, r: np.ndarray, U0: np.ndarray, PhiT: np.ndarray, h: float,
@@ -643,18 +682,30 @@ class FaultDetector:
         return r - delta * sg
 
     def _impulse_explains(self, w: _Window, g_valve: float) -> bool:
-        """Whether an unknown impulse explains window ``w`` at least as significantly as the
-        valve hypothesis of statistic ``g_valve`` (one degree of freedom)."""
-        if w.impulse_from is None or not np.any(w.Bi):
+        """Whether an unknown impulse, of some onset, explains window ``w`` at least as
+        significantly as the valve hypothesis of statistic ``g_valve`` (one degree of
+        freedom); only after a residual spike, of an onset within the window from
+        ``IMPULSE_LEAD`` before the spike on."""
+        if w.spike_at is None:
             return False
         Ai, Bi = w.impulse_tests(self._model_B + self._model_prior)
-        V, lam = _range_basis(Bi)
-        rank = len(lam)
-        if rank == 0:
+        # onsets within the window (as a valve fault's, whose signature starts with it)
+        live = self._onset >= max(w.spike_at - IMPULSE_LEAD, w.t_start) - 1e-9  # NaN: False
+        Ai, Bi = Ai[live], Bi[live]
+        if not len(Ai):
             return False
-        proj = V.T @ Ai
-        g_imp = float(np.sum(proj**2 / lam)) / self._scale
-        return bool(self._chi2.logsf(g_imp, rank) <= self._chi2.logsf(g_valve, 1))
+        lam, V = np.linalg.eigh(0.5 * (Bi + Bi.transpose(0, 2, 1)))
+        top = lam.max(axis=1, keepdims=True)
+        keep = (lam > 1e-9 * top) & (top > 0)           # each onset's numerical range
+        proj = np.einsum("kab,ka->kb", V, Ai)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g_imp = np.where(keep, proj**2 / lam, 0.0).sum(axis=1) / self._scale
+        rank = keep.sum(axis=1)
+        if not np.any(rank):
+            return False
+        # the most significant onset, its tail corrected for the search (Bonferroni)
+        best = float(np.min(self._chi2.logsf(g_imp[rank > 0], rank[rank > 0])))
+        return bool(best + np.log(np.count_nonzero(rank)) <= self._chi2.logsf(g_valve, 1))
 
     def _decide(self, t_b: float) -> list[Detection]:
         """The tests of every window at ``t_b``: the faults declared (none: empty)."""
