@@ -337,6 +337,53 @@ def test_the_damping_error_removes_the_false_alarm_after_a_kick():
     assert run_controller(on, spec).fdi.detections == ()
 
 
+@pytest.mark.parametrize("gain", ["stable", False], ids=["kalman", "exact-state"])
+def test_the_impulse_of_the_right_onset_explains_a_push(planar, gain):
+    """A constant wrench pushing for ``IMPULSE_MAX`` from step 3, propagated through the
+    filter recursion (or the one-step response), no noise. The onset candidate of step 3
+    recovers the wrench exactly and its statistic is the whole residual energy ``sum r'
+    S^-1 r`` (the data lie in its span); an onset one step later or earlier explains less."""
+    from cdpr_damping import fdi
+
+    det = _detector(planar, persistence=10**6)
+    n_a, n, h = det.n_a, planar.n, 0.01
+    Hm = np.hstack([np.eye(3), np.zeros((3, 3))]) if gain else np.eye(2 * n)
+    K = np.vstack([0.5 * np.eye(n), 0.1 / h * np.eye(n)]) if gain else None
+    S_inv = np.diag([1e8, 1e8, 1e7]) if gain else np.diag(np.r_[np.full(n, 1e12),
+                                                                 np.full(n, 1e8)])
+    c = np.array([0.3, -0.2, 0.1, 0.4])        # the push, in thruster columns (N)
+    onset, push = 3, int(round(fdi.IMPULSE_MAX / h))
+    x, energy = np.zeros(det.nz), 0.0
+    for k in range(14):
+        t_a, t_b = k * h, (k + 1) * h
+        x = det.propagator.transition(h) @ x
+        if onset <= k < onset + push:
+            x = x + det.propagator.propagate(np.zeros(det.nz), h,
+                                             [(i, 0.0, h, c[i]) for i in range(n_a)])
+        nu = Hm @ x
+        if k >= onset:
+            energy += float(nu @ S_inv @ nu)
+        det.step(t_a, t_b, nu, S_inv, Hm, K, True)
+        x = x - K @ nu if gain else 0.0 * x
+    w = det._windows[0]
+    assert w.t_start == 0.0
+    Ai, Bi = w.impulse_tests(det._model_B + det._model_prior)
+    k3 = int(np.flatnonzero(np.isclose(det._onset, onset * h))[0])
+    k4 = int(np.flatnonzero(np.isclose(det._onset, (onset + 1) * h))[0])
+    V, lam = fdi._range_basis(Bi[k3])
+    assert len(lam) == n                       # the wrench's rank (4 columns, 3 axes)
+    c_hat = V @ ((V.T @ Ai[k3]) / lam)
+    g = np.zeros(len(Ai))
+    for j in range(len(Ai)):
+        if np.any(Bi[j]):
+            Vj, lamj = fdi._range_basis(Bi[j])
+            g[j] = float(np.sum((Vj.T @ Ai[j]) ** 2 / lamj))
+    assert int(np.argmax(g)) == k3 and g[k4] < 0.99 * g[k3]
+    W = W_ax(planar, planar.x_e)
+    np.testing.assert_allclose(W @ c_hat, W @ c, rtol=1e-6, atol=1e-9 * np.abs(W @ c).max())
+    assert g[k3] == pytest.approx(energy, rel=1e-6)
+
+
 @pytest.mark.slow
 def test_a_kick_revealed_late_is_not_a_valve_fault():
     """The false-alarm campaign's case 76 (MPC): a 17 ms kick at 1.526 s, too small for a

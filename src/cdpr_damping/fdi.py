@@ -297,7 +297,9 @@ class _Window:
         self.A0 = np.zeros(n_nu)              # sum s0' S^-1 r
         self.B0 = np.zeros((n_nu, n_nu))      # sum s0' S^-1 s0
         self.C0 = np.zeros((n_nu, n_h))       # sum s0' S^-1 s (with every hypothesis)
-        self.C0i = np.zeros((n_nu, n_onsets, n_a))  # sum s0' S^-1 si (with each impulse)
+        # sum s0' S^-1 si over the model-error rows only (the impulse is tested without the
+        # motion error at the start: an impulse is one, seen from after it)
+        self.C0i = np.zeros((n_model, n_onsets, n_a))
 
     def clear(self) -> None:
         """Empty accumulators (the window starts again)."""
@@ -374,7 +376,7 @@ class _Window:
         if Vk is None:
             return self.Ai, self.Bi
         a0 = Vk.T @ self.A0[m:]
-        c0 = np.einsum("nr,nka->kra", Vk, self.C0i[m:])   # (n_onsets, rank, n_a)
+        c0 = np.einsum("nr,nka->kra", Vk, self.C0i)   # (n_onsets, rank, n_a)
         return (self.Ai - np.einsum("kra,r->ka", c0, a0),
                 self.Bi - np.einsum("kra,krb->kab", c0, c0))
 
@@ -655,8 +657,8 @@ class FaultDetector:
                 w.spike_at = t_a  # the impulse was revealed within this interval
             w.Ai += SiR
             w.Bi += SiS
-            if w.e0.shape[0]:
-                w.C0i += np.einsum("nm,kam->nka", S0, si)
+            if w.C0i.shape[0]:  # (model-error rows: S0 was computed above)
+                w.C0i += np.einsum("nm,kam->nka", S0[w.n_motion:], si)
         return self._decide(t_b)
 
     def _learn_damping(self, r: np.ndarray, U0: np.ndarray, PhiT: np.ndarray, h: float,
