@@ -252,6 +252,19 @@ def test_a_kick_is_not_read_as_a_valve_fault_with_the_exact_state():
     assert found[0][3] < 1.1
 
 
+def _filter_setup(det, gain, h=0.01, rng=None):
+    """The synthetic filter of :func:`_filter_stream`: ``H``, the gain (``None``: the exact
+    state) and the residual's inverse covariance."""
+    n = det.robot.n
+    Hm = np.hstack([np.eye(3), np.zeros((3, 3))]) if gain else np.eye(2 * n)
+    K = 0.3 * rng.standard_normal((det.nz, 3)) if gain and rng is not None else None
+    if gain == "stable":
+        K = np.vstack([0.5 * np.eye(n), 0.1 / h * np.eye(n)])
+    S_inv = np.diag([1e8, 1e8, 1e7]) if gain else np.diag(np.r_[np.full(n, 1e12),
+                                                                 np.full(n, 1e8)])
+    return Hm, K, S_inv
+
+
 def _filter_stream(det, size, hyp, x0, steps=8, h=0.01, damping=0.0, gain=True,
                    fault_from=0):
     """Innovations of a filter whose error starts at ``x0`` and is driven by hypothesis
@@ -267,13 +280,8 @@ def _filter_stream(det, size, hyp, x0, steps=8, h=0.01, damping=0.0, gain=True,
 
     n_a, n = det.n_a, det.robot.n
     det.driver.command(0.0, 0.0, 1.0, ValveCommand(np.zeros(n_a), np.ones(n_a)))  # all open
-    rng = np.random.default_rng(3)
-    Hm = np.hstack([np.eye(3), np.zeros((3, 3))]) if gain else np.eye(2 * n)
-    K = 0.3 * rng.standard_normal((det.nz, 3)) if gain else None  # any gain: same algebra
-    if gain == "stable":
-        K = np.vstack([0.5 * np.eye(n), 0.1 / h * np.eye(n)])
-    S_inv = np.diag([1e8, 1e8, 1e7]) if gain else np.diag(np.r_[np.full(n, 1e12),
-                                                                 np.full(n, 1e8)])
+    # any gain: the same algebra (a random one unless "stable")
+    Hm, K, S_inv = _filter_setup(det, gain, h, np.random.default_rng(3))
     # a force enters the rates through M^-1, independently of the detector's own map
     Minv = np.linalg.inv(linearize(det.robot).M)
     force = ModalPropagator(det.propagator.A, np.vstack([np.zeros((n, n)), Minv]))
@@ -347,10 +355,7 @@ def test_the_impulse_of_the_right_onset_explains_a_push(planar, gain):
 
     det = _detector(planar, persistence=10**6)
     n_a, n, h = det.n_a, planar.n, 0.01
-    Hm = np.hstack([np.eye(3), np.zeros((3, 3))]) if gain else np.eye(2 * n)
-    K = np.vstack([0.5 * np.eye(n), 0.1 / h * np.eye(n)]) if gain else None
-    S_inv = np.diag([1e8, 1e8, 1e7]) if gain else np.diag(np.r_[np.full(n, 1e12),
-                                                                 np.full(n, 1e8)])
+    Hm, K, S_inv = _filter_setup(det, gain, h)
     c = np.array([0.3, -0.2, 0.1, 0.4])        # the push, in thruster columns (N)
     onset, push = 3, int(round(fdi.IMPULSE_MAX / h))
     x, energy = np.zeros(det.nz), 0.0
@@ -385,12 +390,12 @@ def test_the_impulse_of_the_right_onset_explains_a_push(planar, gain):
 
 
 @pytest.mark.slow
-def test_a_kick_revealed_late_is_not_a_valve_fault():
+def test_a_kick_revealed_late_is_not_a_valve_fault(monkeypatch):
     """The false-alarm campaign's case 76 (MPC): a 17 ms kick at 1.526 s, too small for a
     residual spike; the spike comes 70 ms later, while the MPC fires after the kick. An
     impulse from that spike on explains little; one of an onset within ``IMPULSE_LEAD``
-    before it (the kick's) explains the window better than any valve. Before the onset was
-    searched, T1 was declared degraded at 1.625 s."""
+    before it (the kick's, within two frames) explains the window better than any valve.
+    Before the onset was searched, T1 was declared degraded at 1.625 s."""
     from cdpr_damping import fdi
     from cdpr_damping.campaign.sampling import apply_inputs, case_inputs
     from cdpr_damping.campaign.spec import apply_budget, load_campaign
@@ -407,17 +412,18 @@ def test_a_kick_revealed_late_is_not_a_valve_fault():
         out = explains(self, w, g_valve)
         if out:
             spikes.append(w.spike_at)
-            onsets.append(self._onset[np.nanargmin(np.abs(self._onset - kick.t))])
+            nearest.append(self._onset[np.nanargmin(np.abs(self._onset - kick.t))])
+            onsets.append(self._impulse_rival(w)[1])
         return out
 
-    mp = pytest.MonkeyPatch()
-    mp.setattr(fdi.FaultDetector, "_impulse_explains", spy)
-    try:
-        assert run_controller(sc, spec).fdi.detections == ()
-    finally:
-        mp.undo()
+    nearest = []
+    monkeypatch.setattr(fdi.FaultDetector, "_impulse_explains", spy)
+    assert run_controller(sc, spec).fdi.detections == ()
     assert spikes and min(spikes) - kick.t > 0.05  # the impulse was the rival, revealed late
-    assert all(abs(o - kick.t) <= 0.005 for o in onsets)  # and the kick's onset a candidate
+    assert all(abs(o - kick.t) <= 0.005 for o in nearest)  # the kick's onset a candidate
+    # and the winning onset is the kick's, within two frames (the push's shape is a constant
+    # wrench for IMPULSE_MAX: the best fit of a 17 ms kick starts a frame early)
+    assert all(-0.01 <= o - kick.t <= 0.005 for o in onsets)
 
 
 @pytest.mark.parametrize("gain", ["stable", False], ids=["kalman", "exact-state"])

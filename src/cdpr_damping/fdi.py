@@ -261,12 +261,17 @@ def _complement(intervals: list[tuple[float, float]], t_a: float, t_b: float
     return out
 
 
+def _in_range(lam: np.ndarray) -> np.ndarray:
+    """Which eigenvalues (last axis) span the numerical range: those above 1e-9 of the
+    largest (none when every one is zero)."""
+    return lam > 1e-9 * np.maximum(lam.max(axis=-1, keepdims=True), 1e-300)
+
+
 def _range_basis(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvectors and eigenvalues of the symmetric PSD ``B`` on its numerical range (the
-    eigenvalues above 1e-9 of the largest): ``B^+ = V diag(1 / lam) V'``. Empty when ``B``
-    is zero."""
+    """Eigenvectors and eigenvalues of the symmetric PSD ``B`` on its numerical range
+    (:func:`_in_range`): ``B^+ = V diag(1 / lam) V'``. Empty when ``B`` is zero."""
     lam, V = np.linalg.eigh(0.5 * (B + B.T))
-    keep = lam > 1e-9 * max(float(lam.max()), 1e-300)
+    keep = _in_range(lam)
     return V[:, keep], lam[keep]
 
 
@@ -683,31 +688,36 @@ class FaultDetector:
         self._model_sig = g
         return r - delta * sg
 
-    def _impulse_explains(self, w: _Window, g_valve: float) -> bool:
-        """Whether an unknown impulse, of some onset, explains window ``w`` at least as
-        significantly as the valve hypothesis of statistic ``g_valve`` (one degree of
-        freedom); only after a residual spike, of an onset within the window from
+    def _impulse_rival(self, w: _Window) -> tuple[float, float] | None:
+        """The unknown impulse that rivals the valves in window ``w``: the log tail of its
+        statistic, corrected for the onset search (Bonferroni), and its onset, s; ``None``
+        before a residual spike or while no onset has a response. The onsets searched lie
+        within the window (as a valve fault's, whose signature starts with it), from
         ``IMPULSE_LEAD`` before the spike on."""
         if w.spike_at is None:
-            return False
+            return None
         Ai, Bi = w.impulse_tests(self._model_B + self._model_prior)
-        # onsets within the window (as a valve fault's, whose signature starts with it)
-        live = self._onset >= max(w.spike_at - IMPULSE_LEAD, w.t_start) - 1e-9  # NaN: False
-        Ai, Bi = Ai[live], Bi[live]
-        if not len(Ai):
-            return False
-        lam, V = np.linalg.eigh(0.5 * (Bi + Bi.transpose(0, 2, 1)))
-        top = lam.max(axis=1, keepdims=True)
-        keep = (lam > 1e-9 * top) & (top > 0)           # each onset's numerical range
-        proj = np.einsum("kab,ka->kb", V, Ai)
+        live = np.flatnonzero(  # (NaN onsets: none yet, never live)
+            self._onset >= max(w.spike_at - IMPULSE_LEAD, w.t_start) - 1e-9)
+        lam, V = np.linalg.eigh(0.5 * (Bi[live] + Bi[live].transpose(0, 2, 1)))
+        keep = _in_range(lam)                           # each onset's numerical range
+        proj = np.einsum("kab,ka->kb", V, Ai[live])
         with np.errstate(divide="ignore", invalid="ignore"):
             g_imp = np.where(keep, proj**2 / lam, 0.0).sum(axis=1) / self._scale
         rank = keep.sum(axis=1)
-        if not np.any(rank):
-            return False
-        # the most significant onset, its tail corrected for the search (Bonferroni)
-        best = float(np.min(self._chi2.logsf(g_imp[rank > 0], rank[rank > 0])))
-        return bool(best + np.log(np.count_nonzero(rank)) <= self._chi2.logsf(g_valve, 1))
+        live, g_imp, rank = live[rank > 0], g_imp[rank > 0], rank[rank > 0]
+        if not len(live):
+            return None
+        logsf = self._chi2.logsf(g_imp, rank)
+        k = int(np.argmin(logsf))
+        return float(logsf[k]) + float(np.log(len(live))), float(self._onset[live[k]])
+
+    def _impulse_explains(self, w: _Window, g_valve: float) -> bool:
+        """Whether an unknown impulse, of some onset, explains window ``w`` at least as
+        significantly as the valve hypothesis of statistic ``g_valve`` (one degree of
+        freedom; :meth:`_impulse_rival`)."""
+        rival = self._impulse_rival(w)
+        return rival is not None and rival[0] <= float(self._chi2.logsf(g_valve, 1))
 
     def _decide(self, t_b: float) -> list[Detection]:
         """The tests of every window at ``t_b``: the faults declared (none: empty)."""
