@@ -37,7 +37,7 @@ and estimates what remains of it in each window jointly with the fault sizes.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -275,6 +275,32 @@ def _range_basis(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return V[:, keep], lam[keep]
 
 
+def _log_tail(g: Any, dof: Any) -> np.ndarray:
+    """Log tail probability of the chi-square distribution, ``log P(X > g)``, finite where
+    scipy's underflows (from ``g`` of about 1500 on): there the leading term of its
+    asymptotic series, ``-g/2 + (k/2 - 1) log(g/2) - log Gamma(k/2)`` (relative error about
+    ``(k/2 - 1) / (g/2)``), so that large statistics still compare by size."""
+    from scipy.special import gammaln
+    from scipy.stats import chi2
+
+    g, k = np.broadcast_arrays(np.asarray(g, float), np.asarray(dof, float))
+    out = np.asarray(chi2.logsf(g, k), float)
+    low = ~np.isfinite(out) & (g > 0)
+    if np.any(low):
+        gl, kl = g[low], k[low]
+        out = out.copy()
+        out[low] = -gl / 2 + (kl / 2 - 1) * np.log(gl / 2) - gammaln(kl / 2)
+    return out
+
+
+class _Impulse(NamedTuple):
+    """The unknown impulse that best explains a window (:meth:`FaultDetector._impulse_rival`)."""
+
+    log_tail: float    # log tail probability of its statistic, Bonferroni-corrected
+    onset: float       # s
+    push: np.ndarray   # its wrench in the thrusters' columns (fractions of rated thrust)
+
+
 class _Window:
     """Accumulators of one GLR window for every hypothesis, and of the unknown impulse."""
 
@@ -493,6 +519,12 @@ class FaultDetector:
         self._scale = 1.0  # running normalised residual variance (>= 1)
         self._done = np.zeros(self.n_h, dtype=bool)
         self._quiet_until = -np.inf
+        # the span of the thrusters' columns (the impulse's wrench lives in it), full rank
+        _, sv, Vt = np.linalg.svd(np.asarray(propagator.B, float)[:, : self.n_a],
+                                  full_matrices=False)
+        self._wrench_rows = (sv[:, None] * Vt)[sv > 1e-9 * sv.max()]
+        #: onsets of the kicks found (impulses too large for any valve fault), s
+        self.kicks: list[float] = []
         #: declarations before this time are ``"failed"`` (kind unknown), s
         self.kind_known_after = -np.inf
 
@@ -688,12 +720,11 @@ class FaultDetector:
         self._model_sig = g
         return r - delta * sg
 
-    def _impulse_rival(self, w: _Window) -> tuple[float, float] | None:
-        """The unknown impulse that rivals the valves in window ``w``: the log tail of its
-        statistic, corrected for the onset search (Bonferroni), and its onset, s; ``None``
-        before a residual spike or while no onset has a response. The onsets searched lie
-        within the window (as a valve fault's, whose signature starts with it), from
-        ``IMPULSE_LEAD`` before the spike on."""
+    def _impulse_rival(self, w: _Window) -> _Impulse | None:
+        """The unknown impulse that rivals the valves in window ``w`` (the most significant
+        onset); ``None`` before a residual spike or while no onset has a response. The
+        onsets searched lie within the window (as a valve fault's, whose signature starts
+        with it), from ``IMPULSE_LEAD`` before the spike on."""
         if w.spike_at is None:
             return None
         Ai, Bi = w.impulse_tests(self._model_B + self._model_prior)
@@ -703,24 +734,80 @@ class FaultDetector:
         keep = _in_range(lam)                           # each onset's numerical range
         proj = np.einsum("kab,ka->kb", V, Ai[live])
         with np.errstate(divide="ignore", invalid="ignore"):
-            g_imp = np.where(keep, proj**2 / lam, 0.0).sum(axis=1) / self._scale
+            coef = np.where(keep, proj / lam, 0.0)      # the fit in the eigenbasis
+        g_imp = (coef * proj).sum(axis=1) / self._scale
         rank = keep.sum(axis=1)
-        live, g_imp, rank = live[rank > 0], g_imp[rank > 0], rank[rank > 0]
+        ok = rank > 0
+        live, g_imp, rank, coef, V = live[ok], g_imp[ok], rank[ok], coef[ok], V[ok]
         if not len(live):
             return None
-        logsf = self._chi2.logsf(g_imp, rank)
+        logsf = _log_tail(g_imp, rank)
         k = int(np.argmin(logsf))
-        return float(logsf[k]) + float(np.log(len(live))), float(self._onset[live[k]])
+        return _Impulse(float(logsf[k]) + float(np.log(len(live))),
+                        float(self._onset[live[k]]), V[k] @ coef[k])
 
-    def _impulse_explains(self, w: _Window, g_valve: float) -> bool:
-        """Whether an unknown impulse, of some onset, explains window ``w`` at least as
+    def _impulse_explains(self, w: _Window, g_valve: float) -> _Impulse | None:
+        """The unknown impulse (of some onset) if it explains window ``w`` at least as
         significantly as the valve hypothesis of statistic ``g_valve`` (one degree of
-        freedom; :meth:`_impulse_rival`)."""
+        freedom; :meth:`_impulse_rival`), else ``None``."""
         rival = self._impulse_rival(w)
-        return rival is not None and rival[0] <= float(self._chi2.logsf(g_valve, 1))
+        if rival is None or rival.log_tail > float(_log_tail(g_valve, 1)):
+            return None
+        return rival
+
+    def _kick(self) -> _Impulse | None:
+        """An impulse that some window finds significant (its corrected tail below
+        ``false_alarm``) and that no valve fault could give (:meth:`beyond_valves`)."""
+        log_alpha = float(np.log(self.settings.false_alarm))
+        for w in self._windows:
+            if w.count < self.min_count or w.spike_at is None:
+                continue
+            rival = self._impulse_rival(w)
+            if rival is not None and rival.log_tail <= log_alpha and self.beyond_valves(
+                    rival.push):
+                return rival
+        return None
+
+    def beyond_valves(self, push: np.ndarray) -> bool:
+        """Whether no valve faults could give the wrench of ``push``: every way of writing it
+        in the thrusters' columns needs more than ``MAX_SIZE`` of some valve's rated thrust
+        (a linear programme: the smallest largest share).
+
+        Parameters
+        ----------
+        push : ndarray, shape (n_a,)
+            A wrench in the thrusters' columns (fractions of each valve's rated thrust).
+
+        Returns
+        -------
+        bool
+        """
+        from scipy.optimize import linprog  # here: rarely needed, slow to import
+
+        G = self._wrench_rows
+        n_a = self.n_a
+        least = np.linalg.lstsq(G, G @ push, rcond=None)[0]  # one way of writing it
+        if np.abs(least).max() <= MAX_SIZE:
+            return False
+        # min s over (u, s): G u = G push, -s <= u_i <= s
+        eye = np.eye(n_a)
+        res = linprog(np.r_[np.zeros(n_a), 1.0],
+                      A_ub=np.block([[eye, -np.ones((n_a, 1))], [-eye, -np.ones((n_a, 1))]]),
+                      b_ub=np.zeros(2 * n_a), A_eq=np.c_[G, np.zeros(len(G))], b_eq=G @ push,
+                      bounds=[(None, None)] * n_a + [(0.0, None)], method="highs")
+        return bool(res.status == 0 and res.x[-1] > MAX_SIZE)
 
     def _decide(self, t_b: float) -> list[Detection]:
         """The tests of every window at ``t_b``: the faults declared (none: empty)."""
+        kick = self._kick()
+        if kick is not None:
+            # a kick for sure: the estimator (its learnt offset too) carries its error for a
+            # while, which is no valve's signature; the windows start again after a pause,
+            # as after a declaration
+            self.kicks.append(kick.onset)
+            self._passes[:] = 0
+            self._pause(t_b)
+            return []
         best, g_best, size_best, w_best = -1, 0.0, 0.0, None
         # best statistic of each hypothesis over the windows, whatever the magnitude of its
         # size (not its sign: a negative loss or extra thrust is impossible): a hypothesis
@@ -768,9 +855,10 @@ class FaultDetector:
             return []
         return [self._declare(t_b, best, size_best, g_best)]
 
-    def _after_declaring(self, t: float) -> None:
-        self.restart()  # the model now includes the fault: start again, after a pause in
-        # which the estimator settles with its new valve model
+    def _pause(self, t: float) -> None:
+        """Start every window again after ``holdoff`` from ``t`` (a declaration: the
+        estimator settles with its new valve model; a kick: it catches up with it)."""
+        self.restart()
         self._quiet_until = t + self.settings.holdoff
 
     def _declare(self, t: float, k: int, size: float, g: float, hypothesis: str = "",
@@ -796,7 +884,7 @@ class FaultDetector:
                         hypothesis or ("loss" if k < self.n_a else "extra"))
         self.detections.append(det)
         if restart:
-            self._after_declaring(t)
+            self._pause(t)
         return det
 
 
