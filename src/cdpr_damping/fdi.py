@@ -29,7 +29,8 @@ When the filter, once converged, resynchronises (it lost track: a kick, or a fau
 frames), every test window starts again: the residuals before describe errors it no longer
 has, and a kick would otherwise read as a stuck-open valve. With ``start_error``, each window
 also estimates the filter's motion error at its start, jointly with the fault sizes (a
-nuisance parameter of the GLR). With ``damping_error``, the detector learns the robot's cable
+nuisance parameter of the GLR). A kick too large for any valve fault pauses the tests for
+``holdoff``, as a declaration does. With ``damping_error``, the detector learns the robot's cable
 damping against the model's from the run's residuals, tests the residuals corrected by it,
 and estimates what remains of it in each window jointly with the fault sizes.
 """
@@ -114,7 +115,8 @@ class FaultDetectionSettings(Settings):
         its covariance has first converged to the steady one or it has resynchronised after
         losing track (its innovations are not white before); with any estimator, none for
         ``holdoff`` seconds after a declaration (the estimator settles on its new valve
-        model), s.
+        model) nor after a kick too large for any valve fault (the estimator catches up
+        with it), s.
     start_error : bool
         With a Kalman filter: estimate the error of its motion estimate (pose, velocity) at
         each window's start jointly with every fault size, the fault's signature projected
@@ -455,7 +457,12 @@ class FaultDetector:
     the most significant one is the rival). A valve
     hypothesis is declared only while it explains the residual better than that impulse
     does, compared by significance (the chi-square tail of each statistic with its degrees
-    of freedom), with either residual.
+    of freedom), with either residual. An impulse that is significant by itself (its
+    corrected tail below ``false_alarm``) and that no valve faults could give
+    (:meth:`beyond_valves`) is a kick for sure: its onset joins :attr:`kicks` and every
+    window starts again after ``holdoff``. The estimator, its learnt offset too, carries a
+    large kick's error for a while after it, which a window that starts after the kick's
+    spike (so without the impulse as rival) would read as a valve fault.
     """
 
     def __init__(self, settings: FaultDetectionSettings, robot: Robot, driver: ValveDriver,
