@@ -635,22 +635,25 @@ def test_a_missing_extra_is_one_error_line_with_the_install_hint(tmp_path, monke
     assert err[-1].startswith("error: tqdm is needed") and 'cdpr-damping[campaign]' in err[-1]
 
 
-def test_rows_count_the_fault_declarations(tmp_path):
+def test_rows_count_the_fault_declarations_and_the_kicks_found(tmp_path):
+    from cdpr_damping.disturbances import Kick
     from cdpr_damping.fdi import FaultDetectionSettings
     from cdpr_damping.valves import FaultSettings
 
     c = campaign_from_dict(small(controllers=["PWM"], cases=1, t_end=1.5))
     base = case_inputs(c, 0)
-    for faults, fdi, expected in (((), FaultDetectionSettings(), 0),
-                                  ((FaultSettings(valve=1, kind="stuck_open", t=0.5),),
-                                   FaultDetectionSettings(), 1),
-                                  ((), FaultDetectionSettings(detect=False), None)):
-        sc = c.scenario.replace(faults=faults, fdi=fdi)
+    stuck = (FaultSettings(valve=1, kind="stuck_open", t=0.5),)
+    push = (Kick(t=0.8, duration=0.05, wrench=[20.0, -15.0, 0.5]),)  # far beyond 4 x 2 N
+    on, off = FaultDetectionSettings(), FaultDetectionSettings(detect=False)
+    for faults, kicks, fdi, declared, found in (((), (), on, 0, 0), (stuck, (), on, 1, 0),
+                                                ((), push, on, 0, 1), ((), (), off, None, None)):
+        sc = c.scenario.replace(faults=faults, kicks=kicks, fdi=fdi)
         row = run_task(Task(sc, base, c.controllers[0]))
         assert row["status"] == "ok", row["error"]
-        got = row["fdi_declarations"]
-        assert (got is None or (isinstance(got, float) and math.isnan(got))) if expected is None \
-            else got == expected
+        for name, expected in (("fdi_declarations", declared), ("fdi_kicks", found)):
+            got = row[name]
+            assert (got is None or (isinstance(got, float) and math.isnan(got))) \
+                if expected is None else got == expected, (name, got, expected)
 
 
 @pytest.mark.slow

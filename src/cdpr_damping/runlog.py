@@ -88,11 +88,15 @@ class FaultReport:
         Its declarations, in order.
     faults : tuple of FaultSettings
         The faults injected into the valves.
+    kicks : tuple of float
+        Onsets of the kicks the detector found (impulses no valve faults could give, after
+        which it paused its tests), s.
     """
 
     detect: bool = False
     detections: tuple[Detection, ...] = ()
     faults: tuple[FaultSettings, ...] = ()
+    kicks: tuple[float, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly record.
@@ -102,7 +106,7 @@ class FaultReport:
         dict
         """
         return {"detect": self.detect, "detections": [d.to_dict() for d in self.detections],
-                "faults": [f.to_dict() for f in self.faults]}
+                "faults": [f.to_dict() for f in self.faults], "kicks": list(self.kicks)}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> FaultReport:
@@ -117,7 +121,8 @@ class FaultReport:
         FaultReport
         """
         return cls(bool(data["detect"]), tuple(Detection(**d) for d in data["detections"]),
-                   tuple(FaultSettings.from_dict(f) for f in data["faults"]))
+                   tuple(FaultSettings.from_dict(f) for f in data["faults"]),
+                   tuple(float(t) for t in data.get("kicks", ())))
 
 
 @dataclass(frozen=True)

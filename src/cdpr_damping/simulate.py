@@ -724,7 +724,9 @@ class Loop:
         log.estimator = EstimatorReport(type=est.name, frames=int(est.processed),
                                         rejected=int(est.rejected), resyncs=int(est.resyncs))
         log.fdi = FaultReport(detect=side.monitor is not None,
-                              detections=tuple(rec.detections), faults=self.faults)
+                              detections=tuple(rec.detections), faults=self.faults,
+                              kicks=() if side.monitor is None else tuple(
+                                  side.monitor.detector.kicks))
         n = robot.n
         log.est_t = np.array(rec.est_t)
         log.est = np.array(rec.est).reshape(-1, 2 * n)

@@ -79,6 +79,10 @@ def _fdi_declarations(m: Metrics, log: RunLog) -> int | None:
     return len(log.fdi.detections) if log.fdi is not None and log.fdi.detect else None
 
 
+def _fdi_kicks(m: Metrics, log: RunLog) -> int | None:
+    return len(log.fdi.kicks) if log.fdi is not None and log.fdi.detect else None
+
+
 def _fdi(name: str) -> Callable[[Metrics, RunLog], Any]:
     """The extraction of one of the detector's columns (see :func:`fdi_values`)."""
     def get(m: Metrics, log: RunLog) -> Any:
@@ -183,6 +187,9 @@ def metric_columns(labels: tuple[str, ...]) -> list[Column]:
              Column("fdi_declarations", "int", "", None,
                     "valve faults the detector declared (in a fault-free campaign: false "
                     "alarms; empty when the detector is off)", _fdi_declarations),
+             Column("fdi_kicks", "int", "", None,
+                    "kicks the detector found (impulses no valve faults could give, after "
+                    "which it paused its tests); empty when the detector is off", _fdi_kicks),
              Column("fdi_false_alarms", "int", "", None,
                     "declarations before the first injected fault starts (all of them in a "
                     "run without faults); empty when the detector is off",
