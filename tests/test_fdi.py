@@ -431,7 +431,8 @@ def test_a_push_no_valve_could_give_pauses_the_windows(planar, gain):
     """A push of eight times the rated thrust of each valve: the impulse explains it, no
     valve fault could give it (:meth:`beyond_valves`), so it is a kick: its onset is recorded
     and every window starts again after ``holdoff`` (nothing accumulates before), where a
-    valve-sized push (the test below) leaves the windows testing."""
+    valve-sized push (the test below) leaves the windows testing. The kick is found once,
+    and its slot is kept until its response has decayed."""
     det = _detector(planar, persistence=10**6)
     c = 8.0 * np.array([1.0, -1.0, 1.0, 1.0])
     assert det.beyond_valves(c)
@@ -439,6 +440,16 @@ def test_a_push_no_valve_could_give_pauses_the_windows(planar, gain):
     assert len(det.kicks) == 1 and det.kicks[0] == pytest.approx(0.03, abs=0.011)
     assert det._quiet_until == pytest.approx(det.kicks[0] + det.settings.holdoff, abs=0.03)
     assert det.detections == [] and all(not np.any(w.A) for w in det._windows)
+    # the kick's slot is kept while its response lasts (a rival of the windows after the
+    # pause): with the filter, its response outlasts the push; the exact state's one-step
+    # residual has no memory, so it is forgotten once the push is over
+    assert (det._pinned is not None) == bool(gain)
+    if gain:
+        assert det._onset[det._pinned] == det.kicks[0]
+    det = _detector(planar, persistence=10**6)
+    _push_stream(det, c, gain, onset=3, steps=60)   # the windows test again from 0.34 s
+    assert len(det.kicks) == 1 and det.detections == [] and det._pinned is None
+    assert all(w.count > 0 for w in det._windows)
 
 
 @pytest.mark.parametrize("gain", ["stable", False], ids=["kalman", "exact-state"])

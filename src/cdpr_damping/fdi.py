@@ -301,6 +301,7 @@ class _Impulse(NamedTuple):
     log_tail: float    # log tail probability of its statistic, Bonferroni-corrected
     onset: float       # s
     push: np.ndarray   # its wrench in the thrusters' columns (fractions of rated thrust)
+    slot: int          # its onset candidate's slot
 
 
 class _Window:
@@ -462,7 +463,8 @@ class FaultDetector:
     (:meth:`beyond_valves`) is a kick for sure: its onset joins :attr:`kicks` and every
     window starts again after ``holdoff``. The estimator, its learnt offset too, carries a
     large kick's error for a while after it, which a window that starts after the kick's
-    spike (so without the impulse as rival) would read as a valve fault.
+    spike (so without the impulse as rival) would read as a valve fault: the last kick's
+    onset stays a rival of every window (spike or not) until its response has decayed.
     """
 
     def __init__(self, settings: FaultDetectionSettings, robot: Robot, driver: ValveDriver,
@@ -508,11 +510,14 @@ class FaultDetector:
         self.damping_estimate = 0.0
         # the unknown impulse's onset candidates: every residual interval starts one (the
         # impulse began within it); each is kept while a window may hold it as a rival (a
-        # window is at most two lengths long, its onset up to IMPULSE_LEAD before the spike)
-        n_onsets = 2 * self.length + int(np.ceil(IMPULSE_LEAD / frame_period)) + 1
+        # window is at most two lengths long, its onset up to IMPULSE_LEAD before the spike),
+        # and one more for the last kick found, kept while its response lasts (_pinned)
+        n_onsets = 2 * self.length + int(np.ceil(IMPULSE_LEAD / frame_period)) + 2
         self._onset = np.full(n_onsets, np.nan)        # onset times, s (NaN: none yet)
         self._onset_e = np.zeros((n_onsets, self.n_a, nz))  # their signature filter states
         self._onset_next = 0                           # the slot the next onset takes
+        self._pinned: int | None = None                # the last kick's slot
+        self._pinned_peak = 0.0                        # its signature's largest size
         self._windows = [_Window(self.n_h, nz, self.n_a, 2 * robot.n if motion_error else 0,
                                  0 if self._damping is None else 1, n_onsets)
                          for _ in range(settings.windows)]
@@ -587,6 +592,8 @@ class FaultDetector:
         """An impulse that began within the interval from ``t_a``: the oldest candidate's slot
         is taken, its signature and every window's accumulators of it start again."""
         k = self._onset_next
+        if k == self._pinned:
+            k = (k + 1) % len(self._onset)
         self._onset_next = (k + 1) % len(self._onset)
         self._onset[k] = t_a
         self._onset_e[k] = 0.0
@@ -638,8 +645,25 @@ class FaultDetector:
             U0 = self._force_prop.propagate(zero, h, [(j, 0.0, h, float(f[j]))
                                                      for j in range(len(f)) if f[j] != 0.0])
             r = self._learn_damping(r, U0, PhiT, h, S_inv, H, gain, accepted)
-        if not test or t_b < self._quiet_until:
+        if not test:
             return []
+        if PhiT is None:
+            PhiT = self.propagator.transition(h).T
+        # the impulse's signatures, one per onset candidate (the same for every window); also
+        # while the tests pause, for the last kick's (it is a rival after the pause)
+        self._new_onset(t_a)
+        self._onset_e = self._onset_e @ PhiT + self._impulse_responses(t_a, t_b)
+        si = self._onset_e @ H.T                   # (n_onsets, n_a, m)
+        if gain is None:
+            self._onset_e[:] = 0.0
+        elif accepted:
+            self._onset_e = self._onset_e - si @ gain.T
+        self._unpin(t_b)
+        if t_b < self._quiet_until:
+            return []
+        Si = si @ S_inv
+        SiR = Si @ r
+        SiS = np.einsum("kam,kbm->kab", Si, si)
         m = len(r)
         nis = float(r @ S_inv @ r) / m
         if m not in self._spike:  # (not .get(m, default): that evaluates the default)
@@ -652,19 +676,6 @@ class FaultDetector:
         # the same response for every window
         U = np.array([self.propagator.propagate(zero, h, inputs[k]) if inputs[k] else zero
                       for k in range(self.n_h)])
-        if PhiT is None:
-            PhiT = self.propagator.transition(h).T
-        # the impulse's signatures, one per onset candidate (the same for every window)
-        self._new_onset(t_a)
-        self._onset_e = self._onset_e @ PhiT + self._impulse_responses(t_a, t_b)
-        si = self._onset_e @ H.T                   # (n_onsets, n_a, m)
-        Si = si @ S_inv
-        SiR = Si @ r
-        SiS = np.einsum("kam,kbm->kab", Si, si)
-        if gain is None:
-            self._onset_e[:] = 0.0
-        elif accepted:
-            self._onset_e = self._onset_e - si @ gain.T
         for w in self._windows:
             w.count += 1
             if w.count <= 0:
@@ -732,11 +743,14 @@ class FaultDetector:
         onset); ``None`` before a residual spike or while no onset has a response. The
         onsets searched lie within the window (as a valve fault's, whose signature starts
         with it), from ``IMPULSE_LEAD`` before the spike on."""
-        if w.spike_at is None:
+        if w.spike_at is None and self._pinned is None:
             return None
         Ai, Bi = w.impulse_tests(self._model_B + self._model_prior)
-        live = np.flatnonzero(  # (NaN onsets: none yet, never live)
-            self._onset >= max(w.spike_at - IMPULSE_LEAD, w.t_start) - 1e-9)
+        cand = (np.zeros(len(self._onset), bool) if w.spike_at is None else  # (NaN: never)
+                self._onset >= max(w.spike_at - IMPULSE_LEAD, w.t_start) - 1e-9)
+        if self._pinned is not None:
+            cand[self._pinned] = True
+        live = np.flatnonzero(cand)
         lam, V = np.linalg.eigh(0.5 * (Bi[live] + Bi[live].transpose(0, 2, 1)))
         keep = _in_range(lam)                           # each onset's numerical range
         proj = np.einsum("kab,ka->kb", V, Ai[live])
@@ -751,7 +765,7 @@ class FaultDetector:
         logsf = _log_tail(g_imp, rank)
         k = int(np.argmin(logsf))
         return _Impulse(float(logsf[k]) + float(np.log(len(live))),
-                        float(self._onset[live[k]]), V[k] @ coef[k])
+                        float(self._onset[live[k]]), V[k] @ coef[k], int(live[k]))
 
     def _impulse_explains(self, w: _Window, g_valve: float) -> _Impulse | None:
         """The unknown impulse (of some onset) if it explains window ``w`` at least as
@@ -770,10 +784,21 @@ class FaultDetector:
             if w.count < self.min_count or w.spike_at is None:
                 continue
             rival = self._impulse_rival(w)
-            if rival is not None and rival.log_tail <= log_alpha and self.beyond_valves(
-                    rival.push):
+            if (rival is not None and rival.slot != self._pinned
+                    and rival.log_tail <= log_alpha and self.beyond_valves(rival.push)):
                 return rival
         return None
+
+    def _unpin(self, t: float) -> None:
+        """Forget the last kick once its push is over and its response has decayed (below
+        1e-3 of its largest; at once with the exact state, whose residual has no memory)."""
+        k = self._pinned
+        if k is None:
+            return
+        size = float(np.abs(self._onset_e[k]).max())
+        self._pinned_peak = max(self._pinned_peak, size)
+        if t >= self._onset[k] + IMPULSE_MAX and size <= 1e-3 * self._pinned_peak:
+            self._pinned = None
 
     def beyond_valves(self, push: np.ndarray) -> bool:
         """Whether no valve faults could give the wrench of ``push``: every way of writing it
@@ -812,6 +837,7 @@ class FaultDetector:
             # while, which is no valve's signature; the windows start again after a pause,
             # as after a declaration
             self.kicks.append(kick.onset)
+            self._pinned, self._pinned_peak = kick.slot, 0.0
             self._passes[:] = 0
             self._pause(t_b)
             return []
