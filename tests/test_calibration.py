@@ -130,6 +130,38 @@ def test_csv_frames_and_the_command(tmp_path, capsys):
     np.testing.assert_allclose(est["measurement_noise"], NOISE, rtol=0.2)
 
 
+@pytest.mark.slow
+@pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
+def test_the_cables_damping_recovered_from_a_damped_run(tmp_path, capsys):
+    """A 3 s real-robot run under PWM (its frames and commands) on a robot that damps 1.5
+    times as much as its model, nothing else changed: ``estimator-calibrate --damping``
+    finds the factor within 5 % and gives the cables' ``f_c`` it means; the innovations'
+    likelihood at the truth beats the model's damping and a factor 1.5 too much."""
+    import json
+    from dataclasses import replace
+
+    from cdpr_damping import run_controller
+    from cdpr_damping.calibration import damped_robot, frames_from_log
+    from cdpr_damping.plant import PlantSettings
+
+    sc = load_scenario("real-robot").replace(t_end=3.0, plant=PlantSettings(f_c=1.5))
+    path = tmp_path / "run.npz"
+    run_controller(sc, "PWM").save(path)
+    argv = ["estimator-calibrate", str(path), "--rest", "2.5", "3", "--evaluations", "8",
+            "--damping", "--json"]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["damping_scale"] == pytest.approx(1.5, rel=0.05)
+    np.testing.assert_allclose(out["damping_f_c"],
+                               out["damping_scale"] * np.asarray(sc.robot.f_c))
+    assert not out["damping_at_bound"]
+    data = frames_from_log(path)
+    est = replace(sc.estimator, measurement_noise=out["measurement_noise"], gate=0.0)
+    ll = {f: innovation_loglik(data, sc, est, robot=damped_robot(sc.robot, f))[0]
+          for f in (1.0, 1.5, 2.25)}
+    assert ll[1.5] > max(ll[1.0], ll[2.25])
+
+
 def test_command_errors_are_one_line(tmp_path, capsys):
     bad = tmp_path / "f.csv"
     bad.write_text("t,y\n0,1\n")

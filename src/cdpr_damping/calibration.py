@@ -1,4 +1,5 @@
-"""Estimator calibration from data: the Kalman filter's noise settings from a recorded log.
+"""Estimator calibration from data: the Kalman filter's noise settings (and the cables'
+damping) from a recorded log.
 
 The Kalman filter (:class:`~cdpr_damping.estimation.KalmanFilter`) needs two kinds of noise:
 
@@ -18,6 +19,10 @@ The Kalman filter (:class:`~cdpr_damping.estimation.KalmanFilter`) needs two kin
   within a factor :data:`SEARCH_RANGE` of the start). Gross errors (marker swaps: frames far
   from the median of their neighbours, :func:`outliers`) are left out of every replay and
   the filter's gate is off, so that every candidate is scored on the same frames.
+
+Optionally (``damping``) the **cables' damping**: the factor on every cable's ``f_c`` that
+maximises the same likelihood (the least known parameter of a robot as built, and the one
+whose error the fault detector reads as a valve's); the record then needs motion.
 
 The data: a run log (``.npz`` from ``compare --save-logs`` or ``simulate``; its frames, the
 commands and the robot's scenario) or a CSV of frames (column ``t`` in s, then the pose
@@ -39,7 +44,7 @@ import numpy as np
 from .errors import CdprError, SettingsError
 
 __all__ = ["Calibration", "CalibrationError", "FrameData", "calibrate_estimator",
-           "frames_from_csv", "frames_from_log", "innovation_loglik", "load_frames",
+           "damped_robot", "frames_from_csv", "frames_from_log", "innovation_loglik", "load_frames",
            "outliers", "rest_noise"]
 
 #: Median absolute deviation to standard deviation for a normal variable.
@@ -302,12 +307,13 @@ def _measurements(data: FrameData, keep: np.ndarray) -> list[Any]:
 
 
 def _replay(data: FrameData, scenario: Any, est_settings: Any, keep: np.ndarray,
-            burn_in: float) -> tuple[float, int, np.ndarray]:
-    """Run the filter over the frames; log-likelihood of the innovations, frames, rejected."""
+            burn_in: float, robot: Any = None) -> tuple[float, int, np.ndarray]:
+    """Run the filter over the frames; log-likelihood of the innovations, frames, rejected.
+    ``robot``: the filter's model (default the scenario's)."""
     from .controllers.base import ValveCommand
     from .estimation import KalmanFilter
 
-    robot = scenario.robot
+    robot = scenario.robot if robot is None else robot
     sensor = scenario.sensor
     kf = KalmanFilter(est_settings, sensor, robot, _model(robot), scenario.valves.told(),
                       scenario.Ts)
@@ -364,7 +370,8 @@ def _model(robot: Any) -> Any:
 
 
 def innovation_loglik(data: FrameData, scenario: Any, est_settings: Any,
-                      burn_in: float = 0.0, keep: np.ndarray | None = None) -> tuple[float, int]:
+                      burn_in: float = 0.0, keep: np.ndarray | None = None,
+                      robot: Any = None) -> tuple[float, int]:
     """Log-likelihood of the filter's innovations over a record, and the frames scored.
 
     Parameters
@@ -378,6 +385,8 @@ def innovation_loglik(data: FrameData, scenario: Any, est_settings: Any,
         Seconds at the start not scored, s.
     keep : ndarray of bool, shape (F,), optional
         Frames to use (default: every frame that is not lost).
+    robot : Robot, optional
+        The filter's model (default: the scenario's robot).
 
     Returns
     -------
@@ -387,8 +396,26 @@ def innovation_loglik(data: FrameData, scenario: Any, est_settings: Any,
         The frames scored.
     """
     keep = np.all(np.isfinite(data.pose), axis=1) if keep is None else keep
-    ll, count, _ = _replay(data, scenario, est_settings, keep, burn_in)
+    ll, count, _ = _replay(data, scenario, est_settings, keep, burn_in, robot)
     return ll, count
+
+
+def damped_robot(robot: Any, scale: float) -> Any:
+    """``robot`` with every cable's damping ``f_c`` times ``scale`` (nothing else changed).
+
+    Parameters
+    ----------
+    robot : Robot
+    scale : float
+        Factor on the cables' damping, > 0.
+
+    Returns
+    -------
+    Robot
+    """
+    from .plant import PlantSettings, build_plant
+
+    return build_plant(robot, PlantSettings(f_c=float(scale)))
 
 
 @dataclass(frozen=True)
@@ -421,6 +448,13 @@ class Calibration:
     at_bound : tuple of str
         Axes whose density ended at the search range's bound (the likelihood is flat or
         keeps rising there: the data do not pin that axis down).
+    damping_scale : float or None
+        With ``damping``: the factor on the robot's cable damping that the record fits best
+        (the process noise is calibrated on the robot so damped); ``None`` when not asked.
+    damping_f_c : ndarray or None
+        The cables' damping that factor gives, N s/m (the robot file's ``f_c`` times it).
+    damping_at_bound : bool
+        The factor ended at :data:`DAMPING_RANGE`'s bound.
     """
 
     measurement_noise: np.ndarray
@@ -436,6 +470,9 @@ class Calibration:
     labels: tuple[str, ...]
     source: str
     at_bound: tuple[str, ...] = ()
+    damping_scale: float | None = None
+    damping_f_c: np.ndarray | None = None
+    damping_at_bound: bool = False
 
     def toml(self) -> str:
         """The ``[estimator]`` settings as TOML lines to paste into a scenario.
@@ -451,13 +488,19 @@ class Calibration:
                           for lab in self.labels)
         noise_units = ", ".join("rad" if lab in ("theta", "phi", "psi") else "m"
                                 for lab in self.labels)
-        return (f"[estimator]  # calibrated by cdpr-damping estimator-calibrate from "
-                f"{Path(self.source).name}\n"
-                f'type = "kalman"\n'
-                f"measurement_noise = {vec(self.measurement_noise)}   # {noise_units} (std; "
-                f"rest segment {self.rest[0]:g}..{self.rest[1]:g} s)\n"
-                f"process_noise = {vec(self.process_noise)}   # {units} (innovations' "
-                "maximum likelihood)\n")
+        out = (f"[estimator]  # calibrated by cdpr-damping estimator-calibrate from "
+               f"{Path(self.source).name}\n"
+               f'type = "kalman"\n'
+               f"measurement_noise = {vec(self.measurement_noise)}   # {noise_units} (std; "
+               f"rest segment {self.rest[0]:g}..{self.rest[1]:g} s)\n"
+               f"process_noise = {vec(self.process_noise)}   # {units} (innovations' "
+               "maximum likelihood)\n")
+        if self.damping_scale is not None and self.damping_f_c is not None:
+            out += (f"# the cables' damping: the record fits {self.damping_scale:.3g} times the "
+                    f"robot file's; in the robot file, each cable's\n"
+                    f"# f_c = {vec(self.damping_f_c)}   # N s/m (this process noise was "
+                    "calibrated with it)\n")
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly summary.
@@ -473,7 +516,10 @@ class Calibration:
                 "loglik_start": self.loglik_start, "loglik": self.loglik,
                 "frames": self.frames, "rest_frames": self.rest_frames,
                 "rest": list(self.rest), "outliers": self.outliers,
-                "evaluations": self.evaluations, "at_bound": list(self.at_bound)}
+                "evaluations": self.evaluations, "at_bound": list(self.at_bound),
+                "damping_scale": self.damping_scale,
+                "damping_f_c": None if self.damping_f_c is None else self.damping_f_c.tolist(),
+                "damping_at_bound": self.damping_at_bound}
 
     def text(self) -> str:
         """A human-readable summary, the TOML snippet last.
@@ -499,6 +545,13 @@ class Calibration:
                      "N/sqrt(Hz), N m/sqrt(Hz)"),
                  f"  log-likelihood of the innovations: {self.loglik_start:.1f} (start) -> "
                  f"{self.loglik:.1f} (calibrated), {(self.loglik - self.loglik_start):+.1f}"]
+        if self.damping_scale is not None:
+            lines.insert(-1, f"  cable damping: {self.damping_scale:.3g} times the robot "
+                             "file's (the innovations' likelihood)")
+        if self.damping_at_bound:
+            lines.append(f"  warning: the cable damping's factor ended at the search bound "
+                         f"({DAMPING_RANGE[0]:g} or {DAMPING_RANGE[1]:g}): the record does "
+                         "not pin it down (it needs motion: a free decay or a damped run)")
         if self.at_bound:
             lines.append(f"  warning: the process noise of {', '.join(self.at_bound)} ended at "
                          f"the search bound ({SEARCH_RANGE:g} times or 1/{SEARCH_RANGE:g} of "
@@ -511,11 +564,16 @@ class Calibration:
 #: The process-noise search stays within this factor of the starting densities either way.
 SEARCH_RANGE = 100.0
 
+#: The cable damping's factor is searched within these bounds (``damping``).
+DAMPING_RANGE = (0.1, 10.0)
+
 
 def calibrate_estimator(data: FrameData, scenario: Any, rest: tuple[float, float] | None = None,
                         burn_in: float = 0.0, max_evaluations: int = 80,
-                        measurement_noise: np.ndarray | None = None) -> Calibration:
-    """Sensor noise from a rest segment, process noise by the innovations' likelihood.
+                        measurement_noise: np.ndarray | None = None,
+                        damping: bool = False) -> Calibration:
+    """Sensor noise from a rest segment, process noise by the innovations' likelihood, and
+    optionally the cables' damping.
 
     Parameters
     ----------
@@ -536,6 +594,14 @@ def calibrate_estimator(data: FrameData, scenario: Any, rest: tuple[float, float
         (``Calibration.at_bound``).
     measurement_noise : ndarray, optional
         Use this sensor noise (m, rad) instead of measuring it.
+    damping : bool
+        Also find the factor on every cable's damping ``f_c`` that the record fits best
+        (bounded scalar search on its logarithm within :data:`DAMPING_RANGE`, to 0.5 %):
+        at the starting process noise, then the process noise on the robot so damped, then
+        the factor again at that noise. Cable damping is the least known parameter of a
+        robot as built, and the fault detector reads its error as a valve's (the manual's
+        fault-detector page). The record needs motion (a free decay, a damped run); at
+        rest it says nothing of the damping.
 
     Returns
     -------
@@ -563,29 +629,57 @@ def calibrate_estimator(data: FrameData, scenario: Any, rest: tuple[float, float
     keep = usable & ~outliers(data, noise)  # the same frames for every candidate
     no_gate = replace(base, gate=0.0)
     evaluations = [0]
+    model = [scenario.robot]
 
     def nll(log_q: np.ndarray) -> float:
         evaluations[0] += 1
         q = np.exp(log_q)
         ll, count, _ = _replay(data, scenario, replace(no_gate, process_noise=q.tolist()),
-                               keep, burn_in)
+                               keep, burn_in, model[0])
         return -ll if count else math.inf
+
+    def fit_damping(q: np.ndarray) -> float:
+        from scipy.optimize import minimize_scalar
+
+        settings = replace(no_gate, process_noise=q.tolist())
+
+        def nll_c(log_c: float) -> float:
+            evaluations[0] += 1
+            ll, count, _ = _replay(data, scenario, settings, keep, burn_in,
+                                   damped_robot(scenario.robot, math.exp(log_c)))
+            return -ll if count else math.inf
+
+        lo, hi = (math.log(v) for v in DAMPING_RANGE)
+        res_c = minimize_scalar(nll_c, bounds=(lo, hi), method="bounded",
+                                options={"xatol": 0.005})
+        return math.exp(float(res_c.x))
 
     x0 = np.log(q0)
     ll_start = -nll(x0)
+    scale = None
+    if damping:
+        scale = fit_damping(q0)
+        model[0] = damped_robot(scenario.robot, scale)
     simplex = np.vstack([x0] + [x0 + np.log(3.0) * np.eye(n)[i] for i in range(n)])
     span = math.log(SEARCH_RANGE)
     res = minimize(nll, x0, method="Nelder-Mead",
                    bounds=[(v - span, v + span) for v in x0],
                    options={"initial_simplex": simplex, "maxfev": max_evaluations,
                             "xatol": 0.05, "fatol": 0.1})
-    best = res.x if res.fun <= -ll_start else x0
+    best = res.x if res.fun <= (nll(x0) if damping else -ll_start) else x0
     at_bound = [data.labels[i] for i in range(n) if abs(best[i] - x0[i]) >= 0.98 * span]
+    if damping:
+        scale = fit_damping(np.exp(best))
+        model[0] = damped_robot(scenario.robot, scale)
     ll_best, frames = innovation_loglik(data, scenario, replace(
-        no_gate, process_noise=np.exp(best).tolist()), burn_in, keep)
+        no_gate, process_noise=np.exp(best).tolist()), burn_in, keep, model[0])
     return Calibration(measurement_noise=noise, process_noise=np.exp(best),
                        start_process_noise=q0, loglik_start=ll_start, loglik=ll_best,
                        frames=frames, rest_frames=rest_frames, rest=seg,
                        outliers=int(usable.sum() - keep.sum()), evaluations=evaluations[0],
                        labels=tuple(data.labels), source=data.source,
-                       at_bound=tuple(at_bound))
+                       at_bound=tuple(at_bound), damping_scale=scale,
+                       damping_f_c=None if scale is None else scale * np.asarray(
+                           scenario.robot.f_c, float),
+                       damping_at_bound=scale is not None and any(
+                           abs(math.log(scale / v)) < 0.01 for v in DAMPING_RANGE))

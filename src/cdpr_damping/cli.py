@@ -618,7 +618,7 @@ def cmd_estimator_calibrate(args) -> int:
         data = load_frames(args.log, tuple(scenario.robot.pose_labels))
     rest = None if args.rest is None else tuple(args.rest)
     cal = calibrate_estimator(data, scenario, rest=rest, burn_in=args.burn_in,
-                              max_evaluations=args.evaluations)
+                              max_evaluations=args.evaluations, damping=args.damping)
     if args.json:
         print(json.dumps(cal.to_dict(), indent=2))
     else:
@@ -759,6 +759,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="seconds at the start the likelihood does not score (default 0)")
     ec.add_argument("--evaluations", type=positive_int, default=80,
                     help="replays of the log the likelihood search may use (default 80)")
+    ec.add_argument("--damping", action="store_true",
+                    help="also find the cables' damping the record fits best (a factor on "
+                         "the robot file's f_c; the record needs motion)")
     ec.add_argument("--out", help="write the [estimator] snippet to this file")
     ec.add_argument("--json", action="store_true", help="print JSON instead of text")
     ec.set_defaults(func=cmd_estimator_calibrate)
