@@ -71,6 +71,11 @@ IMPULSE_MAX = 0.06
 #: (per residual) makes the impulse a rival of the valve hypotheses in each window.
 IMPULSE_SPIKE = 1e-4
 
+#: How long after its onset a kick's wrench is learnt from the residuals, s (its push, which
+#: carries most of what the residuals say of it, and as long again; later residuals would
+#: mix in a fault that the kick revealed).
+KICK_LEARN = 2 * IMPULSE_MAX
+
 #: How long before the residual spike that reveals it an impulse may have begun, s (the
 #: filter takes a while to show a short kick; the onset is the most significant one from
 #: this long before the spike on).
@@ -512,12 +517,16 @@ class FaultDetector:
         # impulse began within it); each is kept while a window may hold it as a rival (a
         # window is at most two lengths long, its onset up to IMPULSE_LEAD before the spike),
         # and one more for the last kick found, kept while its response lasts (_pinned)
+        # and its learnt wrench is taken off the residuals
         n_onsets = 2 * self.length + int(np.ceil(IMPULSE_LEAD / frame_period)) + 2
         self._onset = np.full(n_onsets, np.nan)        # onset times, s (NaN: none yet)
         self._onset_e = np.zeros((n_onsets, self.n_a, nz))  # their signature filter states
         self._onset_next = 0                           # the slot the next onset takes
         self._pinned: int | None = None                # the last kick's slot
         self._pinned_peak = 0.0                        # its signature's largest size
+        self._kick_A = np.zeros(self.n_a)              # its fit: sum s' S^-1 r
+        self._kick_B = np.zeros((self.n_a, self.n_a))  # sum s' S^-1 s
+        self._t_last = -np.inf                         # the last test's time, s
         self._windows = [_Window(self.n_h, nz, self.n_a, 2 * robot.n if motion_error else 0,
                                  0 if self._damping is None else 1, n_onsets)
                          for _ in range(settings.windows)]
@@ -650,7 +659,7 @@ class FaultDetector:
         if PhiT is None:
             PhiT = self.propagator.transition(h).T
         # the impulse's signatures, one per onset candidate (the same for every window); also
-        # while the tests pause, for the last kick's (it is a rival after the pause)
+        # while the tests pause after a declaration, for the last kick's
         self._new_onset(t_a)
         self._onset_e = self._onset_e @ PhiT + self._impulse_responses(t_a, t_b)
         si = self._onset_e @ H.T                   # (n_onsets, n_a, m)
@@ -658,7 +667,8 @@ class FaultDetector:
             self._onset_e[:] = 0.0
         elif accepted:
             self._onset_e = self._onset_e - si @ gain.T
-        self._unpin(t_b)
+        if self._pinned is not None:
+            r = self._learn_kick(r, si[self._pinned], S_inv, t_b, accepted)
         if t_b < self._quiet_until:
             return []
         Si = si @ S_inv
@@ -743,14 +753,11 @@ class FaultDetector:
         onset); ``None`` before a residual spike or while no onset has a response. The
         onsets searched lie within the window (as a valve fault's, whose signature starts
         with it), from ``IMPULSE_LEAD`` before the spike on."""
-        if w.spike_at is None and self._pinned is None:
+        if w.spike_at is None:
             return None
         Ai, Bi = w.impulse_tests(self._model_B + self._model_prior)
-        cand = (np.zeros(len(self._onset), bool) if w.spike_at is None else  # (NaN: never)
-                self._onset >= max(w.spike_at - IMPULSE_LEAD, w.t_start) - 1e-9)
-        if self._pinned is not None:
-            cand[self._pinned] = True
-        live = np.flatnonzero(cand)
+        live = np.flatnonzero(  # (NaN onsets: none yet, never live)
+            self._onset >= max(w.spike_at - IMPULSE_LEAD, w.t_start) - 1e-9)
         lam, V = np.linalg.eigh(0.5 * (Bi[live] + Bi[live].transpose(0, 2, 1)))
         keep = _in_range(lam)                           # each onset's numerical range
         proj = np.einsum("kab,ka->kb", V, Ai[live])
@@ -776,9 +783,13 @@ class FaultDetector:
             return None
         return rival
 
-    def _kick(self) -> _Impulse | None:
+    def _kick(self) -> tuple[_Impulse, _Window] | None:
         """An impulse that some window finds significant (its corrected tail below
-        ``false_alarm``) and that no valve fault could give (:meth:`beyond_valves`)."""
+        ``false_alarm``) and that no valve fault could give (:meth:`beyond_valves`), and that
+        window."""
+        k = self._pinned
+        if k is not None and self._t_last < self._onset[k] + KICK_LEARN:
+            return None  # the kick being learnt (what its first frames left unexplained)
         log_alpha = float(np.log(self.settings.false_alarm))
         for w in self._windows:
             if w.count < self.min_count or w.spike_at is None:
@@ -786,19 +797,31 @@ class FaultDetector:
             rival = self._impulse_rival(w)
             if (rival is not None and rival.slot != self._pinned
                     and rival.log_tail <= log_alpha and self.beyond_valves(rival.push)):
-                return rival
+                return rival, w
         return None
 
-    def _unpin(self, t: float) -> None:
-        """Forget the last kick once its push is over and its response has decayed (below
-        1e-3 of its largest; at once with the exact state, whose residual has no memory)."""
+    def _learn_kick(self, r: np.ndarray, s: np.ndarray, S_inv: np.ndarray, t: float,
+                    accepted: bool) -> np.ndarray:
+        """Residual ``r`` with the last kick's response taken off (its wrench as learnt
+        before ``r``: least squares on its signature ``s``, shape ``(n_a, m)``, from its
+        onset on); learns from ``r`` until ``KICK_LEARN`` after the onset, and forgets the
+        kick once its response has decayed (below 1e-3 of its largest; at once with the exact
+        state, whose residual has no memory)."""
         k = self._pinned
-        if k is None:
-            return
+        assert k is not None
+        V, lam = _range_basis(self._kick_B)
+        c = V @ ((V.T @ self._kick_A) / lam) if len(lam) else np.zeros(self.n_a)
+        out = r - c @ s
+        onset = float(self._onset[k])
+        if accepted and t <= onset + KICK_LEARN:
+            Ss = s @ S_inv
+            self._kick_A = self._kick_A + Ss @ r
+            self._kick_B = self._kick_B + Ss @ s.T
         size = float(np.abs(self._onset_e[k]).max())
         self._pinned_peak = max(self._pinned_peak, size)
-        if t >= self._onset[k] + IMPULSE_MAX and size <= 1e-3 * self._pinned_peak:
+        if t >= onset + KICK_LEARN and size <= 1e-3 * self._pinned_peak:
             self._pinned = None
+        return out
 
     def beyond_valves(self, push: np.ndarray) -> bool:
         """Whether no valve faults could give the wrench of ``push``: every way of writing it
@@ -831,15 +854,19 @@ class FaultDetector:
 
     def _decide(self, t_b: float) -> list[Detection]:
         """The tests of every window at ``t_b``: the faults declared (none: empty)."""
-        kick = self._kick()
-        if kick is not None:
+        self._t_last = t_b
+        found = self._kick()
+        if found is not None:
             # a kick for sure: the estimator (its learnt offset too) carries its error for a
-            # while, which is no valve's signature; the windows start again after a pause,
-            # as after a declaration
+            # while, which is no valve's signature; its wrench is learnt from its onset on
+            # (what the window that found it saw first) and its response taken off the
+            # residuals, and the windows start again
+            kick, w = found
             self.kicks.append(kick.onset)
             self._pinned, self._pinned_peak = kick.slot, 0.0
+            self._kick_A, self._kick_B = w.Ai[kick.slot].copy(), w.Bi[kick.slot].copy()
             self._passes[:] = 0
-            self._pause(t_b)
+            self.restart()
             return []
         best, g_best, size_best, w_best = -1, 0.0, 0.0, None
         # best statistic of each hypothesis over the windows, whatever the magnitude of its
