@@ -29,8 +29,7 @@ When the filter, once converged, resynchronises (it lost track: a kick, or a fau
 frames), every test window starts again: the residuals before describe errors it no longer
 has, and a kick would otherwise read as a stuck-open valve. With ``start_error``, each window
 also estimates the filter's motion error at its start, jointly with the fault sizes (a
-nuisance parameter of the GLR). A kick too large for any valve fault pauses the tests for
-``holdoff``, as a declaration does. With ``damping_error``, the detector learns the robot's cable
+nuisance parameter of the GLR). With ``damping_error``, the detector learns the robot's cable
 damping against the model's from the run's residuals, tests the residuals corrected by it,
 and estimates what remains of it in each window jointly with the fault sizes.
 """
@@ -70,11 +69,6 @@ IMPULSE_MAX = 0.06
 #: A residual whose normalised square exceeds the chi-square quantile of this probability
 #: (per residual) makes the impulse a rival of the valve hypotheses in each window.
 IMPULSE_SPIKE = 1e-4
-
-#: How long after its onset a kick's wrench is learnt from the residuals, s (its push, which
-#: carries most of what the residuals say of it, and as long again; later residuals would
-#: mix in a fault that the kick revealed).
-KICK_LEARN = 2 * IMPULSE_MAX
 
 #: How long before the residual spike that reveals it an impulse may have begun, s (the
 #: filter takes a while to show a short kick; the onset is the most significant one from
@@ -120,8 +114,7 @@ class FaultDetectionSettings(Settings):
         its covariance has first converged to the steady one or it has resynchronised after
         losing track (its innovations are not white before); with any estimator, none for
         ``holdoff`` seconds after a declaration (the estimator settles on its new valve
-        model) nor after a kick too large for any valve fault (the estimator catches up
-        with it), s.
+        model), s.
     start_error : bool
         With a Kalman filter: estimate the error of its motion estimate (pose, velocity) at
         each window's start jointly with every fault size, the fault's signature projected
@@ -306,7 +299,6 @@ class _Impulse(NamedTuple):
     log_tail: float    # log tail probability of its statistic, Bonferroni-corrected
     onset: float       # s
     push: np.ndarray   # its wrench in the thrusters' columns (fractions of rated thrust)
-    slot: int          # its onset candidate's slot
 
 
 class _Window:
@@ -463,13 +455,9 @@ class FaultDetector:
     the most significant one is the rival). A valve
     hypothesis is declared only while it explains the residual better than that impulse
     does, compared by significance (the chi-square tail of each statistic with its degrees
-    of freedom), with either residual. An impulse that is significant by itself (its
-    corrected tail below ``false_alarm``) and that no valve faults could give
-    (:meth:`beyond_valves`) is a kick for sure: its onset joins :attr:`kicks` and every
-    window starts again after ``holdoff``. The estimator, its learnt offset too, carries a
-    large kick's error for a while after it, which a window that starts after the kick's
-    spike (so without the impulse as rival) would read as a valve fault: the last kick's
-    onset stays a rival of every window (spike or not) until its response has decayed.
+    of freedom), with either residual. An impulse that is significant by itself and that no
+    valve faults could give (:meth:`beyond_valves`) is recorded as a kick (:attr:`kicks`);
+    the record changes no decision.
     """
 
     def __init__(self, settings: FaultDetectionSettings, robot: Robot, driver: ValveDriver,
@@ -515,18 +503,11 @@ class FaultDetector:
         self.damping_estimate = 0.0
         # the unknown impulse's onset candidates: every residual interval starts one (the
         # impulse began within it); each is kept while a window may hold it as a rival (a
-        # window is at most two lengths long, its onset up to IMPULSE_LEAD before the spike),
-        # and one more for the last kick found, kept while its response lasts (_pinned)
-        # and its learnt wrench is taken off the residuals
-        n_onsets = 2 * self.length + int(np.ceil(IMPULSE_LEAD / frame_period)) + 2
+        # window is at most two lengths long, its onset up to IMPULSE_LEAD before the spike)
+        n_onsets = 2 * self.length + int(np.ceil(IMPULSE_LEAD / frame_period)) + 1
         self._onset = np.full(n_onsets, np.nan)        # onset times, s (NaN: none yet)
         self._onset_e = np.zeros((n_onsets, self.n_a, nz))  # their signature filter states
         self._onset_next = 0                           # the slot the next onset takes
-        self._pinned: int | None = None                # the last kick's slot
-        self._pinned_peak = 0.0                        # its signature's largest size
-        self._kick_A = np.zeros(self.n_a)              # its fit: sum s' S^-1 r
-        self._kick_B = np.zeros((self.n_a, self.n_a))  # sum s' S^-1 s
-        self._t_last = -np.inf                         # the last test's time, s
         self._windows = [_Window(self.n_h, nz, self.n_a, 2 * robot.n if motion_error else 0,
                                  0 if self._damping is None else 1, n_onsets)
                          for _ in range(settings.windows)]
@@ -540,11 +521,13 @@ class FaultDetector:
         self._scale = 1.0  # running normalised residual variance (>= 1)
         self._done = np.zeros(self.n_h, dtype=bool)
         self._quiet_until = -np.inf
+        self._t_last = -np.inf  # the last test's time, s
         # the span of the thrusters' columns (the impulse's wrench lives in it), full rank
         _, sv, Vt = np.linalg.svd(np.asarray(propagator.B, float)[:, : self.n_a],
                                   full_matrices=False)
         self._wrench_rows = (sv[:, None] * Vt)[sv > 1e-9 * sv.max()]
-        #: onsets of the kicks found (impulses too large for any valve fault), s
+        #: onsets of the kicks found (impulses no valve faults could give), s: what the
+        #: detector read as kicks, for the run's record; they change none of its decisions
         self.kicks: list[float] = []
         #: declarations before this time are ``"failed"`` (kind unknown), s
         self.kind_known_after = -np.inf
@@ -601,8 +584,6 @@ class FaultDetector:
         """An impulse that began within the interval from ``t_a``: the oldest candidate's slot
         is taken, its signature and every window's accumulators of it start again."""
         k = self._onset_next
-        if k == self._pinned:
-            k = (k + 1) % len(self._onset)
         self._onset_next = (k + 1) % len(self._onset)
         self._onset[k] = t_a
         self._onset_e[k] = 0.0
@@ -654,26 +635,8 @@ class FaultDetector:
             U0 = self._force_prop.propagate(zero, h, [(j, 0.0, h, float(f[j]))
                                                      for j in range(len(f)) if f[j] != 0.0])
             r = self._learn_damping(r, U0, PhiT, h, S_inv, H, gain, accepted)
-        if not test:
+        if not test or t_b < self._quiet_until:
             return []
-        if PhiT is None:
-            PhiT = self.propagator.transition(h).T
-        # the impulse's signatures, one per onset candidate (the same for every window); also
-        # while the tests pause after a declaration, for the last kick's
-        self._new_onset(t_a)
-        self._onset_e = self._onset_e @ PhiT + self._impulse_responses(t_a, t_b)
-        si = self._onset_e @ H.T                   # (n_onsets, n_a, m)
-        if gain is None:
-            self._onset_e[:] = 0.0
-        elif accepted:
-            self._onset_e = self._onset_e - si @ gain.T
-        if self._pinned is not None:
-            r = self._learn_kick(r, si[self._pinned], S_inv, t_b, accepted)
-        if t_b < self._quiet_until:
-            return []
-        Si = si @ S_inv
-        SiR = Si @ r
-        SiS = np.einsum("kam,kbm->kab", Si, si)
         m = len(r)
         nis = float(r @ S_inv @ r) / m
         if m not in self._spike:  # (not .get(m, default): that evaluates the default)
@@ -686,6 +649,19 @@ class FaultDetector:
         # the same response for every window
         U = np.array([self.propagator.propagate(zero, h, inputs[k]) if inputs[k] else zero
                       for k in range(self.n_h)])
+        if PhiT is None:
+            PhiT = self.propagator.transition(h).T
+        # the impulse's signatures, one per onset candidate (the same for every window)
+        self._new_onset(t_a)
+        self._onset_e = self._onset_e @ PhiT + self._impulse_responses(t_a, t_b)
+        si = self._onset_e @ H.T                   # (n_onsets, n_a, m)
+        Si = si @ S_inv
+        SiR = Si @ r
+        SiS = np.einsum("kam,kbm->kab", Si, si)
+        if gain is None:
+            self._onset_e[:] = 0.0
+        elif accepted:
+            self._onset_e = self._onset_e - si @ gain.T
         for w in self._windows:
             w.count += 1
             if w.count <= 0:
@@ -748,11 +724,12 @@ class FaultDetector:
         self._model_sig = g
         return r - delta * sg
 
-    def _impulse_rival(self, w: _Window) -> _Impulse | None:
+    def _impulse_rival(self, w: _Window, robust: bool = False) -> _Impulse | None:
         """The unknown impulse that rivals the valves in window ``w`` (the most significant
         onset); ``None`` before a residual spike or while no onset has a response. The
         onsets searched lie within the window (as a valve fault's, whose signature starts
-        with it), from ``IMPULSE_LEAD`` before the spike on."""
+        with it), from ``IMPULSE_LEAD`` before the spike on. The tails are scipy's (the
+        tests' own) or, ``robust``, :func:`_log_tail` (finite where scipy's underflow)."""
         if w.spike_at is None:
             return None
         Ai, Bi = w.impulse_tests(self._model_B + self._model_prior)
@@ -769,59 +746,35 @@ class FaultDetector:
         live, g_imp, rank, coef, V = live[ok], g_imp[ok], rank[ok], coef[ok], V[ok]
         if not len(live):
             return None
-        logsf = _log_tail(g_imp, rank)
+        logsf = _log_tail(g_imp, rank) if robust else self._chi2.logsf(g_imp, rank)
         k = int(np.argmin(logsf))
         return _Impulse(float(logsf[k]) + float(np.log(len(live))),
-                        float(self._onset[live[k]]), V[k] @ coef[k], int(live[k]))
+                        float(self._onset[live[k]]), V[k] @ coef[k])
 
-    def _impulse_explains(self, w: _Window, g_valve: float) -> _Impulse | None:
-        """The unknown impulse (of some onset) if it explains window ``w`` at least as
+    def _impulse_explains(self, w: _Window, g_valve: float) -> bool:
+        """Whether an unknown impulse, of some onset, explains window ``w`` at least as
         significantly as the valve hypothesis of statistic ``g_valve`` (one degree of
-        freedom; :meth:`_impulse_rival`), else ``None``."""
+        freedom; :meth:`_impulse_rival`)."""
         rival = self._impulse_rival(w)
-        if rival is None or rival.log_tail > float(_log_tail(g_valve, 1)):
-            return None
-        return rival
+        return rival is not None and rival.log_tail <= float(self._chi2.logsf(g_valve, 1))
 
-    def _kick(self) -> tuple[_Impulse, _Window] | None:
-        """An impulse that some window finds significant (its corrected tail below
-        ``false_alarm``) and that no valve fault could give (:meth:`beyond_valves`), and that
-        window."""
-        k = self._pinned
-        if k is not None and self._t_last < self._onset[k] + KICK_LEARN:
-            return None  # the kick being learnt (what its first frames left unexplained)
+    def _kick(self) -> _Impulse | None:
+        """An impulse that some window finds significant (its tail, :func:`_log_tail`,
+        corrected for the onset search, below ``false_alarm``) and that no valve fault could
+        give (:meth:`beyond_valves`), and whose onset is ``IMPULSE_MAX`` or more after the
+        last kick's (else it is the same kick, or what is left of it)."""
+        if self.kicks and self._t_last < self.kicks[-1] + IMPULSE_MAX:
+            return None
         log_alpha = float(np.log(self.settings.false_alarm))
         for w in self._windows:
             if w.count < self.min_count or w.spike_at is None:
                 continue
-            rival = self._impulse_rival(w)
-            if (rival is not None and rival.slot != self._pinned
-                    and rival.log_tail <= log_alpha and self.beyond_valves(rival.push)):
-                return rival, w
+            rival = self._impulse_rival(w, robust=True)
+            if (rival is not None and rival.log_tail <= log_alpha
+                    and (not self.kicks or rival.onset >= self.kicks[-1] + IMPULSE_MAX)
+                    and self.beyond_valves(rival.push)):
+                return rival
         return None
-
-    def _learn_kick(self, r: np.ndarray, s: np.ndarray, S_inv: np.ndarray, t: float,
-                    accepted: bool) -> np.ndarray:
-        """Residual ``r`` with the last kick's response taken off (its wrench as learnt
-        before ``r``: least squares on its signature ``s``, shape ``(n_a, m)``, from its
-        onset on); learns from ``r`` until ``KICK_LEARN`` after the onset, and forgets the
-        kick once its response has decayed (below 1e-3 of its largest; at once with the exact
-        state, whose residual has no memory)."""
-        k = self._pinned
-        assert k is not None
-        V, lam = _range_basis(self._kick_B)
-        c = V @ ((V.T @ self._kick_A) / lam) if len(lam) else np.zeros(self.n_a)
-        out = r - c @ s
-        onset = float(self._onset[k])
-        if accepted and t <= onset + KICK_LEARN:
-            Ss = s @ S_inv
-            self._kick_A = self._kick_A + Ss @ r
-            self._kick_B = self._kick_B + Ss @ s.T
-        size = float(np.abs(self._onset_e[k]).max())
-        self._pinned_peak = max(self._pinned_peak, size)
-        if t >= onset + KICK_LEARN and size <= 1e-3 * self._pinned_peak:
-            self._pinned = None
-        return out
 
     def beyond_valves(self, push: np.ndarray) -> bool:
         """Whether no valve faults could give the wrench of ``push``: every way of writing it
@@ -837,13 +790,13 @@ class FaultDetector:
         -------
         bool
         """
-        from scipy.optimize import linprog  # here: rarely needed, slow to import
-
         G = self._wrench_rows
         n_a = self.n_a
         least = np.linalg.lstsq(G, G @ push, rcond=None)[0]  # one way of writing it
         if np.abs(least).max() <= MAX_SIZE:
             return False
+        from scipy.optimize import linprog  # here: rarely needed, slow to import
+
         # min s over (u, s): G u = G push, -s <= u_i <= s
         eye = np.eye(n_a)
         res = linprog(np.r_[np.zeros(n_a), 1.0],
@@ -855,19 +808,9 @@ class FaultDetector:
     def _decide(self, t_b: float) -> list[Detection]:
         """The tests of every window at ``t_b``: the faults declared (none: empty)."""
         self._t_last = t_b
-        found = self._kick()
-        if found is not None:
-            # a kick for sure: the estimator (its learnt offset too) carries its error for a
-            # while, which is no valve's signature; its wrench is learnt from its onset on
-            # (what the window that found it saw first) and its response taken off the
-            # residuals, and the windows start again
-            kick, w = found
+        kick = self._kick()
+        if kick is not None:  # recorded only
             self.kicks.append(kick.onset)
-            self._pinned, self._pinned_peak = kick.slot, 0.0
-            self._kick_A, self._kick_B = w.Ai[kick.slot].copy(), w.Bi[kick.slot].copy()
-            self._passes[:] = 0
-            self.restart()
-            return []
         best, g_best, size_best, w_best = -1, 0.0, 0.0, None
         # best statistic of each hypothesis over the windows, whatever the magnitude of its
         # size (not its sign: a negative loss or extra thrust is impossible): a hypothesis
@@ -915,10 +858,9 @@ class FaultDetector:
             return []
         return [self._declare(t_b, best, size_best, g_best)]
 
-    def _pause(self, t: float) -> None:
-        """Start every window again after ``holdoff`` from ``t`` (a declaration: the
-        estimator settles with its new valve model; a kick: it catches up with it)."""
-        self.restart()
+    def _after_declaring(self, t: float) -> None:
+        self.restart()  # the model now includes the fault: start again, after a pause in
+        # which the estimator settles with its new valve model
         self._quiet_until = t + self.settings.holdoff
 
     def _declare(self, t: float, k: int, size: float, g: float, hypothesis: str = "",
@@ -944,7 +886,7 @@ class FaultDetector:
                         hypothesis or ("loss" if k < self.n_a else "extra"))
         self.detections.append(det)
         if restart:
-            self._pause(t)
+            self._after_declaring(t)
         return det
 
 
