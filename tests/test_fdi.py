@@ -379,11 +379,12 @@ def test_the_log_tail_where_scipy_underflows():
 
     g = np.array([2e3, 1e4, 1e5])
     assert not np.any(np.isfinite(chi2.logsf(g, 1)))   # where scipy gives -inf
-    np.testing.assert_allclose(_log_tail(g, 1), np.log(2) + log_ndtr(-np.sqrt(g)), rtol=1e-3)
+    np.testing.assert_allclose(_log_tail(g, 1), np.log(2) + log_ndtr(-np.sqrt(g)), rtol=0,
+                               atol=1e-2)
     for m in (1, 2, 3):
         exact = -g / 2 + np.log(sum(np.exp(j * np.log(g / 2) - gammaln(j + 1))
                                     for j in range(m)))
-        np.testing.assert_allclose(_log_tail(g, 2 * m), exact, rtol=1e-3)
+        np.testing.assert_allclose(_log_tail(g, 2 * m), exact, rtol=0, atol=1e-2)
     for k in (1, 3, 4):
         near = np.array([100.0, 1000.0])
         np.testing.assert_allclose(_log_tail(near, k), chi2.logsf(near, k), rtol=1e-12)
@@ -420,24 +421,50 @@ def test_beyond_valves_is_the_smallest_largest_share(planar):
 def test_a_push_no_valve_could_give_is_recorded_as_a_kick(planar, gain):
     """A push of eight times the rated thrust of each valve, no noise: the impulse explains
     it and no valve fault could give it (:meth:`beyond_valves`), so it is recorded as a kick,
-    once, at its onset; the tests go on as they would without the record (the same fault
-    fits as a detector that never records). A valve-sized push (the test below) is no
-    kick."""
+    once, at its onset; the tests go on as they would without the record: a detector that
+    never records (default persistence) makes the same decisions, step by step (every
+    declaration, every count of passes, every valve test that the impulse explained). A
+    valve-sized push (the test below) is no kick."""
     from cdpr_damping import fdi
 
     c = 8.0 * np.array([1.0, -1.0, 1.0, 1.0])
-    det = _detector(planar, persistence=10**6)
-    assert det.beyond_valves(c)
-    _push_stream(det, c, gain, onset=3, steps=60)
-    assert det.kicks == [pytest.approx(0.03)]
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(fdi.FaultDetector, "_kick", lambda self: None)
-        blind = _detector(planar, persistence=10**6)
-        _push_stream(blind, c, gain, onset=3, steps=60)
-    assert blind.kicks == []
-    for w, v in zip(det._windows, blind._windows, strict=True):
-        np.testing.assert_array_equal(w.A, v.A)
-        np.testing.assert_array_equal(w.B, v.B)
+    runs = []
+    for record in (True, False):
+        det = _detector(planar)                    # the default persistence: it may declare
+        assert det.beyond_valves(c)
+        seen = []
+        step = det.step
+
+        def spy(*args, det=det, step=step, seen=seen, **kwargs):
+            out = step(*args, **kwargs)
+            seen.append((list(out), det._passes.copy(), det._scale))
+            return out
+
+        det.step = spy
+        explains = fdi.FaultDetector._impulse_explains
+
+        def rival(self, w, g_valve, seen=seen, explains=explains):
+            out = explains(self, w, g_valve)
+            seen.append(("rival", g_valve, out))
+            return out
+
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(fdi.FaultDetector, "_impulse_explains", rival)
+            if not record:
+                mp.setattr(fdi.FaultDetector, "_kick", lambda self: None)
+            _push_stream(det, c, gain, onset=3, steps=60)
+        runs.append((det, seen))
+    (det, seen), (blind, seen_blind) = runs
+    assert det.kicks == [pytest.approx(0.03)] and blind.kicks == []
+    assert len(seen) == len(seen_blind)
+    for a, b in zip(seen, seen_blind, strict=True):
+        if a[0] == "rival":  # a valve passed its threshold: the impulse decided against it
+            assert a == b
+        else:
+            assert [d.to_dict() for d in a[0]] == [d.to_dict() for d in b[0]]
+            np.testing.assert_array_equal(a[1], b[1])
+            assert a[2] == b[2]
+    assert any(a[0] == "rival" for a in seen)   # the valve tests passed and were decided
 
 
 @pytest.mark.parametrize("gain", ["stable", False], ids=["kalman", "exact-state"])

@@ -498,7 +498,8 @@ class Calibration:
         if self.damping_scale is not None and self.damping_f_c is not None:
             out += (f"# the cables' damping: the record fits {self.damping_scale:.3g} times the "
                     f"robot file's; in the robot file, each cable's\n"
-                    f"# f_c = {vec(self.damping_f_c)}   # N s/m (this process noise was "
+                    f"# f_c = [{', '.join(f'{v:.4g}' for v in self.damping_f_c)}]   "
+                    "# N s/m (this process noise was "
                     "calibrated with it)\n")
         return out
 
@@ -546,8 +547,9 @@ class Calibration:
                  f"  log-likelihood of the innovations: {self.loglik_start:.1f} (start) -> "
                  f"{self.loglik:.1f} (calibrated), {(self.loglik - self.loglik_start):+.1f}"]
         if self.damping_scale is not None:
-            lines.insert(-1, f"  cable damping: {self.damping_scale:.3g} times the robot "
-                             "file's (the innovations' likelihood)")
+            lines.insert(-1, f"  cable damping: {self.damping_scale:.4g} times the robot "
+                             "file's (the innovations' likelihood; the calibrated "
+                             "log-likelihood below is on the robot so damped)")
         if self.damping_at_bound:
             lines.append(f"  warning: the cable damping's factor ended at the search bound "
                          f"({DAMPING_RANGE[0]:g} or {DAMPING_RANGE[1]:g}): the record does "
@@ -666,7 +668,8 @@ def calibrate_estimator(data: FrameData, scenario: Any, rest: tuple[float, float
                    bounds=[(v - span, v + span) for v in x0],
                    options={"initial_simplex": simplex, "maxfev": max_evaluations,
                             "xatol": 0.05, "fatol": 0.1})
-    best = res.x if res.fun <= (nll(x0) if damping else -ll_start) else x0
+    # (with the damping, x0 was not scored on the damped robot, but the simplex holds it)
+    best = res.x if (damping or res.fun <= -ll_start) else x0
     at_bound = [data.labels[i] for i in range(n) if abs(best[i] - x0[i]) >= 0.98 * span]
     if damping:
         scale = fit_damping(np.exp(best))

@@ -527,7 +527,9 @@ class FaultDetector:
                                   full_matrices=False)
         self._wrench_rows = (sv[:, None] * Vt)[sv > 1e-9 * sv.max()]
         #: onsets of the kicks found (impulses no valve faults could give), s: what the
-        #: detector read as kicks, for the run's record; they change none of its decisions
+        #: detector read as kicks, for the run's record; they change none of its decisions.
+        #: Only while the tests run (not during ``holdoff``); what a large kick leaves may be
+        #: recorded again if it raises a new spike ``IMPULSE_MAX`` or more after its onset
         self.kicks: list[float] = []
         #: declarations before this time are ``"failed"`` (kind unknown), s
         self.kind_known_after = -np.inf
@@ -739,8 +741,8 @@ class FaultDetector:
         keep = _in_range(lam)                           # each onset's numerical range
         proj = np.einsum("kab,ka->kb", V, Ai[live])
         with np.errstate(divide="ignore", invalid="ignore"):
+            g_imp = np.where(keep, proj**2 / lam, 0.0).sum(axis=1) / self._scale
             coef = np.where(keep, proj / lam, 0.0)      # the fit in the eigenbasis
-        g_imp = (coef * proj).sum(axis=1) / self._scale
         rank = keep.sum(axis=1)
         ok = rank > 0
         live, g_imp, rank, coef, V = live[ok], g_imp[ok], rank[ok], coef[ok], V[ok]

@@ -89,8 +89,8 @@ class FaultReport:
     faults : tuple of FaultSettings
         The faults injected into the valves.
     kicks : tuple of float
-        Onsets of the kicks the detector found (impulses no valve faults could give, after
-        which it paused its tests), s.
+        Onsets of the kicks the detector found (impulses no valve faults could give; a
+        record, no decision depends on it), s.
     """
 
     detect: bool = False

@@ -188,8 +188,9 @@ def metric_columns(labels: tuple[str, ...]) -> list[Column]:
                     "valve faults the detector declared (in a fault-free campaign: false "
                     "alarms; empty when the detector is off)", _fdi_declarations),
              Column("fdi_kicks", "int", "", None,
-                    "kicks the detector found (impulses no valve faults could give, after "
-                    "which it paused its tests); empty when the detector is off", _fdi_kicks),
+                    "kicks the detector found (impulses no valve faults could give; a "
+                    "record, no decision depends on it); empty when the detector is off",
+                    _fdi_kicks),
              Column("fdi_false_alarms", "int", "", None,
                     "declarations before the first injected fault starts (all of them in a "
                     "run without faults); empty when the detector is off",
