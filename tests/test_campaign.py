@@ -643,7 +643,7 @@ def test_rows_count_the_fault_declarations_and_the_kicks_found(tmp_path):
     c = campaign_from_dict(small(controllers=["PWM"], cases=1, t_end=1.5))
     base = case_inputs(c, 0)
     stuck = (FaultSettings(valve=1, kind="stuck_open", t=0.5),)
-    push = (Kick(t=0.8, duration=0.05, wrench=[20.0, -15.0, 0.5]),)  # far beyond 4 x 2 N
+    push = (Kick(t=0.8, duration=0.05, wrench=[5.0, -4.0, 0.1]),)  # beyond any valve
     on, off = FaultDetectionSettings(), FaultDetectionSettings(detect=False)
     for faults, kicks, fdi, declared, found in (((), (), on, 0, 0), (stuck, (), on, 1, 0),
                                                 ((), push, on, 0, 1), ((), (), off, None, None)):
