@@ -133,7 +133,7 @@ def test_csv_frames_and_the_command(tmp_path, capsys):
 @pytest.mark.slow
 @pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)
 def test_the_cables_damping_recovered_from_a_damped_run(tmp_path, capsys):
-    """A 2.5 s real-robot run under PWM (its frames and commands) on a robot that damps 1.5
+    """A 2 s real-robot run under PWM (its frames and commands) on a robot that damps 1.5
     times as much as its model, nothing else changed: ``estimator-calibrate --damping``
     finds the factor within 5 % and gives the cables' ``f_c`` it means; the innovations'
     likelihood at the truth beats the model's damping and a factor 1.5 too much."""
@@ -144,10 +144,10 @@ def test_the_cables_damping_recovered_from_a_damped_run(tmp_path, capsys):
     from cdpr_damping.calibration import damped_robot, frames_from_log
     from cdpr_damping.plant import PlantSettings
 
-    sc = load_scenario("real-robot").replace(t_end=2.5, plant=PlantSettings(f_c=1.5))
+    sc = load_scenario("real-robot").replace(t_end=2.0, plant=PlantSettings(f_c=1.5))
     path = tmp_path / "run.npz"
     run_controller(sc, "PWM").save(path)
-    argv = ["estimator-calibrate", str(path), "--rest", "2", "2.5", "--evaluations", "4",
+    argv = ["estimator-calibrate", str(path), "--rest", "1.5", "2", "--evaluations", "4",
             "--damping", "--json"]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
