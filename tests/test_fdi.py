@@ -451,7 +451,7 @@ def test_a_push_no_valve_could_give_is_recorded_as_a_kick(planar, gain):
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(fdi.FaultDetector, "_impulse_explains", rival)
             if not record:
-                mp.setattr(fdi.FaultDetector, "_kick", lambda self: None)
+                mp.setattr(fdi.FaultDetector, "_kick", lambda self, t: None)
             _push_stream(det, c, gain, onset=3, steps=60)
         runs.append((det, seen))
     (det, seen), (blind, seen_blind) = runs

@@ -631,13 +631,12 @@ def calibrate_estimator(data: FrameData, scenario: Any, rest: tuple[float, float
     keep = usable & ~outliers(data, noise)  # the same frames for every candidate
     no_gate = replace(base, gate=0.0)
     evaluations = [0]
-    model = [scenario.robot]
 
-    def nll(log_q: np.ndarray) -> float:
+    def nll(log_q: np.ndarray, robot: Any = scenario.robot) -> float:
         evaluations[0] += 1
         q = np.exp(log_q)
         ll, count, _ = _replay(data, scenario, replace(no_gate, process_noise=q.tolist()),
-                               keep, burn_in, model[0])
+                               keep, burn_in, robot)
         return -ll if count else math.inf
 
     def fit_damping(q: np.ndarray) -> float:
@@ -659,12 +658,13 @@ def calibrate_estimator(data: FrameData, scenario: Any, rest: tuple[float, float
     x0 = np.log(q0)
     ll_start = -nll(x0)
     scale = None
+    model = scenario.robot  # the filter's model: damped by the fitted factor
     if damping:
         scale = fit_damping(q0)
-        model[0] = damped_robot(scenario.robot, scale)
+        model = damped_robot(scenario.robot, scale)
     simplex = np.vstack([x0] + [x0 + np.log(3.0) * np.eye(n)[i] for i in range(n)])
     span = math.log(SEARCH_RANGE)
-    res = minimize(nll, x0, method="Nelder-Mead",
+    res = minimize(nll, x0, args=(model,), method="Nelder-Mead",
                    bounds=[(v - span, v + span) for v in x0],
                    options={"initial_simplex": simplex, "maxfev": max_evaluations,
                             "xatol": 0.05, "fatol": 0.1})
@@ -673,9 +673,9 @@ def calibrate_estimator(data: FrameData, scenario: Any, rest: tuple[float, float
     at_bound = [data.labels[i] for i in range(n) if abs(best[i] - x0[i]) >= 0.98 * span]
     if damping:
         scale = fit_damping(np.exp(best))
-        model[0] = damped_robot(scenario.robot, scale)
+        model = damped_robot(scenario.robot, scale)
     ll_best, frames = innovation_loglik(data, scenario, replace(
-        no_gate, process_noise=np.exp(best).tolist()), burn_in, keep, model[0])
+        no_gate, process_noise=np.exp(best).tolist()), burn_in, keep, model)
     return Calibration(measurement_noise=noise, process_noise=np.exp(best),
                        start_process_noise=q0, loglik_start=ll_start, loglik=ll_best,
                        frames=frames, rest_frames=rest_frames, rest=seg,

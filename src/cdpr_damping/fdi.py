@@ -521,7 +521,6 @@ class FaultDetector:
         self._scale = 1.0  # running normalised residual variance (>= 1)
         self._done = np.zeros(self.n_h, dtype=bool)
         self._quiet_until = -np.inf
-        self._t_last = -np.inf  # the last test's time, s
         # the span of the thrusters' columns (the impulse's wrench lives in it), full rank
         _, sv, Vt = np.linalg.svd(np.asarray(propagator.B, float)[:, : self.n_a],
                                   full_matrices=False)
@@ -760,12 +759,12 @@ class FaultDetector:
         rival = self._impulse_rival(w)
         return rival is not None and rival.log_tail <= float(self._chi2.logsf(g_valve, 1))
 
-    def _kick(self) -> _Impulse | None:
+    def _kick(self, t: float) -> _Impulse | None:
         """An impulse that some window finds significant (its tail, :func:`_log_tail`,
         corrected for the onset search, below ``false_alarm``) and that no valve fault could
         give (:meth:`beyond_valves`), and whose onset is ``IMPULSE_MAX`` or more after the
-        last kick's (else it is the same kick, or what is left of it)."""
-        if self.kicks and self._t_last < self.kicks[-1] + IMPULSE_MAX:
+        last kick's (else it is the same kick, or what is left of it); ``t``: now, s."""
+        if self.kicks and t < self.kicks[-1] + IMPULSE_MAX:  # (no onset is later than t)
             return None
         log_alpha = float(np.log(self.settings.false_alarm))
         for w in self._windows:
@@ -809,8 +808,7 @@ class FaultDetector:
 
     def _decide(self, t_b: float) -> list[Detection]:
         """The tests of every window at ``t_b``: the faults declared (none: empty)."""
-        self._t_last = t_b
-        kick = self._kick()
+        kick = self._kick(t_b)
         if kick is not None:  # recorded only
             self.kicks.append(kick.onset)
         best, g_best, size_best, w_best = -1, 0.0, 0.0, None
