@@ -155,3 +155,21 @@ def test_both_input_types_run_in_every_shipped_scenario(name):
         assert np.all(np.isfinite(log.x)) and log.cmd_open.shape[0] == 8, (name, kind)
         assert np.all((width <= 0) | (log.cmd_open >= -1e-12)), (name, kind)
         assert np.all((width <= 0) | (log.cmd_open <= sc.Ts + 1e-12)), (name, kind)
+
+
+def test_loading_a_scenario_compiles_no_kernels():
+    """Checking an MPC's settings (binary and on-time: ``real-robot`` has both) probes its
+    solver's options without its one-off kernel warm-up: loading a scenario costs no
+    compilation (a fresh process, so that no earlier test has warmed the kernels)."""
+    import subprocess
+    import sys
+
+    code = ("from cdpr_damping import load_scenario\n"
+            "from cdpr_damping.solvers import bnb\n"
+            "sc = load_scenario('real-robot')\n"
+            "assert {c.settings.input for c in sc.controllers if c.type == 'mpc'} == "
+            "{'binary', 'on-time'}\n"
+            "print(bnb._WARM)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "False"

@@ -176,8 +176,7 @@ class MPCSettings(Settings):
             raise SettingsError("solver_options", str(exc), self.solver_options) from exc
         if self.input == "on-time":
             try:
-                make_solver(self.solver, np.eye(2), lower=0.5, upper=1.0,
-                            **{"block_size": 1, **self.solver_options})
+                make_solver(self.solver, np.eye(2), lower=0.5, upper=1.0, **probe)
             except ValueError as exc:
                 raise SettingsError("input", f"needs a solver that handles semi-continuous "
                                     f"variables (bnb, gurobi): {exc}", self.input) from exc
