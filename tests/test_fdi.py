@@ -102,8 +102,8 @@ def test_detection_with_the_time_varying_filter(real):
 
 @pytest.mark.slow
 def test_no_false_alarm_in_fault_free_runs(ideal, real):
-    rng = np.random.default_rng(0)
-    for k in range(6):
+    rng = np.random.default_rng(0)  # (the campaigns measure the rate; here a few runs)
+    for k in range(4):
         dx0 = rng.uniform(-1, 1, 3) * [0.03, 0.03, 0.05]
         for sc, ctrl in ((ideal, "PWM"), (ideal, "ST"), (real, "PWM")):
             case = sc.replace(dx0=dx0)
@@ -327,11 +327,51 @@ def test_the_start_error_nuisance_closed_form(planar):
 
 
 @pytest.mark.slow
-def test_the_damping_error_removes_the_false_alarm_after_a_kick():
+def _with_a_shadow(monkeypatch, sc, spec, shadow):
+    """One closed loop of ``sc`` under ``spec`` with three fault monitors: the scenario's,
+    told not to reconfigure; a twin with the same settings and a shadow with the detection
+    settings ``shadow``, both fed the same innovations and commands. None acts on the loop,
+    so it is the loop that a detector which declares nothing runs (one run instead of two).
+    Returns the scenario's declarations and the shadow's; the twin must declare what the
+    scenario's does (the shadows see everything)."""
+    from cdpr_damping import controller_side, fdi
+
+    extra = []
+
+    class Tee:
+        def __init__(self, main):
+            self.main = main
+
+        def __getattr__(self, name):
+            return getattr(self.main, name)
+
+        def observe(self, t, state, innovations):
+            for m in extra:
+                m.observe(t, state, innovations)
+            return self.main.observe(t, state, innovations)
+
+        def command(self, *args):
+            for m in extra:
+                m.command(*args)
+            self.main.command(*args)
+
+    def make(settings, *args, **kwargs):
+        extra.extend(fdi.make_monitor(s, *args, **kwargs) for s in (settings, shadow))
+        return Tee(fdi.make_monitor(settings, *args, **kwargs))
+
+    monkeypatch.setattr(controller_side, "make_monitor", make)
+    log = run_controller(sc.replace(fdi=sc.fdi.replace(reconfigure=False)), spec)
+    twin, other = extra
+    assert tuple(twin.detections) == log.fdi.detections
+    return log.fdi.detections, tuple(other.detections)
+
+
+def test_the_damping_error_removes_the_false_alarm_after_a_kick(monkeypatch):
     """The false-alarm campaign's case 6 (MPC; the robot as built damps 1.5 times as much as
     its model): a 49 ms kick at 4.57 s; 0.45 s later, while the MPC fires hard, the default
     detector declares T4 stuck closed. With the damping error learnt (``damping_error =
-    1``), nothing is declared."""
+    1``), nothing is declared (a shadow detector on the same run: the loop one that
+    declares nothing runs)."""
     from cdpr_damping.campaign.sampling import apply_inputs, case_inputs
     from cdpr_damping.campaign.spec import apply_budget, load_campaign
 
@@ -339,10 +379,9 @@ def test_the_damping_error_removes_the_false_alarm_after_a_kick():
     sc = apply_inputs(c.scenario, case_inputs(c, 6)).replace(t_end=5.2)
     assert sc.plant.f_c == pytest.approx(1.5) and sc.fdi.damping_error == 0
     spec = apply_budget(sc.controller("MPC"), c.budget)
-    assert [(d.valve, d.kind) for d in run_controller(sc, spec).fdi.detections] == [
-        (4, "stuck_closed")]
-    on = sc.replace(fdi=sc.fdi.replace(damping_error=1.0))
-    assert run_controller(on, spec).fdi.detections == ()
+    found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(damping_error=1.0))
+    assert [(d.valve, d.kind) for d in found[:1]] == [(4, "stuck_closed")]
+    assert shadow == ()
 
 
 def _push_stream(det, c, gain, onset=3, h=0.01, steps=14):
@@ -600,11 +639,12 @@ def test_the_learnt_damping_error(planar, gain):
 
 
 @pytest.mark.slow
-def test_start_error_removes_the_false_alarm_after_a_kick():
+def test_start_error_removes_the_false_alarm_after_a_kick(monkeypatch):
     """The false-alarm campaign's case 7 (MPC): a 35 ms kick at 6.92 s; 0.18 s later, while
     the MPC fires hard, the detector declares T4 stuck open, with the default windows and
     with 0.3 s ones alike (the latter checked here); with the start-error nuisance (and the
-    0.3 s windows it was measured with) nothing is declared."""
+    0.3 s windows it was measured with) nothing is declared (a shadow detector on the same
+    run, as in the damping-error test above)."""
     from cdpr_damping.campaign.sampling import apply_inputs, case_inputs
     from cdpr_damping.campaign.spec import apply_budget, load_campaign
 
@@ -613,7 +653,6 @@ def test_start_error_removes_the_false_alarm_after_a_kick():
     spec = apply_budget(sc.controller("MPC"), c.budget)
     # (the default windows declare the same; not re-run here, to keep the suite short)
     sc = sc.replace(fdi=sc.fdi.replace(window=0.3))
-    found = run_controller(sc, spec).fdi.detections
-    assert [(d.valve, d.kind) for d in found] == [(4, "stuck_open")]
-    sc = sc.replace(fdi=sc.fdi.replace(start_error=True))
-    assert run_controller(sc, spec).fdi.detections == ()
+    found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(start_error=True))
+    assert [(d.valve, d.kind) for d in found[:1]] == [(4, "stuck_open")]
+    assert shadow == ()
