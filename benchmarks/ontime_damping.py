@@ -13,6 +13,9 @@ uniform ones in the disturbance box ``+-[30 mm, 30 mm, 50 mrad]`` drawn from
 count and the gas of MPC-ot are compared with MPC-ws's; a case is a *win* when all three
 hold (every axis no slower, fewer switches, less gas).
 
+The closed-loop cost ``J_cl`` (eq. 32 summed over the run, under the paper's weights) is
+given too: the objective both MPCs minimise.
+
 ``--grid`` runs MPC-ot with its weights ``Q`` scaled by 1, 1.1, 1.25, 1.5 and switching
 penalties ``w_s`` 0.25, 0.5, 1 (default seed 20261224, 6 cases): does any weighting reach
 the goal? Nothing here is chosen or shipped from it.
@@ -28,7 +31,7 @@ import numpy as np
 
 from cdpr_damping import load_scenario, run_controller
 from cdpr_damping.experiment import with_budget
-from cdpr_damping.metrics import damping_times, default_tol, gas, switch_count
+from cdpr_damping.metrics import closed_loop_cost, damping_times, default_tol, gas, switch_count
 
 SCENARIO = "paper-table3-extended"
 #: Half-widths of the disturbance box, m, m, rad (the campaigns' ``[sample] dx0``).
@@ -55,16 +58,18 @@ def run(job: tuple[str, float, float, tuple[float, ...]]) -> dict:
                                    switch_penalty=w_s)
         spec = type(spec)(spec.name, spec.type, st)
     log = run_controller(sc, with_budget(spec, "work"))
+    ref = sc.controller("MPC-ws").settings  # J_cl under the paper's weights, for both
     return {"job": job, "T_d": damping_times(log.t, log.dx, default_tol(log.angles)),
             "N_s": switch_count(log.valve_times, log.valve_states),
-            "gas": gas(log.valve_times, log.valve_states)[0]}
+            "gas": gas(log.valve_times, log.valve_states)[0],
+            "J_cl": closed_loop_cost(log, np.diag(ref.Q), ref.r)}
 
 
 def table(rows: list[dict], variants: list[tuple[float, float]]) -> str:
     ref = {r["job"][3]: r for r in rows if r["job"][0] == "MPC-ws"}
     lines = ["| MPC-ot: Q scale, w_s | wins | T_d no slower (every axis) | fewer switches | "
              "less gas | worst-axis T_d - MPC-ws's, mean (min, max), ms | switches / MPC-ws's "
-             "| gas / MPC-ws's |", "|---|---|---|---|---|---|---|---|"]
+             "| gas / MPC-ws's | lower J_cl |", "|---|---|---|---|---|---|---|---|---|"]
     for q, w in variants:
         mine = [r for r in rows if r["job"][:3] == ("MPC-ot", q, w)]
         d = np.array([1e3 * np.max(r["T_d"] - ref[r["job"][3]]["T_d"]) for r in mine])
@@ -73,18 +78,19 @@ def table(rows: list[dict], variants: list[tuple[float, float]]) -> str:
         less = np.array([r["gas"] < ref[r["job"][3]]["gas"] for r in mine])
         ns = np.array([r["N_s"] / ref[r["job"][3]]["N_s"] for r in mine])
         gs = np.array([r["gas"] / ref[r["job"][3]]["gas"] for r in mine])
+        lower = sum(r["J_cl"] < ref[r["job"][3]]["J_cl"] for r in mine)
         k = len(mine)
         lines.append(f"| {q:g}, {w:g} | {int(np.sum(slow & fewer & less))} / {k} | "
                      f"{int(slow.sum())} | {int(fewer.sum())} | {int(less.sum())} | "
                      f"{d.mean():+.1f} ({d.min():+.1f}, {d.max():+.1f}) | "
-                     f"{ns.mean():.2f} | {gs.mean():.2f} |")
+                     f"{ns.mean():.2f} | {gs.mean():.2f} | {lower} |")
     return "\n".join(lines)
 
 
 def per_case(rows: list[dict]) -> str:
     ref = {r["job"][3]: r for r in rows if r["job"][0] == "MPC-ws"}
     lines = ["| dx0 (mm, mm, mrad) | T_d y, z, theta (ms): MPC-ot / MPC-ws | switches | gas "
-             "(thr-s) |", "|---|---|---|---|"]
+             "(thr-s) | J_cl |", "|---|---|---|---|---|"]
     for r in rows:
         if r["job"][0] != "MPC-ot":
             continue
@@ -93,7 +99,7 @@ def per_case(rows: list[dict]) -> str:
         td = ", ".join(f"{1e3 * a:.1f} / {1e3 * c:.1f}" for a, c in zip(r["T_d"], b["T_d"],
                                                                          strict=True))
         lines.append(f"| {dx} | {td} | {r['N_s']} / {b['N_s']} | "
-                     f"{r['gas']:.3f} / {b['gas']:.3f} |")
+                     f"{r['gas']:.3f} / {b['gas']:.3f} | {r['J_cl']:.0f} / {b['J_cl']:.0f} |")
     return "\n".join(lines)
 
 
