@@ -67,8 +67,14 @@ MAX_SIZE = 1.5
 IMPULSE_MAX = 0.06
 
 #: A residual whose normalised square exceeds the chi-square quantile of this probability
-#: (per residual) makes the impulse a rival of the valve hypotheses in each window.
+#: (per residual) makes the impulse a rival of the valve hypotheses in each window
+#: (``kick_rival = "significance"``; :data:`IMPULSE_SPIKE_FIT` with ``"fit"``).
 IMPULSE_SPIKE = 1e-4
+#: :data:`IMPULSE_SPIKE` with ``kick_rival = "fit"``: a smaller kick makes the impulse a rival.
+IMPULSE_SPIKE_FIT = 1e-2
+
+#: The ways an unknown impulse can rival the valve hypotheses (``kick_rival``).
+KICK_RIVALS = ("significance", "fit")
 
 #: How long before the residual spike that reveals it an impulse may have begun, s (the
 #: filter takes a while to show a short kick; the onset is the most significant one from
@@ -156,6 +162,18 @@ class FaultDetectionSettings(Settings):
         and one that gives thrust when closed. The valve is then not used again, which is safe
         under both: a stuck-open valve's thrust is learnt as part of the offset. Not used with
         the exact state nor with a filter without the offset state.
+    kick_rival : {"significance", "fit"}
+        When the unknown impulse (a kick) rules out a valve hypothesis in a window.
+        ``"significance"`` (the default): when the impulse is at least as significant (its
+        chi-square tail with its degrees of freedom, corrected for the onset search, against
+        the valve's with one), from a residual spike (:data:`IMPULSE_SPIKE`) on.
+        ``"fit"``: also when it fits at least as well (its statistic, the best over the
+        onsets, at least the valve's), from a smaller spike (:data:`IMPULSE_SPIKE_FIT`) on.
+        A short kick along a valve's thrust fits that valve's fault with one parameter
+        where the impulse needs several, so by significance the valve wins; by fit it wins
+        only once the residual outlasts what an impulse of at most :data:`IMPULSE_MAX`
+        explains (a valve fault persists, a kick ends). Measured in the manual's
+        fault-detector page (the robot with its damping calibrated).
     """
 
     detect: bool = True
@@ -174,9 +192,11 @@ class FaultDetectionSettings(Settings):
     damping_error: float = 0.0
     model_memory: float = 20.0
     learn_time: float | None = None
+    kick_rival: str = "significance"
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        set_(self, "kick_rival", chk.choice(self.kick_rival, "kick_rival", KICK_RIVALS))
         for name in ("detect", "reconfigure", "start_error"):
             set_(self, name, chk.boolean(getattr(self, name), name))
         set_(self, "window", chk.number(self.window, "window", low=0.0, low_open=True,
@@ -299,6 +319,7 @@ class _Impulse(NamedTuple):
     log_tail: float    # log tail probability of its statistic, Bonferroni-corrected
     onset: float       # s
     push: np.ndarray   # its wrench in the thrusters' columns (fractions of rated thrust)
+    g_max: float       # the largest statistic over the onsets (the best fit)
 
 
 class _Window:
@@ -515,7 +536,9 @@ class FaultDetector:
 
         self._chi2 = chi2
         # a residual spike makes the impulse a rival (chi-square of the residual's size)
-        self._spike = {m: float(chi2.isf(IMPULSE_SPIKE, m)) for m in range(1, nz + 1)}
+        self._by_fit = settings.kick_rival == "fit"
+        self._spike_p = IMPULSE_SPIKE_FIT if self._by_fit else IMPULSE_SPIKE
+        self._spike = {m: float(chi2.isf(self._spike_p, m)) for m in range(1, nz + 1)}
         self._stagger()
         self._passes = np.zeros(self.n_h, dtype=int)
         self._scale = 1.0  # running normalised residual variance (>= 1)
@@ -641,7 +664,7 @@ class FaultDetector:
         m = len(r)
         nis = float(r @ S_inv @ r) / m
         if m not in self._spike:  # (not .get(m, default): that evaluates the default)
-            self._spike[m] = float(self._chi2.isf(IMPULSE_SPIKE, m))
+            self._spike[m] = float(self._chi2.isf(self._spike_p, m))
         spike = nis * m / self._scale > self._spike[m]
         if accepted and np.isfinite(nis):  # slow running scale of the normalised variance
             self._scale = max(1.0, 0.995 * self._scale + 0.005 * min(nis, 25.0))
@@ -750,14 +773,18 @@ class FaultDetector:
         logsf = _log_tail(g_imp, rank) if robust else self._chi2.logsf(g_imp, rank)
         k = int(np.argmin(logsf))
         return _Impulse(float(logsf[k]) + float(np.log(len(live))),
-                        float(self._onset[live[k]]), V[k] @ coef[k])
+                        float(self._onset[live[k]]), V[k] @ coef[k], float(g_imp.max()))
 
     def _impulse_explains(self, w: _Window, g_valve: float) -> bool:
         """Whether an unknown impulse, of some onset, explains window ``w`` at least as
         significantly as the valve hypothesis of statistic ``g_valve`` (one degree of
-        freedom; :meth:`_impulse_rival`)."""
+        freedom; :meth:`_impulse_rival`), or, with ``kick_rival = "fit"``, at least as
+        well (its best statistic over the onsets at least ``g_valve``)."""
         rival = self._impulse_rival(w)
-        return rival is not None and rival.log_tail <= float(self._chi2.logsf(g_valve, 1))
+        if rival is None:
+            return False
+        return (rival.log_tail <= float(self._chi2.logsf(g_valve, 1))
+                or (self._by_fit and rival.g_max >= g_valve))
 
     def _kick(self, t: float) -> _Impulse | None:
         """An impulse that some window finds significant (its tail, :func:`_log_tail`,
