@@ -456,6 +456,38 @@ def test_beyond_valves_is_the_smallest_largest_share(planar):
     assert seen == {True, False}
 
 
+@pytest.mark.slow
+def test_a_short_kick_along_a_valve_is_a_kick_by_fit(monkeypatch):
+    """The calibrated false-alarm campaign's case 405 (MPC-ws): a 12 ms kick at 2.303 s of
+    (-1.7 N, -4.6 N, 0.8 N m). The default detector declares T3 stuck open 37 ms later: the
+    valve explains the window with one parameter, the impulse with three, so by
+    significance the valve wins although the impulse fits at least as well. With
+    ``kick_rival = "fit"`` (a shadow detector on the same run) nothing is declared."""
+    from pathlib import Path
+
+    from cdpr_damping.campaign.sampling import apply_inputs, case_inputs
+    from cdpr_damping.campaign.spec import apply_budget, load_campaign
+
+    data = Path(__file__).resolve().parents[1] / "benchmarks" / "data"
+    c = load_campaign(data / "fdi-false-alarms-calibrated.toml")
+    sc = apply_inputs(c.scenario, case_inputs(c, 405)).replace(t_end=2.6)
+    (kick,) = sc.kicks
+    assert kick.t == pytest.approx(2.303, abs=1e-3) and kick.duration < 0.015
+    assert sc.fdi.kick_rival == "significance"
+    spec = apply_budget(sc.controller("MPC-ws"), c.budget)
+    found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(kick_rival="fit"))
+    assert [(d.valve, d.kind) for d in found[:1]] == [(3, "stuck_open")]
+    assert found[0].t - kick.t < 0.05
+    assert shadow == ()
+
+
+def test_kick_rival_is_checked():
+    from cdpr_damping.errors import SettingsError
+
+    with pytest.raises(SettingsError, match="kick_rival"):
+        FaultDetectionSettings(kick_rival="likelihood")
+
+
 @pytest.mark.parametrize("gain", ["stable", False], ids=["kalman", "exact-state"])
 def test_a_push_no_valve_could_give_is_recorded_as_a_kick(planar, gain):
     """A push of eight times the rated thrust of each valve, no noise: the impulse explains
