@@ -326,7 +326,6 @@ def test_the_start_error_nuisance_closed_form(planar):
             assert abs(A[loss_T1] / B[loss_T1] - 0.8) > 0.01
 
 
-@pytest.mark.slow
 def _with_a_shadow(monkeypatch, sc, spec, shadow):
     """One closed loop of ``sc`` under ``spec`` with three fault monitors: the scenario's,
     told not to reconfigure; a twin with the same settings and a shadow with the detection
@@ -366,6 +365,7 @@ def _with_a_shadow(monkeypatch, sc, spec, shadow):
     return log.fdi.detections, tuple(other.detections)
 
 
+@pytest.mark.slow
 def test_the_damping_error_removes_the_false_alarm_after_a_kick(monkeypatch):
     """The false-alarm campaign's case 6 (MPC; the robot as built damps 1.5 times as much as
     its model): a 49 ms kick at 4.57 s; 0.45 s later, while the MPC fires hard, the default
@@ -380,7 +380,7 @@ def test_the_damping_error_removes_the_false_alarm_after_a_kick(monkeypatch):
     assert sc.plant.f_c == pytest.approx(1.5) and sc.fdi.damping_error == 0
     spec = apply_budget(sc.controller("MPC"), c.budget)
     found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(damping_error=1.0))
-    assert [(d.valve, d.kind) for d in found[:1]] == [(4, "stuck_closed")]
+    assert [(d.valve, d.kind) for d in found] == [(4, "stuck_closed")]
     assert shadow == ()
 
 
@@ -476,7 +476,7 @@ def test_a_short_kick_along_a_valve_is_a_kick_by_fit(monkeypatch):
     assert sc.fdi.kick_rival == "significance"
     spec = apply_budget(sc.controller("MPC-ws"), c.budget)
     found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(kick_rival="fit"))
-    assert [(d.valve, d.kind) for d in found[:1]] == [(3, "stuck_open")]
+    assert [(d.valve, d.kind) for d in found] == [(3, "stuck_open")]
     assert found[0].t - kick.t < 0.05
     assert shadow == ()
 
@@ -686,5 +686,5 @@ def test_start_error_removes_the_false_alarm_after_a_kick(monkeypatch):
     # (the default windows declare the same; not re-run here, to keep the suite short)
     sc = sc.replace(fdi=sc.fdi.replace(window=0.3))
     found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(start_error=True))
-    assert [(d.valve, d.kind) for d in found[:1]] == [(4, "stuck_open")]
+    assert [(d.valve, d.kind) for d in found] == [(4, "stuck_open")]
     assert shadow == ()

@@ -60,7 +60,7 @@ def drop_stale_cache(package: Path | None = None) -> bool:
         old = (cache / STAMP).read_text() if (cache / STAMP).exists() else None
         if old == new:
             return False
-        stale = [p for p in cache.glob("*.nb[ic]")] if cache.is_dir() else []
+        stale = list(cache.glob("*.nb[ic]")) if cache.is_dir() else []
         for path in stale:
             path.unlink(missing_ok=True)
         cache.mkdir(exist_ok=True)
