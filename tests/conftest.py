@@ -7,7 +7,12 @@ import os
 import numpy as np
 import pytest
 
-from cdpr_damping import load_robot
+from cdpr_damping import _blas, load_robot
+
+# One BLAS thread in each test process, as in the package's own worker processes: the
+# suite's two workers on two cores would otherwise each run two spinning OpenBLAS threads
+# (the suite took 207 s with them, 172 s without, on 2026-12-24).
+_blas.limit_this_process()
 
 try:  # the fuzz tests' profiles (Hypothesis is in the test extra; absent, they skip)
     from hypothesis import settings as _hypothesis_settings

@@ -9,6 +9,7 @@ import pytest
 import scipy.linalg
 
 from cdpr_damping import linearize, load_scenario
+from cdpr_damping.errors import SettingsError
 from cdpr_damping.estimation import (
     EstimatorSettings,
     KalmanFilter,
@@ -212,8 +213,6 @@ def test_noises_without_a_steady_gain_are_refused_naming_the_estimator():
     """A measurement noise far above a zero process noise leaves the Riccati equation of the
     steady gain without a finite solution: refused when the scenario is built (before any
     run), naming [estimator], not scipy's LinAlgError mid-run."""
-    from cdpr_damping.errors import SettingsError
-
     sc = load_scenario("real-robot")
     with pytest.raises(SettingsError, match="field 'estimator': no steady-state Kalman gain"):
         sc.replace(sensor=SensorSettings(pose_noise=1e6, rate=sc.sensor.rate),
@@ -221,3 +220,66 @@ def test_noises_without_a_steady_gain_are_refused_naming_the_estimator():
     # the same noises with a process noise are fine
     sc.replace(sensor=SensorSettings(pose_noise=1e-3, rate=sc.sensor.rate),
                estimator=dataclasses.replace(sc.estimator, process_noise=0.01))
+
+
+def _riccati_by_iteration(Phi, H, Q, R, steps=200000):
+    """The filter's covariance recursion run until it stops moving (a second method)."""
+    P = Q.copy()
+    for _ in range(steps):
+        PH = P @ H.T
+        nxt = Phi @ (P - PH @ np.linalg.solve(H @ PH + R, PH.T)) @ Phi.T + Q
+        nxt = 0.5 * (nxt + nxt.T)
+        if np.abs(nxt - P).max() <= 1e-13 * np.abs(P).max():
+            return nxt
+        P = nxt
+    raise AssertionError("the recursion did not converge")
+
+
+@pytest.mark.parametrize("balancing_fails", [False, True])
+def test_the_steady_covariance_of_a_near_perfect_sensor(planar, monkeypatch, balancing_fails):
+    """A noise-free 120 Hz sensor (the noise floor) against the offset's slow random walk: an
+    ill-conditioned DARE whose balanced solve fails with single-threaded OpenBLAS and not
+    with two threads. Whichever solve is used (the balanced one made to fail here), the
+    steady covariance is the limit of the covariance recursion."""
+    from cdpr_damping import linear
+
+    kf = _filter(planar, SensorSettings(rate=120.0))
+    Phi, Qd = _van_loan(kf.Az, kf.GQG, kf.period)
+    if balancing_fails:
+        real = scipy.linalg.solve_discrete_are
+
+        def unbalanceable(*args, balanced=True):
+            if balanced:
+                raise ValueError("Reordering of (A, B) failed")
+            return real(*args, balanced=False)
+
+        monkeypatch.setattr(scipy.linalg, "solve_discrete_are", unbalanceable)
+    P = linear.filter_riccati(Phi, kf.H, Qd, kf.R)
+    ref = _riccati_by_iteration(Phi, kf.H, Qd, kf.R)
+    np.testing.assert_allclose(P, ref, rtol=1e-5, atol=1e-6 * np.abs(ref).max())
+
+
+def test_a_riccati_solution_that_leaves_the_error_undamped_is_refused(monkeypatch):
+    """No process noise on the modes against a huge measurement noise (the scenario of the
+    test above): scipy's unbalanced solve returns a solution with a residual near rounding,
+    a covariance of 4e6 and error dynamics that do not decay (|eig| = 1 - 1e-11); it is
+    refused, naming why."""
+    from cdpr_damping import estimation, linear
+
+    calls = []
+    real = linear.filter_riccati
+
+    def spy(*args):
+        calls.append(args)
+        return real(*args)
+
+    monkeypatch.setattr(estimation, "filter_riccati", spy)
+    sc = load_scenario("real-robot")
+    with pytest.raises(SettingsError):
+        sc.replace(sensor=SensorSettings(pose_noise=1e6, rate=sc.sensor.rate),
+                   estimator=dataclasses.replace(sc.estimator, process_noise=0.0))
+    Phi, H, Q, R = calls[-1]
+    with pytest.raises(np.linalg.LinAlgError, match="leaves the error undamped"):
+        real(Phi, H, Q, R)
+    monkeypatch.setattr(linear, "RICCATI_RHO_MAX", 1.0)  # the check at the unit circle
+    assert np.abs(real(Phi, H, Q, R)).max() > 1e5

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1] / "src" / "cdpr_damping"
 #: Lowest first. A module may import modules of its own layer or of lower layers.
 LAYERS: list[tuple[str, list[str]]] = [
     ("foundations", ["errors", "settings", "tomlio", "_argtypes", "_kernels", "robot", "outputs",
-                     "tasks",
+                     "tasks", "_blas",
                      "solvers", "solvers.*"]),
     ("model", ["kinematics", "dynamics", "statics", "robotfile", "controllability",
                "linear"]),

@@ -178,11 +178,16 @@ def test_setup_leaves_blas_threads_as_they_were(monkeypatch) -> None:
     def limits():
         return [(i["filepath"], i["num_threads"]) for i in threadpoolctl.threadpool_info()]
 
+    from cdpr_damping import _blas
+
     monkeypatch.setattr(bnb, "_WARM", False)  # warm up (and create the controller) again
-    monkeypatch.setattr(bnb, "_BLAS", None)
-    before = limits()
-    solvers.warmup()
-    H, _ = random_qp(30, 1, "pd")
-    solvers.make_solver("bnb", H, block_size=1)
-    solvers.prepare(H * 2.0, block_size=1)
-    assert limits() == before
+    monkeypatch.setattr(_blas, "_CONTROLLER", None)
+    # two threads here (the suite's processes run with one: conftest.py), so that a limit
+    # of one left behind shows
+    with threadpoolctl.threadpool_limits(2, user_api="blas"):
+        before = limits()
+        solvers.warmup()
+        H, _ = random_qp(30, 1, "pd")
+        solvers.make_solver("bnb", H, block_size=1)
+        solvers.prepare(H * 2.0, block_size=1)
+        assert limits() == before

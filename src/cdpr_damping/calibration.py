@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _blas
 from .errors import CdprError, SettingsError
 
 __all__ = ["Calibration", "CalibrationError", "FrameData", "calibrate_estimator",
@@ -369,6 +370,7 @@ def _model(robot: Any) -> Any:
     return _MODELS[key]
 
 
+@_blas.single_threaded_call
 def innovation_loglik(data: FrameData, scenario: Any, est_settings: Any,
                       burn_in: float = 0.0, keep: np.ndarray | None = None,
                       robot: Any = None) -> tuple[float, int]:
@@ -570,6 +572,7 @@ SEARCH_RANGE = 100.0
 DAMPING_RANGE = (0.1, 10.0)
 
 
+@_blas.single_threaded_call
 def calibrate_estimator(data: FrameData, scenario: Any, rest: tuple[float, float] | None = None,
                         burn_in: float = 0.0, max_evaluations: int = 80,
                         measurement_noise: np.ndarray | None = None,

@@ -20,7 +20,7 @@ between them (matrix exponentials in modal form, inputs integrated over each val
 intervals), rejects a frame that is lost (NaN) or whose innovation is an outlier (a
 chi-square gate) and keeps going on the prediction, and predicts from the last frame over the
 latency and the controller's computation delay to the instant the command takes effect.
-Its gain is the steady-state one from :func:`scipy.linalg.solve_discrete_are` at the
+Its gain is the steady-state one from the DARE (:func:`~cdpr_damping.linear.filter_riccati`) at the
 sensor's period (default: after a time-varying start from the initial uncertainty, until
 the covariance has converged to the DARE's), or time-varying throughout
 (``gain = "time-varying"``). A gate never locks the filter out: after ``max_rejections``
@@ -43,7 +43,7 @@ from .actuators import ActuatorBelief
 from .controllers.base import ValveCommand
 from .errors import SettingsError
 from .kinematics import euler_rate_matrix, rotation_matrix
-from .linear import LinearModel, continuous_matrices, van_loan, zoh_pair
+from .linear import LinearModel, continuous_matrices, filter_riccati, van_loan, zoh_pair
 from .robot import Robot
 from .sensing import Measurement, SensorSettings, imu_size
 from .settings import Settings
@@ -609,7 +609,7 @@ class KalmanFilter(_Estimates):
         # steady-state gain: the DARE at the sensor period
         Phi, Qd = van_loan(Az, self.GQG, self.period)
         try:
-            self.P_steady = scipy.linalg.solve_discrete_are(Phi.T, self.H.T, Qd, self.R)
+            self.P_steady = filter_riccati(Phi, self.H, Qd, self.R)
         except (np.linalg.LinAlgError, ValueError) as err:
             raise SettingsError(
                 "estimator", "no steady-state Kalman gain for these noise settings (the "

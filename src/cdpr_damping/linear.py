@@ -324,6 +324,76 @@ def van_loan(A: np.ndarray, GQG: np.ndarray, h: float) -> tuple[np.ndarray, np.n
     return Phi, 0.5 * (Qd + Qd.T)
 
 
+#: Largest relative residual of an accepted Riccati solution (``filter_riccati``).
+RICCATI_RTOL = 1e-6
+#: Largest spectral radius of an accepted solution's error dynamics, per sensor period: an
+#: error that decays slower than ``1e-8`` per period (a time constant of 6 days at 200 Hz)
+#: is not decaying (scipy's unbalanced solve can return such a solution, with a huge ``P``,
+#: where no stabilizing one exists).
+RICCATI_RHO_MAX = 1.0 - 1e-8
+
+
+def filter_riccati(Phi: np.ndarray, H: np.ndarray, Q: np.ndarray,
+                   R: np.ndarray) -> np.ndarray:
+    """Steady-state prior covariance of a Kalman filter: the discrete algebraic Riccati
+    equation ``P = Phi P Phi' - Phi P H' (H P H' + R)^-1 H P Phi' + Q``.
+
+    :func:`scipy.linalg.solve_discrete_are` is run with and without its balancing and the
+    solution with the smaller residual is kept. The balancing can fail on an ill-conditioned
+    pair (a near-perfect sensor against a slow random walk) with one BLAS and not another
+    (single- against multi-threaded OpenBLAS): without it the same equation solves to a
+    residual near rounding.
+
+    Parameters
+    ----------
+    Phi : ndarray, shape (m, m)
+        Transition over one sensor period.
+    H : ndarray, shape (p, m)
+        Measurement matrix.
+    Q : ndarray, shape (m, m)
+        Process-noise covariance over one period.
+    R : ndarray, shape (p, p)
+        Measurement-noise covariance.
+
+    Returns
+    -------
+    ndarray, shape (m, m)
+        ``P``, symmetric positive semi-definite: the stabilizing solution (the error dynamics
+        ``Phi (I - K H)`` have every eigenvalue inside the unit circle, by at least
+        ``1 - RICCATI_RHO_MAX``).
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        When neither solve gives a stabilizing solution whose residual is below
+        ``RICCATI_RTOL`` (relative to ``|P| + |Q|``); the message carries the reasons.
+    """
+    best, reasons = None, []
+    for balanced in (True, False):
+        try:
+            P = scipy.linalg.solve_discrete_are(Phi.T, H.T, Q, R, balanced=balanced)
+        except (np.linalg.LinAlgError, ValueError) as err:
+            reasons.append(str(err))
+            continue
+        P = 0.5 * (P + P.T)
+        PH = P @ H.T
+        rhs = Phi @ (P - PH @ np.linalg.solve(H @ PH + R, PH.T)) @ Phi.T + Q
+        scale = np.abs(P).max() + np.abs(Q).max()
+        res = float(np.abs(P - rhs).max() / scale) if np.all(np.isfinite(P)) else np.inf
+        # the stabilizing solution: the filter's error dynamics Phi (I - K H) are stable
+        closed = Phi - Phi @ PH @ np.linalg.solve(H @ PH + R, H) if np.isfinite(res) else None
+        rho = np.inf if closed is None else float(np.abs(np.linalg.eigvals(closed)).max())
+        if res > RICCATI_RTOL:
+            reasons.append(f"a solution with relative residual {res:.1e}")
+        elif not rho <= RICCATI_RHO_MAX:
+            reasons.append(f"a solution that leaves the error undamped (|eig| = {rho:.9f})")
+        elif best is None or res < best[0]:
+            best = (res, P)
+    if best is None:
+        raise np.linalg.LinAlgError("; ".join(reasons))
+    return best[1]
+
+
 def modal_analysis(M: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Undamped natural frequencies and mode shapes of ``M q'' + K q = 0``.
 

@@ -31,6 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
+from . import _blas
 from .controller_side import ControllerSide
 from .errors import SettingsError
 from .wire import (
@@ -127,6 +128,7 @@ def _log(stream: TextIO | None, text: str) -> None:
         print(text, file=stream, flush=True)
 
 
+@_blas.single_threaded_call
 def serve_controller(side: ControllerSide, listen: tuple[str, int], plant: tuple[str, int],
                      *, watchdog: float = 0.5, start_timeout: float = 120.0,
                      max_samples: int = 10_000_000, log: TextIO | None = sys.stderr
@@ -246,6 +248,7 @@ class PlantReport:
     reason: str = ""
 
 
+@_blas.single_threaded_call
 def serve_plant(rig: Any, n_steps: int, Ts: float, compute_delay: float,
                 listen: tuple[str, int], controller: tuple[str, int], *,
                 send_state: bool = False, mode: str = "lockstep", resend: float = 0.05,

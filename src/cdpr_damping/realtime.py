@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _blas
 from . import settings as chk
 from .controller_side import STAGES, StageTimer
 from .controllers.base import Controller
@@ -122,6 +123,7 @@ class RealtimeResult:
         return "\n".join(lines)
 
 
+@_blas.single_threaded_call
 def run_realtime(robot: Robot, controller: Controller | None, dx0: np.ndarray,
                  t_end: float = 10.0, Ts: float = 0.01, deadline: float | None = None,
                  xdot0: np.ndarray | None = None,

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _kernels
+from . import _blas, _kernels
 from . import settings as chk
 from .controllers.base import Controller, ValveCommand
 from .disturbances import Kick, external_wrench, next_kick_event
@@ -525,6 +525,7 @@ class RobotSide:
         self.sim.advance(t1)
 
 
+@_blas.single_threaded_call
 def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end: float = 10.0,
              Ts: float = 0.01, *, xdot0: np.ndarray | None = None,
              model: LinearModel | None = None,

@@ -114,10 +114,14 @@ def _watch_parent(parent: int) -> None:
 
 def _worker_init(parent: int) -> None:
     """A pool worker: Ctrl-C is the driver's (it stops the workers and keeps the finished
-    rows), and the worker exits when the driver dies (no orphan holding memory)."""
+    rows), the worker exits when the driver dies (no orphan holding memory), and its BLAS
+    runs on one thread (:mod:`cdpr_damping._blas`)."""
     import threading
 
+    from . import _blas
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _blas.limit_this_process()  # small matrices: BLAS threads only compete for the cores
     if os.getppid() != parent:  # the driver died before this worker started
         os._exit(1)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True,

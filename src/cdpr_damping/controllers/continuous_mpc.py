@@ -30,6 +30,7 @@ import numpy as np
 import scipy.linalg
 from scipy.optimize import lsq_linear
 
+from .. import _blas
 from .. import settings as chk
 from ..errors import SettingsError
 from ..linear import LinearModel, linearize
@@ -284,9 +285,7 @@ class ContinuousMPCController:
         self.problem = None
         self.qp = None
         if self.n_plan:
-            from threadpoolctl import threadpool_limits
-
-            with threadpool_limits(1):
+            with _blas.single_threaded():
                 self.problem = condense(Ad, [Bj[:, free] for Bj in Bs], Q, s.r, s.N, P=P,
                                         w_s=s.switch_penalty, B_const=B_const)
             self.qp = BoxQP(self.problem.H, s.qp_solver)

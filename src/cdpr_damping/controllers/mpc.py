@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.linalg
 
+from .. import _blas
 from .. import settings as chk
 from ..errors import SettingsError
 from ..linear import LinearModel, linearize, zoh_pair
@@ -790,14 +791,12 @@ class MPCController:
             self.problem = None
             self.solver = None
         else:
-            from threadpoolctl import threadpool_limits
-
             ontime = self.settings.input == "on-time"
             # on-time: input cost r (v^2 + v) / 2 (r for a full pulse, as in the binary QP)
             r_quad = 0.5 * self.r if ontime else self.r
             # on-time: the switching penalty is a charge per pulse (below), not ||dv||^2
             w_s = 0.0 if ontime else self.switch_penalty
-            with threadpool_limits(1):  # the same H (to the last bit) on every machine
+            with _blas.single_threaded():  # the same H (to the last bit) on every machine
                 self.problem = condense(Ad, Bs_free, Q, r_quad, self.N, P=P,
                                         w_s=w_s, B_const=B_const)
             opts = {"block_size": self.n_plan, **self.solver_options}

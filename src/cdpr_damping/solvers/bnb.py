@@ -111,7 +111,6 @@ pieces of the tree, one module each, and the one node loop of both kinds of vari
 
 from __future__ import annotations
 
-import contextlib
 import time
 import warnings
 from typing import Any
@@ -119,6 +118,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .. import _blas
 from ._bnb.linalg import rmatvec
 from ._bnb.options import BnBOptions, Limits, make_options, new_stats, resolve, stats_dict
 from ._bnb.search import search
@@ -179,7 +179,7 @@ def _warmup() -> None:
     """Compile (or load from the numba cache) the kernels once per process."""
     global _WARM
     if not _WARM:
-        _blas_controller()
+        _blas.controller()
         H = np.array([[2.0, 1.0, 0.0, 0.0], [1.0, 2.0, 0.0, 0.0],
                       [0.0, 0.0, 2.0, -1.0], [0.0, 0.0, -1.0, 2.0]])
         s = BnBSolver(H, block_size=2, warmup=False)
@@ -194,35 +194,6 @@ def _warmup() -> None:
 def _kernels_ready() -> bool:
     """True when the search kernels are compiled in this process (or run as Python)."""
     return _WARM or not hasattr(search, "signatures") or bool(search.signatures)
-
-
-_BLAS = None
-
-
-def _blas_controller():
-    """The process's ``threadpoolctl.ThreadpoolController`` (created once: it inspects the
-    loaded BLAS libraries), or None when threadpoolctl is not installed."""
-    global _BLAS
-    if _BLAS is None:
-        try:
-            from threadpoolctl import ThreadpoolController
-        except ImportError:  # pragma: no cover - a dependency, but degrade gracefully
-            return None
-        _BLAS = ThreadpoolController()
-    return _BLAS
-
-
-@contextlib.contextmanager
-def _single_threaded_blas():
-    """Limit BLAS/LAPACK to one thread inside the ``with`` block (``threadpoolctl``), and
-    restore the previous limits on leaving it: the setup's eigen-decomposition on a
-    multi-threaded BLAS is many times slower whenever another process holds a core."""
-    ctl = _blas_controller()
-    if ctl is None:  # pragma: no cover
-        yield
-        return
-    with ctl.limit(limits=1, user_api="blas"):
-        yield
 
 
 def infer_block_size(H: NDArray[np.float64], max_block: int = 16) -> int:
@@ -353,9 +324,9 @@ class BnBSolver(MIQPSolver):
         super().__init__(H, lower=lower, upper=upper, on_cost=on_cost)
         self.options = dict(options)
         self.settings = opts
-        _blas_controller()  # (its first creation inspects the BLAS libraries: not timed)
+        _blas.controller()  # (its first creation inspects the BLAS libraries: not timed)
         t_setup = time.perf_counter()
-        with _single_threaded_blas():  # the whole setup: no BLAS threads
+        with _blas.single_threaded():  # the whole setup: no BLAS threads
             block_size = (infer_block_size(self.H) if opts.block_size is None
                           else opts.block_size)
             ev, V = np.linalg.eigh(self.H)
