@@ -252,9 +252,11 @@ def test_dask_local_cluster_and_a_joined_cluster_give_the_same_rows(tmp_path, mo
 
     monkeypatch.setattr(runner, "open_executor", spy)
     c = campaign_from_dict(small(cases=3))
-    run_campaign(c, tmp_path / "dask", executor="dask", workers=2, quiet=True)
+    # one worker (a worker to start is about 3 s of CPU; the rows' order across workers is
+    # the process pool's test)
+    run_campaign(c, tmp_path / "dask", executor="dask", workers=1, quiet=True)
     # a worker logs nothing below CRITICAL (no heartbeat traceback at Ctrl-C)
-    assert len(levels) == 2 and set(levels.values()) == {logging.CRITICAL}, levels
+    assert len(levels) == 1 and set(levels.values()) == {logging.CRITICAL}, levels
     run_campaign(c, tmp_path / "inline", executor="inline", quiet=True)
     ref = comparable(table(c, tmp_path / "inline"))
     pd.testing.assert_frame_equal(comparable(table(c, tmp_path / "dask")), ref)
@@ -366,10 +368,10 @@ def test_a_run_under_its_timeout_is_not_failed(tmp_path):
     assert run.failed == 0 and set(df["status"]) == {"ok"}, df["error"].tolist()
 
 
-# the re-run in a process pool once; inline in the others (the same store code resumes, and
-# two fewer worker processes to start: about 3 s of CPU each time)
-@pytest.mark.parametrize(("fmt", "sig", "resume"), [("parquet", signal.SIGKILL, "process"),
-                                                    ("csv", signal.SIGKILL, "inline"),
+# the re-run inline (the same store code resumes, and two fewer worker processes to start:
+# about 3 s of CPU each time); a re-run in a process pool after SIGKILL of the driver (alone,
+# not its process group) is test_reliability.py's kill -9 test
+@pytest.mark.parametrize(("fmt", "sig", "resume"), [("csv", signal.SIGKILL, "inline"),
                                                     ("parquet", signal.SIGINT, "inline")])
 @pytest.mark.slow
 @pytest.mark.nokernels  # starts a worker while another compiles (conftest.py)

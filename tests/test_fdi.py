@@ -326,13 +326,14 @@ def test_the_start_error_nuisance_closed_form(planar):
             assert abs(A[loss_T1] / B[loss_T1] - 0.8) > 0.01
 
 
-def _with_a_shadow(monkeypatch, sc, spec, shadow):
+def _with_a_shadow(monkeypatch, sc, spec, shadow, twin=True):
     """One closed loop of ``sc`` under ``spec`` with three fault monitors: the scenario's,
     told not to reconfigure; a twin with the same settings and a shadow with the detection
     settings ``shadow``, both fed the same innovations and commands. None acts on the loop,
     so it is the loop that a detector which declares nothing runs (one run instead of two).
     Returns the scenario's declarations and the shadow's; the twin must declare what the
-    scenario's does (the shadows see everything)."""
+    scenario's does (the shadows see everything). ``twin=False``: no twin (a monitor is
+    about a third of the run's time; one test checking the helper is enough)."""
     from cdpr_damping import controller_side, fdi
 
     extra = []
@@ -355,14 +356,15 @@ def _with_a_shadow(monkeypatch, sc, spec, shadow):
             self.main.command(*args)
 
     def make(settings, *args, **kwargs):
-        extra.extend(fdi.make_monitor(s, *args, **kwargs) for s in (settings, shadow))
+        extra.extend(fdi.make_monitor(s, *args, **kwargs)
+                     for s in ((settings, shadow) if twin else (shadow,)))
         return Tee(fdi.make_monitor(settings, *args, **kwargs))
 
     monkeypatch.setattr(controller_side, "make_monitor", make)
     log = run_controller(sc.replace(fdi=sc.fdi.replace(reconfigure=False)), spec)
-    twin, other = extra
-    assert tuple(twin.detections) == log.fdi.detections
-    return log.fdi.detections, tuple(other.detections)
+    if twin:
+        assert tuple(extra[0].detections) == log.fdi.detections
+    return log.fdi.detections, tuple(extra[-1].detections)
 
 
 @pytest.mark.slow
@@ -475,7 +477,8 @@ def test_a_short_kick_along_a_valve_is_a_kick_by_fit(monkeypatch):
     assert kick.t == pytest.approx(2.303, abs=1e-3) and kick.duration < 0.015
     assert sc.fdi.kick_rival == "significance"
     spec = apply_budget(sc.controller("MPC-ws"), c.budget)
-    found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(kick_rival="fit"))
+    found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(kick_rival="fit"),
+                                   twin=False)
     assert [(d.valve, d.kind) for d in found] == [(3, "stuck_open")]
     assert found[0].t - kick.t < 0.05
     assert shadow == ()
@@ -685,6 +688,7 @@ def test_start_error_removes_the_false_alarm_after_a_kick(monkeypatch):
     spec = apply_budget(sc.controller("MPC"), c.budget)
     # (the default windows declare the same; not re-run here, to keep the suite short)
     sc = sc.replace(fdi=sc.fdi.replace(window=0.3))
-    found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(start_error=True))
+    found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(start_error=True),
+                                   twin=False)
     assert [(d.valve, d.kind) for d in found] == [(4, "stuck_open")]
     assert shadow == ()
