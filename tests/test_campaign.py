@@ -558,6 +558,38 @@ def test_plant_changes_are_drawn_checked_and_applied(tmp_path):
             load_campaign(path)
 
 
+def test_a_fixed_value_that_is_no_number_is_set_in_every_case(tmp_path):
+    """``[sample.fdi] kick_rival = "fit"``: a string (or a boolean) is the same in every case,
+    applied to the section and kept as a column; the section's own check refuses a bad one
+    before anything runs, naming the field. The shipped kickfit campaigns are the calibrated
+    ones with the option, case for case."""
+    sample = {"dx0": BOX, "fdi": {"kick_rival": "fit", "reconfigure": False}}
+    c = campaign_from_dict(small(scenario="real-robot", sample=sample))
+    for i in (0, 3):
+        sc = apply_inputs(c.scenario, case_inputs(c, i))
+        assert sc.fdi.kick_rival == "fit" and sc.fdi.reconfigure is False
+        cols = case_inputs(c, i).columns(c.labels)
+        assert cols["fdi_kick_rival"] == "fit" and cols["fdi_reconfigure"] is False
+    assert c.scenario.fdi.kick_rival == "significance"  # the base scenario is untouched
+    for bad, field, problem in (
+            ({"kick_rival": "bogus"}, "sample.fdi.kick_rival", "must be one of"),
+            ({"reconfigure": "yes"}, "sample.fdi.reconfigure", "")):
+        path = write(tmp_path / "bad.toml", small(scenario="real-robot", sample={"fdi": bad}))
+        with pytest.raises(CampaignFileError, match=rf"'{field}': {problem}"):
+            load_campaign(path)
+    data = Path(__file__).resolve().parents[1] / "benchmarks" / "data"
+    for kind in ("false-alarms", "delays"):
+        base = load_campaign(data / f"fdi-{kind}-calibrated.toml")
+        fit = load_campaign(data / f"fdi-{kind}-calibrated-kickfit.toml")
+        a = apply_inputs(base.scenario, case_inputs(base, 7))
+        b = apply_inputs(fit.scenario, case_inputs(fit, 7))
+        da, db = a.to_dict(), b.to_dict()
+        assert db.pop("fdi") == a.fdi.replace(kick_rival="fit").to_dict()
+        da.pop("fdi")
+        assert {k: v for k, v in db.items() if k != "name"} == \
+            {k: v for k, v in da.items() if k != "name"}
+
+
 def test_a_sampled_kick_acts_at_its_time():
     from cdpr_damping.experiment import run_open_loop
 

@@ -513,6 +513,7 @@ def _settings_classes():
 EXAMPLES = {
     "Range": [{"low": 0.1, "high": 0.2}],
     "Box": [{"low": [0.0, 1.0], "high": [1.0, 2.0]}],
+    "Fixed": [{"value": "fit"}, {"value": False}, {"value": ["a", "b"]}],
     "ParamRange": [{"low": 1.0, "high": 10.0, "log": True, "per_axis": True}],
     "EnergySample": [{"level": 0.2, "state": "both"}],
     "KickSample": [{"t": 1.0, "duration": 0.05, "wrench": [1.0, 0.0, 0.0]}],

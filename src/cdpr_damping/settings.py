@@ -69,8 +69,12 @@ def std(value: Any, field: str, *, vector_ok: bool = True) -> np.ndarray | float
     return number(value, field, low=0.0, high=STD_MAX)
 
 
-def _is_number(v: Any) -> bool:
+def is_number(v: Any) -> bool:
+    """Whether ``v`` is a real number (a bool is not)."""
     return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+
+
+_is_number = is_number
 
 
 def number(value: Any, field: str, *, low: float | None = None, high: float | None = None,

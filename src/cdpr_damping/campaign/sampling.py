@@ -9,6 +9,7 @@ worker, the order or the executor that runs the case.
 
 from __future__ import annotations
 
+import json
 import zlib
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..scenario import Scenario
-from .spec import Box, Campaign, EnergySample, Range
+from .spec import Box, Campaign, EnergySample, Fixed, Range
 
 __all__ = ["CaseInputs", "apply_inputs", "case_inputs", "case_seed_sequence", "energy_state",
            "linear_energy"]
@@ -47,7 +48,9 @@ def _stream(seed: int, case: int, quantity: str) -> np.random.Generator:
         parent.entropy, spawn_key=(*parent.spawn_key, key)))
 
 
-def _draw(rng: np.random.Generator, r: Range | Box) -> Any:
+def _draw(rng: np.random.Generator, r: Range | Box | Fixed) -> Any:
+    if isinstance(r, Fixed):
+        return r.value
     if isinstance(r, Range):
         return r.low if r.fixed else float(rng.uniform(r.low, r.high))
     u = rng.uniform(size=len(r.low))
@@ -193,7 +196,11 @@ class CaseInputs:
                        fault_t=float(self.fault["t"]), fault_factor=float(self.fault["factor"]))
         for section, fields in self.sections.items():
             for fname, value in fields.items():
-                if np.ndim(value):
+                if isinstance(value, str | bool):  # a fixed value (Fixed)
+                    out[f"{section}_{fname}"] = value
+                elif isinstance(value, list | tuple | dict):  # a fixed list: as written
+                    out[f"{section}_{fname}"] = json.dumps(value)
+                elif np.ndim(value):
                     out.update({f"{section}_{fname}_{j}": float(v)
                                 for j, v in enumerate(np.ravel(value))})
                 else:

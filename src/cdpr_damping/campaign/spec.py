@@ -34,6 +34,9 @@ A campaign is a TOML file (shipped examples in ``data/campaigns``)::
     mass = { low = 0.95, high = 1.05 } # (plant, sensor, valves, ...): a fixed value or
     k_s = 1.1                          # { low, high } drawn uniformly
 
+    [sample.fdi]                       # a value other than a number: the same in every
+    kick_rival = "fit"                 # case (a string, a boolean, a list)
+
 Every controller runs on the same cases (paired comparison). The inputs of case ``i`` are a
 pure function of ``(seed, i)`` (see :mod:`cdpr_damping.campaign.sampling`). Errors name the
 file, the field and the value, before anything runs.
@@ -58,7 +61,7 @@ from ..settings import Settings
 from ..tomlio import located, read_toml
 
 __all__ = ["BUDGETS", "CAMPAIGN_KEYS", "Box", "Campaign", "CampaignFileError", "EnergySample",
-           "FaultSample", "KickSample", "Range", "SampleSpec", "campaign_from_dict",
+           "FaultSample", "Fixed", "KickSample", "Range", "SampleSpec", "campaign_from_dict",
            "load_campaign"]
 
 #: Top-level keys of a campaign file.
@@ -136,6 +139,35 @@ class Range(Settings):
     def fixed(self) -> bool:
         """Whether nothing is drawn (``low == high``)."""
         return self.low == self.high
+
+
+@dataclass(frozen=True, eq=False)
+class Fixed(Settings):
+    """A value other than a number, the same in every case (``kick_rival = "fit"``,
+    ``reconfigure = false``): set on the scenario's section for the whole campaign.
+
+    Parameters
+    ----------
+    value : object
+        The field's value, as the scenario file writes it (checked by the section).
+    """
+
+    value: Any
+
+    @property
+    def low(self) -> Any:
+        """The value (a fixed value is both ends of its range)."""
+        return self.value
+
+    @property
+    def high(self) -> Any:
+        """The value."""
+        return self.value
+
+    @property
+    def fixed(self) -> bool:
+        """True: nothing is drawn."""
+        return True
 
 
 @dataclass(frozen=True, eq=False)
@@ -342,7 +374,8 @@ class SampleSpec:
     fault : FaultSample or None
         One valve fault per case.
     sections : dict
-        ``{section: {field: Range or Box}}`` changes of the scenario's settings sections.
+        ``{section: {field: Range, Box or Fixed}}`` changes of the scenario's settings
+        sections.
     """
 
     dx0: Box | None = None
@@ -351,7 +384,7 @@ class SampleSpec:
     seeds: bool = False
     kick: KickSample | None = None
     fault: FaultSample | None = None
-    sections: dict[str, dict[str, Range | Box]] = field(default_factory=dict)
+    sections: dict[str, dict[str, Range | Box | Fixed]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form (part of the campaign's identity).
@@ -388,17 +421,21 @@ def _seeded_sections(scenario: Scenario, sampled: Any = ()) -> list[str]:
             if "seed" in v.keys() and (getattr(v, "random", True) or k in sampled)]
 
 
-def _check_space(scenario: Scenario, sections: dict[str, dict[str, Range | Box]]) -> None:
+def _check_space(scenario: Scenario,
+                 sections: dict[str, dict[str, Range | Box | Fixed]]) -> None:
     """Every sampled value must make a scenario its loader accepts: each bound of each range
     alone, then all the lows together and all the highs together, through the scenario's own
     checks (timing against Ts, horizons against delays, ...), before anything runs."""
-    def bound(r: Range | Box, end: str) -> Any:
+    def bound(r: Range | Box | Fixed, end: str) -> Any:
         v = getattr(r, end)
         return v.tolist() if isinstance(v, np.ndarray) else v
 
     trials: list[tuple[str, dict[str, dict[str, Any]]]] = []
     for key, fields in sections.items():
         for fname, rng in fields.items():
+            if isinstance(rng, Fixed):  # no range: the value alone
+                trials.append(("", {key: {fname: rng.value}}))
+                continue
             for end in ("low", "high"):
                 trials.append((f"at the {end} end of sample.{key}.{fname}",
                                {key: {fname: bound(rng, end)}}))
@@ -416,7 +453,8 @@ def _check_space(scenario: Scenario, sections: dict[str, dict[str, Range | Box]]
             scenario.replace(**new)
         except SettingsError as err:
             inner = err.within(section)
-            raise SettingsError(f"sample.{inner.field}", f"{where}: {inner.problem}",
+            raise SettingsError(f"sample.{inner.field}",
+                                f"{where}: {inner.problem}" if where else inner.problem,
                                 inner.value) from err
 
 
@@ -555,7 +593,7 @@ def apply_budget(spec: ControllerSpec, budget: str) -> ControllerSpec:
 def _parse_sample(data: Any, scenario: Scenario) -> SampleSpec:
     table = chk.table(data, "sample")
     n = scenario.robot.n
-    sections: dict[str, dict[str, Range | Box]] = {}
+    sections: dict[str, dict[str, Range | Box | Fixed]] = {}
     for key, value in table.items():
         if key in SAMPLE_KEYS:
             continue
@@ -566,16 +604,19 @@ def _parse_sample(data: Any, scenario: Scenario) -> SampleSpec:
                                 + ", ".join(sorted([*SAMPLE_KEYS, *present]))
                                 + f" (the settings sections of scenario {scenario.name!r})")
         fields = chk.table_of(value, section.keys(), f"sample.{key}", what=f"field of {key}")
-        parsed: dict[str, Range | Box] = {}
+        parsed: dict[str, Range | Box | Fixed] = {}
         for fname, fvalue in fields.items():
             where = f"sample.{key}.{fname}"
             if fname == "seed":
                 raise SettingsError(where, "seeds are drawn per case with sample.seeds = true")
             current = getattr(section, fname)
             vector_field = isinstance(current, np.ndarray) and current.ndim == 1
-            rng: Range | Box = (Box.parse(fvalue, where, len(current)) if vector_field
-                                else Range.parse(fvalue, where))
-            parsed[fname] = rng
+            if vector_field:
+                parsed[fname] = Box.parse(fvalue, where, len(current))
+            elif chk.is_number(fvalue) or isinstance(fvalue, dict):
+                parsed[fname] = Range.parse(fvalue, where)
+            else:  # a string, a boolean, a list: fixed (the section's own check refuses it)
+                parsed[fname] = Fixed(fvalue)
         sections[key] = parsed
     _check_space(scenario, sections)
     dx0 = Box.parse(table["dx0"], "sample.dx0", n) if "dx0" in table else None
