@@ -27,6 +27,7 @@ from cdpr_damping.campaign import (  # noqa: E402
     load_campaign,
     run_campaign,
 )
+from cdpr_damping.campaign.columns import RUN_COLUMNS, result_columns  # noqa: E402
 from cdpr_damping.campaign.sampling import apply_inputs, linear_energy  # noqa: E402
 from cdpr_damping.campaign.spec import apply_budget  # noqa: E402
 from cdpr_damping.campaign.stats import describe, quantile, summarize, win_rate  # noqa: E402
@@ -36,9 +37,6 @@ from cdpr_damping.linear import linearize  # noqa: E402
 from cdpr_damping.scenario import load_scenario  # noqa: E402
 
 BOX = {"low": [-0.03, -0.03, -0.05], "high": [0.03, 0.03, 0.05]}
-#: Columns that depend on where and when a run executed, not on what it computed.
-RUN_COLUMNS = ["wall_s", "worker", "solve_time_median", "solve_time_max", "cpu_ms_median",
-               "cpu_ms_p99", "deadline_misses"]
 
 
 def small(**changes) -> dict:
@@ -60,7 +58,7 @@ def table(campaign, out, fmt="parquet"):
 
 
 def comparable(df):
-    return df.drop(columns=RUN_COLUMNS).reset_index(drop=True)
+    return df.drop(columns=list(RUN_COLUMNS)).reset_index(drop=True)
 
 
 # -- sampling ----------------------------------------------------------------------------------
@@ -564,13 +562,20 @@ def test_a_fixed_value_that_is_no_number_is_set_in_every_case(tmp_path):
     before anything runs, naming the field. The shipped kickfit campaigns are the calibrated
     ones with the option, case for case."""
     sample = {"dx0": BOX, "fdi": {"kick_rival": "fit", "reconfigure": False}}
-    c = campaign_from_dict(small(scenario="real-robot", sample=sample))
+    c = campaign_from_dict(small(scenario="real-robot", sample=sample, controllers=["PWM"],
+                                 t_end=0.5))
     for i in (0, 3):
         sc = apply_inputs(c.scenario, case_inputs(c, i))
         assert sc.fdi.kick_rival == "fit" and sc.fdi.reconfigure is False
         cols = case_inputs(c, i).columns(c.labels)
-        assert cols["fdi_kick_rival"] == "fit" and cols["fdi_reconfigure"] is False
+        assert cols["fdi_kick_rival"] == "fit" and cols["fdi_reconfigure"] == "false"
     assert c.scenario.fdi.kick_rival == "significance"  # the base scenario is untouched
+    for fmt in ("parquet", "csv"):  # the text columns stored and read back
+        c1 = c.with_cases(1)
+        run_campaign(c1, tmp_path / fmt, executor="inline", quiet=True, fmt=fmt)
+        df = table(c1, tmp_path / fmt, fmt)
+        assert set(df["fdi_kick_rival"]) == {"fit"} and set(df["fdi_reconfigure"]) == {"false"}
+        assert set(df["status"]) == {"ok"}, df["error"].tolist()
     for bad, field, problem in (
             ({"kick_rival": "bogus"}, "sample.fdi.kick_rival", "must be one of"),
             ({"reconfigure": "yes"}, "sample.fdi.reconfigure", "")):
@@ -713,3 +718,9 @@ def test_figures_are_redrawn_only_when_the_results_change(tmp_path, capsys):
     cdf.unlink()  # a figure gone
     finish_campaign(c.with_cases(3), tmp_path, "parquet")
     assert cdf.is_file()
+
+
+def test_the_run_columns_are_columns_of_the_table():
+    """What a comparison of rows leaves out (``RUN_COLUMNS``) names columns that exist."""
+    names = {col.name for col in result_columns(("y", "z", "theta"), [])}
+    assert set(RUN_COLUMNS) <= names and {"N_s", "T_d_worst", "case"} <= names - set(RUN_COLUMNS)

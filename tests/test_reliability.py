@@ -32,12 +32,12 @@ from cdpr_damping.campaign import (  # noqa: E402
     run_campaign,
 )
 from cdpr_damping.campaign._toml import dumps  # noqa: E402
+from cdpr_damping.campaign.columns import RUN_COLUMNS  # noqa: E402
 from cdpr_damping.errors import FileError, SettingsError  # noqa: E402
 from cdpr_damping.scenario import load_scenario, scenario_from_dict  # noqa: E402
 from cdpr_damping.tomlio import data_dir  # noqa: E402
 
 #: Columns that depend on where and when a run executed, not on what it computed.
-RUN_COLUMNS = ["wall_s", "worker", "solve_time_median", "solve_time_max", "deadline_misses"]
 BOX = {"low": [-0.03, -0.03, -0.05], "high": [0.03, 0.03, 0.05]}
 PAPER = tomllib.loads((data_dir("scenarios") / "paper-table3.toml").read_text())
 
@@ -56,7 +56,7 @@ def write(path: Path, data: dict) -> Path:
 
 def rows(campaign, out, fmt="parquet"):
     df = campaign_store(campaign, Path(out), fmt).read()
-    return df.drop(columns=RUN_COLUMNS).reset_index(drop=True)
+    return df.drop(columns=list(RUN_COLUMNS)).reset_index(drop=True)
 
 
 def reference(campaign, tmp_path, fmt="parquet"):

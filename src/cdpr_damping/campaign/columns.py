@@ -17,8 +17,8 @@ import numpy as np
 from ..metrics import Metrics
 from ..runlog import RunLog
 
-__all__ = ["Column", "KEY", "STATUSES", "fdi_values", "input_kind", "metric_columns",
-           "metrics_values", "result_columns"]
+__all__ = ["Column", "KEY", "RUN_COLUMNS", "STATUSES", "fdi_values", "input_kind",
+           "metric_columns", "metrics_values", "result_columns"]
 
 #: The key of a row.
 KEY: tuple[str, str] = ("case", "controller")
@@ -221,13 +221,24 @@ def metric_columns(labels: tuple[str, ...]) -> list[Column]:
     return cols
 
 
-def input_kind(name: str) -> Kind:
+#: Columns that tell where, when and how fast a run executed, not what it computed: they
+#: differ between two runs of the same case (the wall clock, the worker, the package's
+#: commit at the time); the rest of a row is the same wherever and whenever it runs.
+RUN_COLUMNS: tuple[str, ...] = ("wall_s", "worker", "version", "git", "solve_time_median",
+                                "solve_time_max", "cpu_ms_median", "cpu_ms_p99",
+                                "deadline_misses")
+
+
+def input_kind(name: str, value: Any = None) -> Kind:
     """The storage type of a sampled-input column: seeds and valve numbers are integers, a
-    fault kind is text, everything else a float.
+    fault kind and a fixed value that is not a number (``value`` a string) are text,
+    everything else a float.
 
     Parameters
     ----------
     name : str
+    value : object, optional
+        The column's value in a case (from ``CaseInputs.columns``).
 
     Returns
     -------
@@ -235,10 +246,11 @@ def input_kind(name: str) -> Kind:
     """
     if name.startswith("seed_") or name == "fault_valve":
         return "int"
-    return "str" if name == "fault_kind" else "float"
+    return "str" if name == "fault_kind" or isinstance(value, str) else "float"
 
 
-def result_columns(labels: tuple[str, ...], input_names: list[str]) -> list[Column]:
+def result_columns(labels: tuple[str, ...], input_names: list[str],
+                   input_values: dict[str, Any] | None = None) -> list[Column]:
     """Every column of a campaign's result table, in order.
 
     Parameters
@@ -247,6 +259,8 @@ def result_columns(labels: tuple[str, ...], input_names: list[str]) -> list[Colu
         Pose axis labels.
     input_names : list of str
         Names of the sampled-input columns (from ``CaseInputs.columns``).
+    input_values : dict, optional
+        Their values in one case (their storage types follow them, see :func:`input_kind`).
 
     Returns
     -------
@@ -256,8 +270,9 @@ def result_columns(labels: tuple[str, ...], input_names: list[str]) -> list[Colu
             Column("controller", "str", "", None, "controller name"),
             Column("status", "str", "", None, "ok or failed"),
             Column("error", "str", "", None, "why a run failed (empty when ok)")]
-    inputs = [Column(name, input_kind(name), "", None, "sampled input of the case")
-              for name in input_names]
+    values = input_values or {}
+    inputs = [Column(name, input_kind(name, values.get(name)), "", None,
+                     "sampled input of the case") for name in input_names]
     tail = [Column("wall_s", "float", "s", None, "wall-clock time of the run on its worker"),
             Column("worker", "str", "", None, "host:pid of the worker"),
             Column("version", "str", "", None, "cdpr-damping version of the worker"),

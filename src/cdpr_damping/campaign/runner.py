@@ -92,8 +92,8 @@ def campaign_store(campaign: Campaign, directory: Path, fmt: str) -> ResultStore
     -------
     ResultStore
     """
-    names = list(case_inputs(campaign, 0).columns(campaign.labels))
-    return ResultStore(directory, result_columns(campaign.labels, names), fmt)
+    inputs = case_inputs(campaign, 0).columns(campaign.labels)
+    return ResultStore(directory, result_columns(campaign.labels, list(inputs), inputs), fmt)
 
 
 def plan_tasks(campaign: Campaign, timeout: float | None = None,

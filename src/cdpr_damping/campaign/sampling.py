@@ -196,9 +196,9 @@ class CaseInputs:
                        fault_t=float(self.fault["t"]), fault_factor=float(self.fault["factor"]))
         for section, fields in self.sections.items():
             for fname, value in fields.items():
-                if isinstance(value, str | bool):  # a fixed value (Fixed)
+                if isinstance(value, str):  # a fixed value (Fixed): text, as TOML writes it
                     out[f"{section}_{fname}"] = value
-                elif isinstance(value, list | tuple | dict):  # a fixed list: as written
+                elif isinstance(value, bool | list | tuple | dict):
                     out[f"{section}_{fname}"] = json.dumps(value)
                 elif np.ndim(value):
                     out.update({f"{section}_{fname}_{j}": float(v)
