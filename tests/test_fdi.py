@@ -265,6 +265,60 @@ def _filter_setup(det, gain, h=0.01, rng=None):
     return Hm, K, S_inv
 
 
+def _fault_pulses(det, t_a, t_b):
+    """Per hypothesis, the pulses of its fault input over ``[t_a, t_b)`` (unit size), written
+    out from the told valve intervals: a loss of valve i is ``-level_i`` while it is open,
+    an extra thrust the tank's level while it is closed, the supply every giving valve's
+    loss (the definition the detector's superposed responses must equal)."""
+    from cdpr_damping.fdi import _complement
+
+    out = []
+    levels = det.belief.open_level(det.health)
+    extra = det.belief.stuck_level()
+    for i in range(det.n_a):
+        on = [] if det.health.stuck_open[i] else det.driver.effective_intervals(i, t_a, t_b)
+        out.append([(i, s - t_a, e - t_a, -levels[i]) for s, e in on])
+    for i in range(det.n_a):
+        on = det.driver.effective_intervals(i, t_a, t_b)
+        off = [] if det.health.stuck_open[i] else _complement(on, t_a, t_b)
+        out.append([(i, s - t_a, e - t_a, extra) for s, e in off if e - s > 1e-12])
+    out.append([p for i in range(det.n_a) if det.health.factor[i] > 0 for p in out[i]])
+    return out
+
+
+def test_the_fault_responses_are_the_responses_to_the_fault_pulses(planar):
+    """The detector superposes each valve's open-time response (an extra thrust: the whole
+    interval minus it; the supply: the sum of the losses). Against the pulses written out
+    (:func:`_fault_pulses`) propagated one by one, over random commands and health
+    (a valve stuck open, a degraded one, a failed one): equal to rounding, and exactly zero
+    where a hypothesis has no input (a valve open throughout, or never)."""
+    from cdpr_damping.controllers.base import ValveCommand
+
+    rng = np.random.default_rng(11)
+    for trial in range(12):
+        det = _detector(planar)
+        n_a, h = det.n_a, 0.01
+        if trial % 3 == 1:
+            det.health.stuck_open[1] = True
+            det.health.factor[3] = 0.0
+        elif trial % 3 == 2:
+            det.health.factor[0] = 0.4
+        opens = rng.uniform(0.0, 1.0, n_a) * (rng.uniform(size=n_a) < 0.7)
+        closes = np.where(rng.uniform(size=n_a) < 0.3, 1.0, rng.uniform(opens, 1.0))
+        opens[0], closes[0] = 0.0, 1.0  # T1 open throughout: its extra thrust has no input
+        if trial % 2:
+            opens[2] = closes[2] = 0.0  # T3 never open: its loss has no input
+        det.driver.command(0.0, 0.0, h, ValveCommand(opens * h, closes * h))
+        U = det._fault_responses(0.0, h)
+        zero = np.zeros(det.nz)
+        ref = np.array([det.propagator.propagate(zero, h, p) if p else zero
+                        for p in _fault_pulses(det, 0.0, h)])
+        np.testing.assert_allclose(U, ref, rtol=0, atol=1e-14 * np.abs(ref).max())
+        assert np.array_equal(np.abs(U).max(axis=1) == 0, np.abs(ref).max(axis=1) == 0)
+        assert not U[n_a].any()  # (T1's extra thrust)
+        assert not (trial % 2 and U[2].any())  # (T3's loss)
+
+
 def _filter_stream(det, size, hyp, x0, steps=8, h=0.01, damping=0.0, gain=True,
                    fault_from=0):
     """Innovations of a filter whose error starts at ``x0`` and is driven by hypothesis
@@ -289,7 +343,7 @@ def _filter_stream(det, size, hyp, x0, steps=8, h=0.01, damping=0.0, gain=True,
     x = np.array(x0, float)
     for k in range(steps):
         t_a, t_b = k * h, (k + 1) * h
-        pulses = det._fault_inputs(t_a, t_b)[hyp]
+        pulses = _fault_pulses(det, t_a, t_b)[hyp]
         x = det.propagator.transition(h) @ x
         if size and pulses and k >= fault_from:
             x = x + size * det.propagator.propagate(np.zeros(det.nz), h, pulses)

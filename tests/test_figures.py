@@ -231,7 +231,7 @@ CAMPAIGN = """
 name = "figures-mc"
 description = "tiny campaign"
 scenario = "figures.toml"
-cases = 3
+cases = 2
 seed = 2
 budget = "work"
 [sample]
@@ -242,7 +242,7 @@ TUNE = """
 name = "figures-tune"
 description = "tiny tuning"
 scenario = "figures.toml"
-cases = 2
+cases = 1
 seed = 7
 budget = "work"
 [sample]

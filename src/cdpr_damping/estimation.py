@@ -224,6 +224,27 @@ class ModalPropagator:
             return np.real((self.V * self._exp_diag(h)) @ self.Vinv)
         return self._expm_pair(round(h, 12))[0]
 
+    def column_responses(self, h: float, s: float, e: float) -> np.ndarray:
+        """The state after ``h`` seconds from zero with input ``i`` held at 1 on ``[s, e]``,
+        for every input ``i`` at once: row ``i`` is ``propagate(0, h, [(i, s, e, 1)])``.
+
+        Parameters
+        ----------
+        h : float
+            Duration, s.
+        s, e : float
+            The input's interval, ``0 <= s <= e <= h`` (times from the start), s.
+
+        Returns
+        -------
+        ndarray, shape (p, m)
+        """
+        if self.modal:
+            g = self._gamma_diag(h - s) - self._gamma_diag(h - e)
+            return np.real(self.V @ (g[:, None] * self.VinvB)).T
+        g = self._expm_pair(round(h - s, 12))[1] - self._expm_pair(round(h - e, 12))[1]
+        return (g @ self.B).T
+
     def propagate(self, z: np.ndarray, h: float,
                   pulses: list[tuple[int, float, float, float]]) -> np.ndarray:
         """``z`` after ``h`` seconds with input ``i`` held at ``level`` on ``[s, e]``.

@@ -569,22 +569,39 @@ class FaultDetector:
             w.count = -(j * self.length) // m  # starts spread over one window length
 
     # -- signatures -------------------------------------------------------------------------
-    def _fault_inputs(self, t_a: float, t_b: float) -> list[list[tuple[int, float, float,
-                                                                       float]]]:
-        """Per hypothesis, the pulses of the fault input over ``[t_a, t_b)`` (unit size)."""
-        out = []
+    def _fault_responses(self, t_a: float, t_b: float) -> np.ndarray:
+        """Per hypothesis, the response over ``[t_a, t_b)`` to its fault input (unit size),
+        shape ``(n_h, nz)``.
+
+        A loss of valve ``i`` is its told thrust missing while it is open; an extra thrust,
+        the tank's thrust while it is closed (its open time's complement: the response to
+        the whole interval minus that of its open time); the supply, the loss of every valve
+        that still gives thrust. The responses are linear in the inputs, so each valve's open
+        time is propagated once. A hypothesis with no input (a valve never open, or open
+        throughout) has the response zero exactly: no test statistic from rounding."""
+        h = t_b - t_a
+        U = np.zeros((self.n_h, self.nz))
         levels = self.belief.open_level(self.health)  # a loss removes what the valve gives
         extra = self.belief.stuck_level()             # a valve stuck open gives this
-        for i in range(self.n_a):
-            on = [] if self.health.stuck_open[i] else self.driver.effective_intervals(
-                i, t_a, t_b)
-            out.append([(i, s - t_a, e - t_a, -levels[i]) for s, e in on])
-        for i in range(self.n_a):
+        whole = None
+        zero = np.zeros(self.nz)
+        n = self.n_a
+        for i in range(n):
+            if self.health.stuck_open[i]:  # neither a loss while open nor an extra thrust
+                continue
             on = self.driver.effective_intervals(i, t_a, t_b)
-            off = [] if self.health.stuck_open[i] else _complement(on, t_a, t_b)
-            out.append([(i, s - t_a, e - t_a, extra) for s, e in off if e - s > 1e-12])
-        out.append([p for i in range(self.n_a) if self.health.factor[i] > 0 for p in out[i]])
-        return out
+            R_on = (self.propagator.propagate(zero, h, [(i, s - t_a, e - t_a, 1.0)
+                                                        for s, e in on]) if on else None)
+            if R_on is not None:
+                U[i] = -levels[i] * R_on
+            if any(e - s > 1e-12 for s, e in _complement(on, t_a, t_b)):
+                if whole is None:
+                    whole = self.propagator.column_responses(h, 0.0, h)
+                U[n + i] = extra * (whole[i] if R_on is None else whole[i] - R_on)
+        give = [i for i in range(n) if self.health.factor[i] > 0]
+        if give:
+            U[self.supply] = U[give].sum(axis=0)
+        return U
 
     def _impulse_responses(self, t_a: float, t_b: float) -> np.ndarray:
         """Per onset candidate and thruster column, the response over ``[t_a, t_b)`` to a unit
@@ -592,15 +609,14 @@ class FaultDetector:
         impulse's wrench), shape ``(n_onsets, n_a, nz)``."""
         out = np.zeros_like(self._onset_e)
         cache: dict[tuple[float, float], np.ndarray] = {}
-        zero = np.zeros(self.nz)
         for k, start in enumerate(self._onset):
             if not start <= t_a < start + IMPULSE_MAX:  # (NaN: no onset in this slot)
                 continue
             a, b = t_a, min(t_b, start + IMPULSE_MAX)
             key = (a, b)
             if key not in cache:
-                cache[key] = np.array([self.propagator.propagate(
-                    zero, t_b - t_a, [(i, a - t_a, b - t_a, 1.0)]) for i in range(self.n_a)])
+                cache[key] = self.propagator.column_responses(t_b - t_a, a - t_a,
+                                                              b - t_a)[:self.n_a]
             out[k] = cache[key]
         return out
 
@@ -668,11 +684,9 @@ class FaultDetector:
         spike = nis * m / self._scale > self._spike[m]
         if accepted and np.isfinite(nis):  # slow running scale of the normalised variance
             self._scale = max(1.0, 0.995 * self._scale + 0.005 * min(nis, 25.0))
-        inputs = self._fault_inputs(t_a, t_b)
         # the signature filters are linear: e <- Phi(h) e + (response to the fault input),
         # the same response for every window
-        U = np.array([self.propagator.propagate(zero, h, inputs[k]) if inputs[k] else zero
-                      for k in range(self.n_h)])
+        U = self._fault_responses(t_a, t_b)
         if PhiT is None:
             PhiT = self.propagator.transition(h).T
         # the impulse's signatures, one per onset candidate (the same for every window)
