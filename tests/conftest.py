@@ -47,7 +47,7 @@ def pytest_collection_modifyitems(config, items):
     * Slow tests first: with work stealing the last tests decide when the suite ends (a long
       test started last keeps one worker busy while the other has nothing left to do); slow
       tests first leave short ones at the end, and the workers finish together.
-    * The MPC's numba kernels compiled once: the first compilation costs about 35 s of one core
+    * The MPC's numba kernels compiled once: the first compilation costs 35-55 s of one core
       and is then read from the on-disk cache by every process. Work stealing hands each
       worker a contiguous share of this order at the start, so worker 0's share begins with
       the slow tests that use the kernels (it compiles them) and the other workers' shares
