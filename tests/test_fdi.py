@@ -425,14 +425,20 @@ def _with_a_shadow(monkeypatch, sc, spec, shadow, twin=True):
 def test_the_damping_error_removes_the_false_alarm_after_a_kick(monkeypatch):
     """The false-alarm campaign's case 6 (MPC; the robot as built damps 1.5 times as much as
     its model): a 49 ms kick at 4.57 s; 0.45 s later, while the MPC fires hard, the default
-    detector declares T4 stuck closed. With the damping error learnt (``damping_error =
-    1``), nothing is declared (a shadow detector on the same run: the loop one that
-    declares nothing runs)."""
+    detector declares T4 stuck closed. The same with the kick at 2.57 s (0.40 s later; a
+    shorter run, checked here). With the damping error learnt (``damping_error = 1``),
+    nothing is declared, for either kick time (a shadow detector on the same run: the
+    loop one that declares nothing runs)."""
+    import dataclasses
+
     from cdpr_damping.campaign.sampling import apply_inputs, case_inputs
     from cdpr_damping.campaign.spec import apply_budget, load_campaign
 
     c = load_campaign("real-robot-fdi-false-alarms")
-    sc = apply_inputs(c.scenario, case_inputs(c, 6)).replace(t_end=5.2)
+    sc = apply_inputs(c.scenario, case_inputs(c, 6))
+    (kick,) = sc.kicks
+    assert kick.t == pytest.approx(4.569, abs=1e-3)
+    sc = sc.replace(kicks=(dataclasses.replace(kick, t=2.57),), t_end=3.2)
     assert sc.plant.f_c == pytest.approx(1.5) and sc.fdi.damping_error == 0
     spec = apply_budget(sc.controller("MPC"), c.budget)
     found, shadow = _with_a_shadow(monkeypatch, sc, spec, sc.fdi.replace(damping_error=1.0))
