@@ -317,6 +317,25 @@ def test_the_fault_responses_are_the_responses_to_the_fault_pulses(planar):
         assert np.array_equal(np.abs(U).max(axis=1) == 0, np.abs(ref).max(axis=1) == 0)
         assert not U[n_a].any()  # (T1's extra thrust)
         assert not (trial % 2 and U[2].any())  # (T3's loss)
+    # a close delayed past the next opening (a valve that closes 4 ms late and opens on
+    # time): the told open intervals overlap, and the closed time is counted once
+    from cdpr_damping.actuators import ActuatorBelief
+    from cdpr_damping.fdi import ResidualMonitor
+    from cdpr_damping.valves import ValveSettings
+
+    valves = ValveSettings(rise="lag", rise_time=0.0, fall_time=0.004)
+    det = ResidualMonitor(FaultDetectionSettings(), planar, linearize(planar), valves,
+                          ActuatorBelief(planar.T_max), np.full(3, 0.01), 0.01).detector
+    h, n_a = 0.01, det.n_a
+    det.driver.command(0.0, 0.0, h, ValveCommand(np.full(n_a, 0.1 * h), np.full(n_a, 0.9 * h)))
+    det.driver.command(0.0, h, h, ValveCommand(np.full(n_a, 0.2 * h), np.full(n_a, 0.5 * h)))
+    on = det.driver.effective_intervals(0, h, 2 * h)
+    assert len(on) == 2 and on[1][0] < on[0][1]  # they overlap
+    U = det._fault_responses(h, 2 * h)
+    zero = np.zeros(det.nz)
+    ref = np.array([det.propagator.propagate(zero, h, p) if p else zero
+                    for p in _fault_pulses(det, h, 2 * h)])
+    np.testing.assert_allclose(U, ref, rtol=0, atol=1e-14 * np.abs(ref).max())
 
 
 def _filter_stream(det, size, hyp, x0, steps=8, h=0.01, damping=0.0, gain=True,

@@ -17,6 +17,12 @@ So a closed-loop run (:func:`~cdpr_damping.simulate.simulate`, the paced and lin
 the MPC's condensing, the solver's setup and the estimator's calibration run inside
 :func:`single_threaded`, and the package's worker processes are limited for their lifetime
 (:func:`limit_this_process`). A caller's own numpy work outside these calls is left alone.
+
+The limit is the process's, not a thread's (threadpoolctl sets the libraries' global thread
+count): threads that run package calls at once share it, and the first to leave restores
+the caller's limit while the others still run. The package's own executors never do that (a
+pool worker is limited for its life, a Dask worker of the local cluster has one thread);
+a caller running several in threads should call :func:`limit_this_process` first.
 """
 
 from __future__ import annotations

@@ -269,6 +269,17 @@ class Detection:
                 "statistic": self.statistic, "hypothesis": self.hypothesis}
 
 
+def _union(intervals: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The intervals as a set: sorted, overlapping or touching ones merged."""
+    out: list[tuple[float, float]] = []
+    for s, e in sorted(intervals):
+        if out and s <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], e))
+        else:
+            out.append((s, e))
+    return out
+
+
 def _complement(intervals: list[tuple[float, float]], t_a: float, t_b: float
                 ) -> list[tuple[float, float]]:
     out, cur = [], t_a
@@ -597,6 +608,12 @@ class FaultDetector:
             if any(e - s > 1e-12 for s, e in _complement(on, t_a, t_b)):
                 if whole is None:
                     whole = self.propagator.column_responses(h, 0.0, h)
+                # the open time as a set: intervals that overlap (a close delayed past the
+                # next opening) count once, as in the closed time's complement
+                union = _union(on)
+                if len(union) != len(on):
+                    R_on = self.propagator.propagate(zero, h, [(i, s - t_a, e - t_a, 1.0)
+                                                               for s, e in union])
                 U[n + i] = extra * (whole[i] if R_on is None else whole[i] - R_on)
         give = [i for i in range(n) if self.health.factor[i] > 0]
         if give:

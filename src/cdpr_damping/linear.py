@@ -372,17 +372,18 @@ def filter_riccati(Phi: np.ndarray, H: np.ndarray, Q: np.ndarray,
     for balanced in (True, False):
         try:
             P = scipy.linalg.solve_discrete_are(Phi.T, H.T, Q, R, balanced=balanced)
+            P = 0.5 * (P + P.T)
+            PH = P @ H.T
+            rhs = Phi @ (P - PH @ np.linalg.solve(H @ PH + R, PH.T)) @ Phi.T + Q
+            scale = np.abs(P).max() + np.abs(Q).max()
+            res = float(np.abs(P - rhs).max() / scale) if np.all(np.isfinite(P)) else np.inf
+            # the stabilizing solution: the filter's error dynamics Phi (I - K H) are stable
+            closed = (Phi - Phi @ PH @ np.linalg.solve(H @ PH + R, H) if np.isfinite(res)
+                      else None)
+            rho = np.inf if closed is None else float(np.abs(np.linalg.eigvals(closed)).max())
         except (np.linalg.LinAlgError, ValueError) as err:
             reasons.append(str(err))
             continue
-        P = 0.5 * (P + P.T)
-        PH = P @ H.T
-        rhs = Phi @ (P - PH @ np.linalg.solve(H @ PH + R, PH.T)) @ Phi.T + Q
-        scale = np.abs(P).max() + np.abs(Q).max()
-        res = float(np.abs(P - rhs).max() / scale) if np.all(np.isfinite(P)) else np.inf
-        # the stabilizing solution: the filter's error dynamics Phi (I - K H) are stable
-        closed = Phi - Phi @ PH @ np.linalg.solve(H @ PH + R, H) if np.isfinite(res) else None
-        rho = np.inf if closed is None else float(np.abs(np.linalg.eigvals(closed)).max())
         if res > RICCATI_RTOL:
             reasons.append(f"a solution with relative residual {res:.1e}")
         elif not rho <= RICCATI_RHO_MAX:
