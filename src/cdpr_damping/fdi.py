@@ -282,8 +282,9 @@ def _union(intervals: list[tuple[float, float]]) -> list[tuple[float, float]]:
 
 def _complement(intervals: list[tuple[float, float]], t_a: float, t_b: float
                 ) -> list[tuple[float, float]]:
+    """The gaps of ``intervals`` in ``[t_a, t_b]``."""
     out, cur = [], t_a
-    for s, e in sorted(intervals):
+    for s, e in _union(intervals):
         if s > cur:
             out.append((cur, s))
         cur = max(cur, e)
@@ -605,16 +606,15 @@ class FaultDetector:
                                                         for s, e in on]) if on else None)
             if R_on is not None:
                 U[i] = -levels[i] * R_on
-            if any(e - s > 1e-12 for s, e in _complement(on, t_a, t_b)):
+            # the open time as a set: intervals that overlap (a close delayed past the next
+            # opening) count once in the closed time, the whole interval minus it
+            union = _union(on)
+            if any(e - s > 1e-12 for s, e in _complement(union, t_a, t_b)):
                 if whole is None:
                     whole = self.propagator.column_responses(h, 0.0, h)
-                # the open time as a set: intervals that overlap (a close delayed past the
-                # next opening) count once, as in the closed time's complement
-                union = _union(on)
-                if len(union) != len(on):
-                    R_on = self.propagator.propagate(zero, h, [(i, s - t_a, e - t_a, 1.0)
-                                                               for s, e in union])
-                U[n + i] = extra * (whole[i] if R_on is None else whole[i] - R_on)
+                R_set = R_on if len(union) == len(on) else self.propagator.propagate(
+                    zero, h, [(i, s - t_a, e - t_a, 1.0) for s, e in union])
+                U[n + i] = extra * (whole[i] if R_set is None else whole[i] - R_set)
         give = [i for i in range(n) if self.health.factor[i] > 0]
         if give:
             U[self.supply] = U[give].sum(axis=0)

@@ -74,8 +74,6 @@ def is_number(v: Any) -> bool:
     return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
 
 
-_is_number = is_number
-
 
 def number(value: Any, field: str, *, low: float | None = None, high: float | None = None,
            low_open: bool = False, high_open: bool = False, finite: bool = True) -> float:
@@ -98,7 +96,7 @@ def number(value: Any, field: str, *, low: float | None = None, high: float | No
     -------
     float
     """
-    if not _is_number(value):
+    if not is_number(value):
         raise SettingsError(field, "must be a number", value)
     v = float(value)
     if math.isnan(v) or (finite and math.isinf(v)):
@@ -262,7 +260,7 @@ def vector(value: Any, field: str, size: int | None = None, *, scalar: bool = Fa
     """
     if isinstance(value, np.ndarray) and value.ndim == 0:
         value = value.item()
-    if scalar and _is_number(value):
+    if scalar and is_number(value):
         v = number(value, field, low=low, low_open=low_open, high=high)
         return _frozen(np.asarray(v))
     what = f"a list of {size} numbers" if size is not None else "a list of numbers"
@@ -270,7 +268,7 @@ def vector(value: Any, field: str, size: int | None = None, *, scalar: bool = Fa
         what += " or one number"
     if isinstance(value, np.ndarray):
         value = value.tolist()
-    if not isinstance(value, list | tuple) or not all(_is_number(v) for v in value):
+    if not isinstance(value, list | tuple) or not all(is_number(v) for v in value):
         raise SettingsError(field, f"must be {what}", value)
     if (size is not None and len(value) != size) or (nonempty and not value):
         raise SettingsError(field, f"must be {what}", value)
@@ -328,14 +326,14 @@ def matrix(value: Any, field: str, *, diagonal: bool = True, definite: str | Non
     """
     if isinstance(value, np.ndarray):
         value = value.tolist()
-    if isinstance(value, list | tuple) and value and all(_is_number(v) for v in value):
+    if isinstance(value, list | tuple) and value and all(is_number(v) for v in value):
         if not diagonal:
             raise SettingsError(field, "must be a square matrix (a list of rows)", value)
         M = np.diag(vector(value, field))
     else:
         ok = (isinstance(value, list | tuple) and value
               and all(isinstance(r, list | tuple) and len(r) == len(value)
-                      and all(_is_number(x) for x in r) for r in value))
+                      and all(is_number(x) for x in r) for r in value))
         if not ok:
             what = "a list of numbers (the diagonal) or a square matrix" if diagonal \
                 else "a square matrix (a list of rows)"
