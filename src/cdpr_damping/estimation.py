@@ -20,9 +20,9 @@ between them (matrix exponentials in modal form, inputs integrated over each val
 intervals), rejects a frame that is lost (NaN) or whose innovation is an outlier (a
 chi-square gate) and keeps going on the prediction, and predicts from the last frame over the
 latency and the controller's computation delay to the instant the command takes effect.
-Its gain is the steady-state one from the DARE (:func:`~cdpr_damping.linear.filter_riccati`) at the
-sensor's period (default: after a time-varying start from the initial uncertainty, until
-the covariance has converged to the DARE's), or time-varying throughout
+Its gain is the steady-state one from the DARE (:func:`~cdpr_damping.linear.filter_riccati`)
+at the sensor's period (default: after a time-varying start from the initial uncertainty,
+until the covariance has converged to the DARE's), or time-varying throughout
 (``gain = "time-varying"``). A gate never locks the filter out: after ``max_rejections``
 frames rejected in a row the next one is taken with a fresh uncertainty.
 """
