@@ -38,7 +38,7 @@ from ..settings import Settings
 from ..solvers import STATUS_CODES
 from .base import ActuatorInfo, ValveCommand, check_plan_robot
 from .modulation import PWPF_REF, build_modulator, check_pwpf
-from .mpc import MAX_WEIGHT, Q_REF, R_REF, TERMINALS, condense, delayed_input_matrices
+from .mpc import MAX_WEIGHT, Q_REF, R_REF, TERMINALS, condense, delayed_input_matrices, in_hold_band
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..robot import Robot
@@ -74,6 +74,10 @@ class ContinuousMPCSettings(Settings):
         How the first step's duties become pulses.
     K_m, T_m, U_on, U_off : float
         PWPF parameters (T_m in s), when ``modulation = "pwpf"``.
+    hold_band : float or sequence of float
+        A dead band on the pose deviation (m, m, rad), as the MPC's
+        (:class:`~cdpr_damping.controllers.mpc.MPCSettings`): zero duties, no solve, while
+        the free response stays within it over the horizon; 0 (the default): never.
     """
 
     Q: Any = Q_REF
@@ -88,6 +92,7 @@ class ContinuousMPCSettings(Settings):
     T_m: float = PWPF_REF["T_m"]
     U_on: float = PWPF_REF["U_on"]
     U_off: float = PWPF_REF["U_off"]
+    hold_band: Any = 0.0
 
     def __post_init__(self) -> None:
         Q = chk.matrix(self.Q, "Q", definite="psd", symmetric=True)
@@ -106,7 +111,8 @@ class ContinuousMPCSettings(Settings):
                 ("qp_solver", chk.choice(self.qp_solver, "qp_solver", QP_SOLVERS)),
                 ("modulation", chk.choice(self.modulation, "modulation",
                                           CONTINUOUS_MODULATIONS)),
-                ("K_m", K_m), ("T_m", T_m), ("U_on", U_on), ("U_off", U_off)):
+                ("K_m", K_m), ("T_m", T_m), ("U_on", U_on), ("U_off", U_off),
+                ("hold_band", chk.vector(self.hold_band, "hold_band", scalar=True, low=0.0))):
             object.__setattr__(self, name, value)
         if self.qp_solver == "daqp":
             _daqp()  # an install hint now, not at the first sample
@@ -123,6 +129,7 @@ class ContinuousMPCSettings(Settings):
         SettingsError
         """
         check_plan_robot(self.Q, robot)
+        chk.sized(self.hold_band, robot.n, "hold_band")
 
 
 def _daqp() -> Any:
@@ -291,6 +298,7 @@ class ContinuousMPCController:
             self.qp = BoxQP(self.problem.H, s.qp_solver)
         self._u_prev = np.zeros(self.n_plan)
         self._past = np.zeros((len(Bs) - 1) * self.n_plan)
+        self._hold = chk.sized(s.hold_band, n, "hold_band")
         self.n_fallbacks = 0
 
     def plan(self, state: np.ndarray) -> tuple[np.ndarray, int]:
@@ -335,16 +343,22 @@ class ContinuousMPCController:
         """
         t0 = time.perf_counter()
         duty = np.zeros(self.n_a)
-        status = float(STATUS_CODES["optimal"])
-        if self.problem is not None:
+        info: dict[str, float] = {"status": float(STATUS_CODES["optimal"])}
+        if np.all(self._hold > 0):
+            info["hold"] = 0.0
+        if in_hold_band(self.problem, state, self._past, self._hold):
+            info = {"hold": 1.0}  # zero duties, no solve (no status)
+            move = np.zeros(self.n_plan)
+        elif self.problem is not None:
             U, flag = self.plan(state)
             move = U[: self.n_plan]
+            info["status"] = float(STATUS_CODES["optimal" if flag == 1 else "error"])
+        if self.problem is not None:
             duty[self._free] = move
             self._u_prev = move
             if self._past.size:
                 self._past = np.concatenate([self._past[self.n_plan:], move])
-            status = float(STATUS_CODES["optimal" if flag == 1 else "error"])
         T = np.asarray(self.actuators.T_max, float)
         cmd = self.modulator(duty * np.where(T > 0, T, 1.0))
-        return ValveCommand(cmd.open_at, cmd.close_at,
-                            {"step_time": time.perf_counter() - t0, "status": status})
+        info["step_time"] = time.perf_counter() - t0
+        return ValveCommand(cmd.open_at, cmd.close_at, info)

@@ -114,6 +114,13 @@ class MPCSettings(Settings):
     min_pulse : float
         Shortest on-time the on-time MPC plans, s (> 0, default 1 ms); the valves' minimum
         pulse, when longer, raises it (see :func:`ontime_bounds`).
+    hold_band : float or sequence of float
+        A dead band on the pose deviation (m, m, rad; one number: the same on every axis).
+        When the model's free response (every valve closed from now on, the moves already
+        sent still acting through the valves' delay) keeps every axis within its band at
+        every step of the horizon, the MPC fires nothing and does not solve: the two-stage
+        controllers' dead zone, for a controller that predicts (:func:`in_hold_band`). 0
+        (the default) on any axis: never (the paper's MPC).
     """
 
     Q: Any = Q_REF
@@ -128,6 +135,7 @@ class MPCSettings(Settings):
     solver_options: dict[str, Any] = field(default_factory=dict)
     input: str = "binary"
     min_pulse: float = 1e-3
+    hold_band: Any = 0.0
 
     def __post_init__(self) -> None:
         Q = chk.matrix(self.Q, "Q", definite="psd", symmetric=True)
@@ -158,6 +166,8 @@ class MPCSettings(Settings):
                             ("input", chk.choice(self.input, "input", INPUTS)),
                             ("min_pulse", chk.number(self.min_pulse, "min_pulse", low=0.0,
                                                      low_open=True)),
+                            ("hold_band", chk.vector(self.hold_band, "hold_band", scalar=True,
+                                                     low=0.0)),
                             ("solver_options", opts)):
             object.__setattr__(self, name, value)
         self._check_solver_options()
@@ -198,6 +208,7 @@ class MPCSettings(Settings):
         # the MPC plans with whatever the valves can do; say what they cannot
         check_plan_robot(self.Q, robot, warn="MPC")
         n = robot.n
+        chk.sized(self.hold_band, n, "hold_band")
         nb = self.N * robot.n_a
         nx = 2 * n
         size = 8 * (nb * nb + 2 * (self.N + 1) * nx * nb + 2 * nb * nx)
@@ -544,13 +555,22 @@ class CondensedMPC:
         none, ``p = 0``).
     f_const : ndarray, shape (N n_a,), optional
         Linear term of a known constant input, e.g. a valve stuck open (default zeros).
+    Phi : ndarray, shape ((N+1) nx, nx), optional
+        The prediction's free response per unit of measured state
+        (:func:`prediction_matrices`).
+    Gamma_past : ndarray, shape ((N+1) nx, p n_a), optional
+        Its response to the moves still acting through the input delay.
+    X_const : ndarray, shape ((N+1) nx,), optional
+        Its response to the known constant input (default zeros).
     """
 
-    def __init__(self, H, F, G, S_prev, Qx, P, R, N, n_a, w_s, F_past=None, f_const=None):
+    def __init__(self, H, F, G, S_prev, Qx, P, R, N, n_a, w_s, F_past=None, f_const=None,
+                 Phi=None, Gamma_past=None, X_const=None):
         self.H, self.F, self.G, self.S_prev = H, F, G, S_prev
         self.Qx, self.P, self.R, self.N, self.n_a, self.w_s = Qx, P, R, N, n_a, w_s
         self.F_past = np.zeros((N * n_a, 0)) if F_past is None else F_past
         self.f_const = np.zeros(N * n_a) if f_const is None else f_const
+        self.Phi, self.Gamma_past, self.X_const = Phi, Gamma_past, X_const
 
     @property
     def n_past(self) -> int:
@@ -580,6 +600,35 @@ class CondensedMPC:
         if u_past is not None and self.F_past.size:
             f += self.F_past @ u_past
         return f
+
+    def free_response(self, x0: np.ndarray, u_past: np.ndarray | None = None) -> np.ndarray:
+        """The predicted states ``x_0 .. x_N`` with no new move (every planned valve closed):
+        the measured state, the moves still acting through the input delay and the known
+        constant input.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (nx,)
+        u_past : ndarray, shape (p n_a,), optional
+            ``[u_{-p}; ...; u_{-1}]``, default zeros.
+
+        Returns
+        -------
+        ndarray, shape (N + 1, nx)
+
+        Raises
+        ------
+        ValueError
+            For a problem made without its prediction matrices.
+        """
+        if self.Phi is None:
+            raise ValueError("this problem keeps no prediction matrices (made by condense?)")
+        X = self.Phi @ np.asarray(x0, dtype=float)
+        if u_past is not None and self.Gamma_past is not None and self.Gamma_past.size:
+            X += self.Gamma_past @ u_past
+        if self.X_const is not None:
+            X += self.X_const
+        return X.reshape(self.N + 1, -1)
 
     def cost(self, U: np.ndarray, x0: np.ndarray, u_prev: np.ndarray | None = None) -> float:
         """Full cost ``J(U)`` of eq. 32 (plus the switching penalty), constants included
@@ -652,7 +701,7 @@ def condense(Ad: np.ndarray, Bd: np.ndarray | list[np.ndarray], Q: np.ndarray,
     F = 2.0 * Gamma.T @ QP
     G = Phi.T @ QP
     F_past = 2.0 * QG.T @ Gamma_past
-    f_const = None
+    f_const = X_c = None
     if B_const is not None:
         # x_k gains sum_{l<k} Ad^(k-1-l) B_const: the response to a constant unit input
         X_c = np.zeros((N + 1) * nx)
@@ -668,7 +717,35 @@ def condense(Ad: np.ndarray, Bd: np.ndarray | list[np.ndarray], Q: np.ndarray,
         H = H + 2.0 * w_s * D.T @ D
         S_prev[:n_a] = -2.0 * w_s * np.eye(n_a)
     H = 0.5 * (H + H.T)
-    return CondensedMPC(H, F, G, S_prev, Qx, P, Rm, N, n_a, w_s, F_past, f_const)
+    return CondensedMPC(H, F, G, S_prev, Qx, P, Rm, N, n_a, w_s, F_past, f_const,
+                        Phi=Phi, Gamma_past=Gamma_past, X_const=X_c)
+
+
+def in_hold_band(problem: CondensedMPC | None, state: np.ndarray, u_past: np.ndarray,
+                 band: np.ndarray) -> bool:
+    """Whether an MPC holds (fires nothing, solves nothing) at ``state``: the free response
+    of ``problem`` (:meth:`CondensedMPC.free_response`) keeps every axis of the pose within
+    ``band`` at every step of the horizon (the ``hold_band`` setting of the MPCs).
+
+    Parameters
+    ----------
+    problem : CondensedMPC or None
+    state : ndarray, shape (2 n,)
+        ``[dx, xdot]``, SI.
+    u_past : ndarray
+        The moves still acting through the input delay (``[u_{-p}; ...; u_{-1}]``).
+    band : ndarray, shape (n,)
+        m, m, rad (per pose axis).
+
+    Returns
+    -------
+    bool
+        Always false with a zero band on some axis or no problem (no valve to plan).
+    """
+    if problem is None or not np.all(band > 0):
+        return False
+    X = problem.free_response(np.asarray(state, dtype=float), u_past)
+    return bool(np.all(np.abs(X[:, : len(band)]) <= band))
 
 
 class MPCController:
@@ -812,6 +889,7 @@ class MPCController:
         self._plan = np.zeros(self.N * self.n_plan)
         self._u_prev = np.zeros(self.n_plan)
         self._past = np.zeros((len(Bs) - 1) * self.n_plan)
+        self._hold = chk.sized(self.settings.hold_band, n, "hold_band")
 
     # -- one sample -------------------------------------------------------------------------
     def solve(self, state: np.ndarray) -> Solution:
@@ -856,8 +934,26 @@ class MPCController:
                            info={"error": f"{type(exc).__name__}: {exc}"})
         return sol
 
+    def holds(self, state: np.ndarray) -> bool:
+        """Whether the MPC fires nothing in the coming period without solving: the free
+        response of its prediction (:meth:`CondensedMPC.free_response`, the moves already
+        sent included) keeps every axis of the pose within ``hold_band`` over the horizon.
+
+        Parameters
+        ----------
+        state : ndarray, shape (2 n,)
+            ``[dx, xdot]``, SI.
+
+        Returns
+        -------
+        bool
+            Always false with a zero band on some axis (the default) or no valve to plan.
+        """
+        return in_hold_band(self.problem, state, self._past, self._hold)
+
     def step(self, t: float, state: np.ndarray) -> ValveCommand:
-        """Solve, apply the first move of the plan for the coming period.
+        """Solve, apply the first move of the plan for the coming period (or hold:
+        :meth:`holds`).
 
         Parameters
         ----------
@@ -879,25 +975,33 @@ class MPCController:
             return ValveCommand.from_states(u0, self.Ts, {"status": float(
                 STATUS_CODES["error"])})
         self.last_cpu_time = float("nan")
-        sol = self.solve(state)
-        self._plan = np.asarray(sol.x, dtype=float)
-        move = self._plan[: self.n_plan]
+        info: dict[str, float]
+        if self.holds(state):  # no solve: the steps' solver keys are NaN (none)
+            self._plan = np.zeros_like(self._plan)
+            move = self._plan[: self.n_plan]
+            info = {"hold": 1.0}
+        else:
+            sol = self.solve(state)
+            self._plan = np.asarray(sol.x, dtype=float)
+            move = self._plan[: self.n_plan]
+            self.last_solution = sol
+            info = {
+                "objective": sol.objective,
+                "bound": sol.bound,
+                "gap": sol.gap,
+                "status": float(STATUS_CODES.get(sol.status, STATUS_CODES["error"])),
+                "solve_time": sol.solve_time,
+                "solve_cpu": self.last_cpu_time,
+                "work": float(sol.info.get("work", np.nan)),
+                "nodes": float(sol.nodes),
+            }
+            if np.all(self._hold > 0):
+                info["hold"] = 0.0
         u0[self._free] = move
         self._u_prev = move
         if self._past.size:
             self._past = np.concatenate([self._past[self.n_plan:], move])
-        self.last_solution = sol
-        info = {
-            "objective": sol.objective,
-            "bound": sol.bound,
-            "gap": sol.gap,
-            "status": float(STATUS_CODES.get(sol.status, STATUS_CODES["error"])),
-            "solve_time": sol.solve_time,
-            "solve_cpu": self.last_cpu_time,
-            "work": float(sol.info.get("work", np.nan)),
-            "nodes": float(sol.nodes),
-            "step_time": time.perf_counter() - t0,
-        }
+        info["step_time"] = time.perf_counter() - t0
         if self.settings.input == "on-time":
             a = self.actuators
             return ontime_command(u0, self.Ts, parity, info, a.delay_close - a.delay_open)
