@@ -14,10 +14,16 @@ import pytest
 import scipy.linalg
 
 from cdpr_damping.controllers.base import ActuatorInfo
-from cdpr_damping.controllers.mpc import (MPCController, MPCSettings, condense,
-                                          delayed_input_matrices, in_hold_band)
+from cdpr_damping.controllers.mpc import (
+    MPCController,
+    MPCSettings,
+    condense,
+    delayed_input_matrices,
+    in_hold_band,
+)
 from cdpr_damping.errors import SettingsError
 from cdpr_damping.linear import linearize
+from cdpr_damping.scenario import load_scenario
 
 Q = np.diag([1e7, 4e7, 1e7])
 
@@ -112,6 +118,13 @@ def test_a_hold_lets_the_moves_already_sent_act(planar):
     assert mpc.holds(x0)
 
 
+def test_a_valve_known_stuck_open_pushes_the_free_response_out_of_the_band(planar):
+    mpc, _ = _mpc(planar, 1e-3)
+    assert mpc.holds(np.zeros(6))
+    mpc.set_actuators(ActuatorInfo(T_max=planar.T_max, stuck_open=[False, True, False, False]))
+    assert mpc.problem.X_const is not None and not mpc.holds(np.zeros(6))
+
+
 def test_a_zero_band_on_one_axis_never_holds(planar):
     mpc, calls = _mpc(planar, [1e-3, 1e-3, 0.0])
     assert not mpc.holds(np.zeros(6))
@@ -192,3 +205,29 @@ def test_a_closed_loop_with_a_band_fires_nothing_on_its_hold_steps(planar):
         return int(np.abs(np.diff(np.asarray(lg.valve_states, int), axis=0)).sum())
 
     assert switches(runs[1e-3]) <= switches(runs[0.0])
+
+
+def test_the_hold_band_on_the_real_robot_with_a_fault_and_a_kick():
+    """Features together: motion capture and a Kalman filter, real valves (delays, minimum
+    pulse), a tank, a stuck-open valve found and reconfigured by the detector, and a kick.
+    The run ends with finite states; the steps that held have no solver status, the others
+    one; it held before the fault, and the detector found the stuck valve."""
+    from cdpr_damping.disturbances import Kick
+    from cdpr_damping.experiment import run_controller, with_budget
+    from cdpr_damping.valves import FaultSettings
+
+    sc = load_scenario("real-robot").replace(
+        t_end=3.5, faults=(FaultSettings(valve=2, kind="stuck_open", t=1.2),),
+        kicks=(Kick(t=2.2, duration=0.02, wrench=(10.0, -10.0, 0.5)),))
+    spec = with_budget(sc.controller("MPC-ws").with_params(hold_band=1e-3), "work")
+    log = run_controller(sc, spec)
+    d = log.diagnostics
+    hold = d["hold"]
+    assert np.all(np.isfinite(log.dx)) and np.isin(hold, (0.0, 1.0)).all()
+    # no solver status on the steps that held, one on every other step
+    assert np.all(np.isnan(d["status"][hold == 1.0]))
+    assert np.all(np.isfinite(d["status"][hold == 0.0]))
+    found = [x for x in log.fdi.detections if x.valve == 2 and x.kind == "stuck_open"]
+    assert found, log.fdi.detections
+    before = np.arange(len(hold)) * sc.Ts < 1.2
+    assert np.sum(hold[before] == 1.0) > 10
