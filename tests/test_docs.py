@@ -47,6 +47,11 @@ def test_generated_campaign_list_matches_the_shipped_files():
     assert module.LIST_FILE.read_text() == module.campaign_list(), f"stale: {FIX}"
 
 
+def test_generated_scenario_transcript_matches_the_command():
+    module = _script()
+    assert module.SHOW_FILE.read_text() == module.scenario_show(), f"stale: {FIX}"
+
+
 def test_every_generated_file_is_included_by_a_page():
     pages = "".join(p.read_text() for p in (ROOT / "docs").rglob("*.md"))
     for path in (ROOT / "docs" / "_generated").rglob("*.txt"):

@@ -1,6 +1,6 @@
 """Write the ``--help`` text of every command into ``docs/_generated/help/``, and the output of
-``cdpr-damping campaign --list`` into ``docs/_generated/`` (included by the manual, so its
-transcripts are the command's own).
+``cdpr-damping campaign --list`` and ``cdpr-damping scenario show paper-table3`` into
+``docs/_generated/`` (included by the manual, so its transcripts are the command's own).
 
 Usage: ``python docs/_scripts/cli_help.py`` (from the repository root). The test
 ``tests/test_docs.py`` fails, naming this command, when a committed file differs from what
@@ -69,11 +69,32 @@ def campaign_list() -> str:
 
 
 LIST_FILE = OUT.parent / "campaign-list.txt"
+SHOW_FILE = OUT.parent / "scenario-show-paper-table3.txt"
+
+
+def scenario_show(name: str = "paper-table3") -> str:
+    """What ``cdpr-damping scenario show NAME`` prints, the command line included.
+
+    Returns
+    -------
+    str
+    """
+    import argparse
+    import contextlib
+    import io
+
+    from cdpr_damping.cli import cmd_scenario
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        cmd_scenario(argparse.Namespace(action="show", name=name, json=False))
+    return f"$ cdpr-damping scenario show {name}\n" + buf.getvalue()
 
 
 def main() -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     LIST_FILE.write_text(campaign_list())
+    SHOW_FILE.write_text(scenario_show())
     texts = help_texts()
     for stale in set(p.name for p in OUT.glob("*.txt")) - set(texts):
         (OUT / stale).unlink()

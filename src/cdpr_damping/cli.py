@@ -224,20 +224,21 @@ def cmd_scenario(args) -> int:
           f"{sc.xdot0.tolist()}; t_end = {sc.t_end:g} s; Ts = {sc.Ts:g} s")
     from .scenario import LISTS, SECTIONS
 
+    # the values as a scenario file writes them (None: "none"), so that a line can be copied
     for key in SECTIONS:
         note = "" if _not_default(sc, key) else "  (defaults)"
-        print(f"  [{key}]{note} " + _fmt_settings(getattr(sc, key).to_dict()))
+        print(f"  [{key}]{note} " + _fmt_settings(getattr(sc, key).to_table()))
     print("  [tank] " + ("none (unlimited gas)" if sc.tank is None
-                         else _fmt_settings(sc.tank.to_dict())))
+                         else _fmt_settings(sc.tank.to_table())))
     for key in LISTS:
         entries = getattr(sc, key)
         if not entries:
             print(f"  [[{key}]] none")
         for entry in entries:
-            print(f"  [[{key}]] " + _fmt_settings(entry.to_dict()))
+            print(f"  [[{key}]] " + _fmt_settings(entry.to_table()))
     for spec in sc.controllers:
         print(f"  controller {spec.name} ({spec.type}):")
-        for key, value in spec.params.items():
+        for key, value in spec.settings.to_table().items():
             print(f"      {key} = {json.dumps(value)}")
         print(f"      -> {allocation_text(spec, sc.robot)}")
     return 0
