@@ -150,3 +150,22 @@ def test_tuned_scenario_keeps_a_relative_robot_path(tmp_path):
     moved = tmp_path / "elsewhere"
     shutil.move(str(proj), moved)  # the project moves as a whole: the file still loads
     assert load_scenario(moved / "out" / "mine-tuned.toml").robot.name == "planar-3c4t"
+
+
+def test_hold_scale_is_the_hold_band_as_a_fraction_of_the_settling_band(tmp_path):
+    """``hold_scale`` sets the MPC's ``hold_band`` to that fraction of the scenario's own
+    settling band (1 mm, 1 mm, 5 mrad here); per axis it is refused."""
+    from cdpr_damping.campaign.tune import _settings
+
+    space = {"MPC": {"r": {"low": 0.01, "high": 1.0}, "hold_scale": {"low": 0.0, "high": 1.5}},
+             "PWM": SPACE["PWM"]}
+    t = load_tuning(tuning_file(tmp_path, controllers=["PWM", "MPC"], space=space))
+    band = t.campaign.scenario.settling_band
+    np.testing.assert_allclose(band, [1e-3, 1e-3, 5e-3])
+    spec = t.campaign.controllers[1]
+    got = _settings(spec, t.space["MPC"], {"r": [0.1], "hold_scale": [0.4]}, band)
+    np.testing.assert_allclose(got["hold_band"], [4e-4, 4e-4, 2e-3])
+    assert spec.with_params(**got).settings.hold_band.tolist() == got["hold_band"]
+    space["MPC"]["hold_scale"]["per_axis"] = True
+    with pytest.raises(TuneFileError, match="tune.space.MPC.hold_scale"):
+        load_tuning(tuning_file(tmp_path, controllers=["PWM", "MPC"], space=space))

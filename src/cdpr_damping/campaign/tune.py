@@ -39,14 +39,16 @@ table::
     U_off_fraction = { low = 0.0, high = 0.8 }  # U_off = U_off_fraction x U_on
     [tune.space.MPC]
     Q_scale = { low = 0.01, high = 100.0, log = true }  # Q = Q_scale x the scenario's Q
+    hold_scale = { low = 0.0, high = 1.0 }  # hold_band = hold_scale x the settling band
 
     [tune.quick]                      # optional: the --quick preset's smaller numbers
     trials = 6
     cases = 2
 
 Derived settings: ``off_fraction`` (Schmitt trigger), ``U_off_fraction`` (PWPF, keeps
-``U_off < U_on``) and ``Q_scale`` (a scale of the MPC's pose weight, one number instead of
-one per axis).
+``U_off < U_on``), ``Q_scale`` (a scale of the MPC's pose weight, one number instead of
+one per axis) and ``hold_scale`` (the MPCs' ``hold_band`` as a fraction of the scenario's
+settling band, one number for axes in m and in rad).
 
 Objectives are minimised (maximised for a metric where higher is better, e.g. an RMS
 improvement). A trial is one controller setting run on every case; a trial with a failed
@@ -101,10 +103,13 @@ OFF_FRACTION = "off_fraction"
 U_OFF_FRACTION = "U_off_fraction"
 #: Derived parameter of the MPCs: ``Q = Q_scale * Q`` (the spec's own Q).
 Q_SCALE = "Q_scale"
+#: Derived parameter of the MPCs: ``hold_band = hold_scale * settling_band`` (the scenario's).
+HOLD_SCALE = "hold_scale"
 #: Derived parameters: name -> (the setting it sets, the one it is a fraction of, or None).
 DERIVED: dict[str, tuple[str, str | None]] = {OFF_FRACTION: ("off", "on"),
                                               U_OFF_FRACTION: ("U_off", "U_on"),
-                                              Q_SCALE: ("Q", None)}
+                                              Q_SCALE: ("Q", None),
+                                              HOLD_SCALE: ("hold_band", None)}
 
 
 class TuneFileError(FileError):
@@ -249,7 +254,8 @@ class Tuning:
                 for o in self.objectives]
 
 
-def _parse_space(table: Any, spec: ControllerSpec, n: int) -> dict[str, ParamRange]:
+def _parse_space(table: Any, spec: ControllerSpec, n: int, band: np.ndarray
+                 ) -> dict[str, ParamRange]:
     where = f"tune.space.{spec.name}"
     own = set(CONTROLLER_TYPES[spec.type].settings.keys())
     allowed = own | {k for k, (target, _) in DERIVED.items() if target in own}
@@ -276,11 +282,14 @@ def _parse_space(table: Any, spec: ControllerSpec, n: int) -> dict[str, ParamRan
         if key == Q_SCALE and (rng.per_axis or not rng.low > 0):
             raise SettingsError(f"{where}.{key}", "must be one positive number (not per axis)",
                                 [rng.low, rng.high])
+        if key == HOLD_SCALE and rng.per_axis:
+            raise SettingsError(f"{where}.{key}", "must be one number (not per axis)",
+                                [rng.low, rng.high])
         out[key] = rng
     for end in ("low", "high"):  # the controller's own checks at the corners of the space
         values = {k: [getattr(r, end)] * (n if r.per_axis else 1) for k, r in out.items()}
         try:
-            spec.with_params(**_settings(spec, out, values))
+            spec.with_params(**_settings(spec, out, values, band))
         except SettingsError as err:
             raise SettingsError(f"{where}.{err.field}", f"at the {end} ends of the ranges: "
                                 f"{err.problem}", err.value) from err
@@ -288,8 +297,9 @@ def _parse_space(table: Any, spec: ControllerSpec, n: int) -> dict[str, ParamRan
 
 
 def _settings(spec: ControllerSpec, space: dict[str, ParamRange],
-              values: dict[str, list[float]]) -> dict[str, Any]:
-    """Settings changes from sampled values (one per axis where ``per_axis``)."""
+              values: dict[str, list[float]], band: np.ndarray) -> dict[str, Any]:
+    """Settings changes from sampled values (one per axis where ``per_axis``); ``band``: the
+    scenario's settling band (m, rad; :data:`HOLD_SCALE`)."""
     params: dict[str, Any] = {}
     for key, rng in space.items():
         got = [int(round(v)) if rng.integer else float(v) for v in values[key]]
@@ -303,6 +313,8 @@ def _settings(spec: ControllerSpec, space: dict[str, ParamRange],
     if Q_SCALE in space:
         params["Q"] = (float(values[Q_SCALE][0])
                        * np.asarray(spec.settings.Q, float)).tolist()  # type: ignore[attr-defined]
+    if HOLD_SCALE in space:
+        params["hold_band"] = (float(values[HOLD_SCALE][0]) * np.asarray(band, float)).tolist()
     return params
 
 
@@ -377,7 +389,8 @@ def tuning_from_dict(data: dict[str, Any], source: str = "<dict>",
         for spec in campaign.controllers:
             if spec.name not in space_table:
                 raise SettingsError(f"tune.space.{spec.name}", "is missing (what to tune)")
-            space[spec.name] = _parse_space(space_table[spec.name], spec, n)
+            space[spec.name] = _parse_space(space_table[spec.name], spec, n,
+                                            campaign.scenario.settling_band)
         objectives = tune.get("objectives", ["J_cl", "gas_s"])
         known = [c.name for c in metric_columns(campaign.labels) if c.better]
         if (not isinstance(objectives, list) or not objectives
@@ -455,7 +468,7 @@ def load_tuning(name_or_path: str | Path) -> Tuning:
 
 # -- evaluation --------------------------------------------------------------------------------
 def _suggest(trial: Any, space: dict[str, ParamRange], spec: ControllerSpec,
-             labels: tuple[str, ...]) -> dict[str, Any]:
+             labels: tuple[str, ...], band: np.ndarray) -> dict[str, Any]:
     values: dict[str, list[float]] = {}
     for key, rng in space.items():
         names = [f"{key}_{lab}" for lab in labels] if rng.per_axis else [key]
@@ -463,7 +476,7 @@ def _suggest(trial: Any, space: dict[str, ParamRange], spec: ControllerSpec,
                        if rng.integer else trial.suggest_float(name, rng.low, rng.high,
                                                                log=rng.log)
                        for name in names]
-    return _settings(spec, space, values)
+    return _settings(spec, space, values, band)
 
 
 def _objective_values(tuning: Tuning, rows: list[dict[str, Any]]) -> list[float] | None:
@@ -688,7 +701,8 @@ def _study(handle: Any, tuning: Tuning, spec: ControllerSpec, quiet: bool,
         asked, specs, params = [], [], []
         for _ in range(size):
             trial = study.ask()
-            p = _suggest(trial, tuning.space[spec.name], spec, labels)
+            p = _suggest(trial, tuning.space[spec.name], spec, labels,
+                         tuning.campaign.scenario.settling_band)
             asked.append(trial)
             params.append(p)
             specs.append(spec.with_params(**p))
