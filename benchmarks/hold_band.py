@@ -7,8 +7,9 @@ Usage::
 
 Each MPC of the shipped scenarios (``paper-table3-extended``: the ideal world;
 ``real-robot``: motion capture and a Kalman filter, real valves, a tank, the robot as built)
-runs with ``hold_band`` 0 (the shipped controller), 0.25, 0.5, 1 and 2 (mm and mrad on every
-axis), on the deterministic 5 ms work budget, from the scenario's own initial deviation and
+runs with ``hold_band`` 0 (the shipped controller), then 0.25, 0.5, 1 and 1.5 times the
+scenario's settling band (1 mm, 1 mm, 5 mrad; the fair fight's ``hold_scale``), on the
+deterministic 5 ms work budget, from the scenario's own initial deviation and
 ``--cases`` others uniform in the campaigns' box ``+-[30 mm, 30 mm, 50 mrad]``
 (``numpy.random.SeedSequence(--seed)``). Per band, over the runs: the switches and gas of the
 whole run, the worst axis's damping time (the settling band of the scenario, 1 mm / 5 mrad),
@@ -30,18 +31,20 @@ from cdpr_damping import load_scenario, run_controller
 from cdpr_damping.experiment import disturbance_time, with_budget
 from cdpr_damping.metrics import effort, gas, switch_count
 
-BANDS_MM = (0.0, 0.25, 0.5, 1.0, 2.0)
+#: Hold bands as fractions of the scenario's settling band (the tuning's ``hold_scale``).
+SCALES = (0.0, 0.25, 0.5, 1.0, 1.5)
 WORLDS = {"ideal": "paper-table3-extended", "real robot": "real-robot"}
 CONTROLLERS = ("MPC", "MPC-ws", "MPC-ot")
 BOX = np.array([0.03, 0.03, 0.05])
 
 
 def run(job: tuple[str, str, float, tuple[float, ...] | None]) -> dict:
-    scenario, name, band_mm, dx0 = job
+    scenario, name, scale, dx0 = job
     sc = load_scenario(scenario)
     if dx0 is not None:
         sc = sc.replace(dx0=np.asarray(dx0))
-    spec = with_budget(sc.controller(name).with_params(hold_band=band_mm * 1e-3), "work")
+    band = (scale * np.asarray(sc.settling_band)).tolist()
+    spec = with_budget(sc.controller(name).with_params(hold_band=band), "work")
     c0 = time.process_time()
     log = run_controller(sc, spec)
     cpu = time.process_time() - c0
@@ -62,18 +65,18 @@ def main() -> None:
     rng = np.random.default_rng(np.random.SeedSequence(a.seed))
     starts = [None] + [tuple(map(float, rng.uniform(-1, 1, 3) * BOX)) for _ in range(a.cases)]
     jobs = [(sc, name, b, x) for sc in WORLDS.values() for name in CONTROLLERS
-            for b in BANDS_MM for x in starts]
+            for b in SCALES for x in starts]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as pool:
         rows = dict(zip(jobs, pool.map(run, jobs), strict=True))
     print(f"{len(jobs)} runs of 10 s in {time.perf_counter() - t0:.0f} s; means over "
           f"{len(starts)} initial deviations (the scenario's and {a.cases} of seed {a.seed})\n")
-    print("| world | MPC | hold band [mm, mrad] | switches | gas [thr-s] | worst T_d [s] | "
+    print("| world | MPC | hold band / settling band | switches | gas [thr-s] | worst T_d [s] | "
           "holding gas [thr-s/s] | steps held | solver CPU per run [s] |")
     print("|---|---|---|---|---|---|---|---|---|")
     for world, sc in WORLDS.items():
         for name in CONTROLLERS:
-            for b in BANDS_MM:
+            for b in SCALES:
                 rs = [rows[(sc, name, b, x)] for x in starts]
 
                 def m(key, rs=rs):

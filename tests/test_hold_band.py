@@ -1,10 +1,10 @@
-"""The MPCs' hold band (``hold_band``): fire nothing, solve nothing, while the model's free
-response stays inside a band on the pose.
+"""The MPCs' hold band (``hold_band``): fire nothing, solve nothing, while the robot left
+alone (its linear model with cable damping) stays inside a band on the pose.
 
-The free response is checked against a second method (the fine exact simulation of the
-continuous linear model with the moves already sent, its valve delay and a stuck-open
-valve); the gate against the band test of that simulation; and the closed loop for what a
-hold step commands.
+The coasting is checked against a second method (the fine exact simulation of the continuous
+damped linear model with the moves already sent, its valve delay and a stuck-open valve); the
+gate against the band test of that simulation; and the closed loop for what a hold step
+commands.
 """
 
 from __future__ import annotations
@@ -15,10 +15,11 @@ import scipy.linalg
 
 from cdpr_damping.controllers.base import ActuatorInfo
 from cdpr_damping.controllers.mpc import (
+    Coasting,
     MPCController,
     MPCSettings,
-    condense,
     delayed_input_matrices,
+    hold_coasting,
     in_hold_band,
 )
 from cdpr_damping.errors import SettingsError
@@ -49,21 +50,28 @@ def _fine_free_response(lm, x0, past, stuck, Ts, N, delay, p, dt=1e-4):
 
 
 @pytest.mark.parametrize("delay", [0.0, 0.004, 0.013])
-def test_the_free_response_is_the_models_response_with_no_new_move(planar, delay):
-    lm = linearize(planar)
+def test_the_coasting_is_the_damped_models_response_with_no_new_move(planar, delay):
+    lm = linearize(planar, cable_damping=True)
+    assert np.any(lm.D_x)  # the cables damp
     Ts, N, n_a = 0.01, 12, planar.n_a
     Ad, Bs = delayed_input_matrices(lm.A, lm.B, Ts, delay)
     stuck = np.array([0.0, 1.0, 0.0, 0.0])  # valve 2 stuck open: a constant input
-    B_const = sum(Bj @ stuck for Bj in Bs)
-    prob = condense(Ad, Bs, Q, 0.1, N, B_const=B_const)
-    p = prob.n_past
+    coast = Coasting(Ad, Bs, N, B_const=sum(Bj @ stuck for Bj in Bs))
+    p = len(Bs) - 1
+    info = ActuatorInfo(T_max=planar.T_max, delay_open=delay, delay_close=delay,
+                        stuck_open=stuck.astype(bool))
+    held = hold_coasting(planar, lm.B, Ts, info, N)  # the controllers' own (valve 2 left out)
     rng = np.random.default_rng(7)
     for _ in range(3):
         x0 = np.concatenate([rng.normal(0, 0.002, 3), rng.normal(0, 0.02, 3)])
         past = rng.integers(0, 2, p * n_a).astype(float)
-        X = prob.free_response(x0, past)
         ref = _fine_free_response(lm, x0, past, stuck, Ts, N, delay, p)
-        np.testing.assert_allclose(X, ref, rtol=1e-6, atol=1e-9 * np.abs(ref).max())
+        tol = {"rtol": 1e-6, "atol": 1e-9 * np.abs(ref).max()}
+        np.testing.assert_allclose(coast.states(x0, past), ref, **tol)
+        past[1::n_a] = 0.0  # the stuck valve is not planned: its past moves are not kept
+        ref = _fine_free_response(lm, x0, past, stuck, Ts, N, delay, p)
+        free = np.delete(past.reshape(-1, n_a), 1, axis=1).ravel()
+        np.testing.assert_allclose(held.states(x0, free), ref, **tol)
 
 
 def _mpc(planar, band, delay=0.0):
@@ -87,12 +95,12 @@ def test_a_state_whose_free_response_stays_in_the_band_fires_nothing_and_solves_
         planar):
     band = np.array([1e-3, 1e-3, 5e-3])
     mpc, calls = _mpc(planar, band)
-    lm = linearize(planar)
+    lmd = linearize(planar, cable_damping=True)  # what the gate predicts with
     rng = np.random.default_rng(3)
     held = solved = 0
     for _ in range(40):
         x0 = np.concatenate([rng.normal(0, 6e-4, 3), rng.normal(0, 6e-3, 3)])
-        ref = _fine_free_response(lm, x0, [], np.zeros(planar.n_a), 0.01, 10, 0.0, 0)
+        ref = _fine_free_response(lmd, x0, [], np.zeros(planar.n_a), 0.01, 10, 0.0, 0)
         inside = bool(np.all(np.abs(ref[:, :3]) <= band))
         before = len(calls)
         cmd = mpc.step(0.0, x0)
@@ -122,7 +130,7 @@ def test_a_valve_known_stuck_open_pushes_the_free_response_out_of_the_band(plana
     mpc, _ = _mpc(planar, 1e-3)
     assert mpc.holds(np.zeros(6))
     mpc.set_actuators(ActuatorInfo(T_max=planar.T_max, stuck_open=[False, True, False, False]))
-    assert mpc.problem.X_const is not None and not mpc.holds(np.zeros(6))
+    assert mpc._coast.X_const is not None and not mpc.holds(np.zeros(6))
 
 
 def test_a_zero_band_on_one_axis_never_holds(planar):

@@ -38,7 +38,16 @@ from ..settings import Settings
 from ..solvers import STATUS_CODES
 from .base import ActuatorInfo, ValveCommand, check_plan_robot
 from .modulation import PWPF_REF, build_modulator, check_pwpf
-from .mpc import MAX_WEIGHT, Q_REF, R_REF, TERMINALS, condense, delayed_input_matrices, in_hold_band
+from .mpc import (
+    MAX_WEIGHT,
+    Q_REF,
+    R_REF,
+    TERMINALS,
+    condense,
+    delayed_input_matrices,
+    hold_coasting,
+    in_hold_band,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..robot import Robot
@@ -77,7 +86,7 @@ class ContinuousMPCSettings(Settings):
     hold_band : float or sequence of float
         A dead band on the pose deviation (m, m, rad), as the MPC's
         (:class:`~cdpr_damping.controllers.mpc.MPCSettings`): zero duties, no solve, while
-        the free response stays within it over the horizon; 0 (the default): never.
+        the robot left alone stays within it over the horizon; 0 (the default): never.
     """
 
     Q: Any = Q_REF
@@ -299,6 +308,8 @@ class ContinuousMPCController:
         self._u_prev = np.zeros(self.n_plan)
         self._past = np.zeros((len(Bs) - 1) * self.n_plan)
         self._hold = chk.sized(s.hold_band, n, "hold_band")
+        self._coast = (hold_coasting(robot, B, self.Ts, info, s.N)
+                       if self.n_plan and np.all(self._hold > 0) else None)
         self.n_fallbacks = 0
 
     def plan(self, state: np.ndarray) -> tuple[np.ndarray, int]:
@@ -346,7 +357,7 @@ class ContinuousMPCController:
         info: dict[str, float] = {"status": float(STATUS_CODES["optimal"])}
         if np.all(self._hold > 0):
             info["hold"] = 0.0
-        if in_hold_band(self.problem, state, self._past, self._hold):
+        if in_hold_band(self._coast, state, self._past, self._hold):
             info = {"hold": 1.0}  # zero duties, no solve (no status)
             move = np.zeros(self.n_plan)
         elif self.problem is not None:

@@ -116,11 +116,11 @@ class MPCSettings(Settings):
         pulse, when longer, raises it (see :func:`ontime_bounds`).
     hold_band : float or sequence of float
         A dead band on the pose deviation (m, m, rad; one number: the same on every axis).
-        When the model's free response (every valve closed from now on, the moves already
-        sent still acting through the valves' delay) keeps every axis within its band at
-        every step of the horizon, the MPC fires nothing and does not solve: the two-stage
-        controllers' dead zone, for a controller that predicts (:func:`in_hold_band`). 0
-        (the default) on any axis: never (the paper's MPC).
+        When the robot left alone (its linear model with cable damping, every valve closed
+        from now on, the moves already sent still acting through the valves' delay) keeps
+        every axis within its band at every step of the horizon, the MPC fires nothing and
+        does not solve: the two-stage controllers' dead zone, for a controller that predicts
+        (:func:`in_hold_band`). 0 (the default) on any axis: never (the paper's MPC).
     """
 
     Q: Any = Q_REF
@@ -555,22 +555,13 @@ class CondensedMPC:
         none, ``p = 0``).
     f_const : ndarray, shape (N n_a,), optional
         Linear term of a known constant input, e.g. a valve stuck open (default zeros).
-    Phi : ndarray, shape ((N+1) nx, nx), optional
-        The prediction's free response per unit of measured state
-        (:func:`prediction_matrices`).
-    Gamma_past : ndarray, shape ((N+1) nx, p n_a), optional
-        Its response to the moves still acting through the input delay.
-    X_const : ndarray, shape ((N+1) nx,), optional
-        Its response to the known constant input (default zeros).
     """
 
-    def __init__(self, H, F, G, S_prev, Qx, P, R, N, n_a, w_s, F_past=None, f_const=None,
-                 Phi=None, Gamma_past=None, X_const=None):
+    def __init__(self, H, F, G, S_prev, Qx, P, R, N, n_a, w_s, F_past=None, f_const=None):
         self.H, self.F, self.G, self.S_prev = H, F, G, S_prev
         self.Qx, self.P, self.R, self.N, self.n_a, self.w_s = Qx, P, R, N, n_a, w_s
         self.F_past = np.zeros((N * n_a, 0)) if F_past is None else F_past
         self.f_const = np.zeros(N * n_a) if f_const is None else f_const
-        self.Phi, self.Gamma_past, self.X_const = Phi, Gamma_past, X_const
 
     @property
     def n_past(self) -> int:
@@ -600,35 +591,6 @@ class CondensedMPC:
         if u_past is not None and self.F_past.size:
             f += self.F_past @ u_past
         return f
-
-    def free_response(self, x0: np.ndarray, u_past: np.ndarray | None = None) -> np.ndarray:
-        """The predicted states ``x_0 .. x_N`` with no new move (every planned valve closed):
-        the measured state, the moves still acting through the input delay and the known
-        constant input.
-
-        Parameters
-        ----------
-        x0 : ndarray, shape (nx,)
-        u_past : ndarray, shape (p n_a,), optional
-            ``[u_{-p}; ...; u_{-1}]``, default zeros.
-
-        Returns
-        -------
-        ndarray, shape (N + 1, nx)
-
-        Raises
-        ------
-        ValueError
-            For a problem made without its prediction matrices.
-        """
-        if self.Phi is None:
-            raise ValueError("this problem keeps no prediction matrices (made by condense?)")
-        X = self.Phi @ np.asarray(x0, dtype=float)
-        if u_past is not None and self.Gamma_past is not None and self.Gamma_past.size:
-            X += self.Gamma_past @ u_past
-        if self.X_const is not None:
-            X += self.X_const
-        return X.reshape(self.N + 1, -1)
 
     def cost(self, U: np.ndarray, x0: np.ndarray, u_prev: np.ndarray | None = None) -> float:
         """Full cost ``J(U)`` of eq. 32 (plus the switching penalty), constants included
@@ -701,15 +663,9 @@ def condense(Ad: np.ndarray, Bd: np.ndarray | list[np.ndarray], Q: np.ndarray,
     F = 2.0 * Gamma.T @ QP
     G = Phi.T @ QP
     F_past = 2.0 * QG.T @ Gamma_past
-    f_const = X_c = None
+    f_const = None
     if B_const is not None:
-        # x_k gains sum_{l<k} Ad^(k-1-l) B_const: the response to a constant unit input
-        X_c = np.zeros((N + 1) * nx)
-        acc = np.zeros(nx)
-        for k in range(1, N + 1):
-            acc = Ad @ acc + B_const
-            X_c[k * nx:(k + 1) * nx] = acc
-        f_const = 2.0 * QG.T @ X_c
+        f_const = 2.0 * QG.T @ constant_input_response(Ad, B_const, N)
     S_prev = np.zeros((N * n_a, n_a))
     if w_s:
         # sum_k ||u_k - u_{k-1}||^2 = U'D'DU - 2 u_prev'u_0 + |u_prev|^2
@@ -717,19 +673,101 @@ def condense(Ad: np.ndarray, Bd: np.ndarray | list[np.ndarray], Q: np.ndarray,
         H = H + 2.0 * w_s * D.T @ D
         S_prev[:n_a] = -2.0 * w_s * np.eye(n_a)
     H = 0.5 * (H + H.T)
-    return CondensedMPC(H, F, G, S_prev, Qx, P, Rm, N, n_a, w_s, F_past, f_const,
-                        Phi=Phi, Gamma_past=Gamma_past, X_const=X_c)
+    return CondensedMPC(H, F, G, S_prev, Qx, P, Rm, N, n_a, w_s, F_past, f_const)
 
 
-def in_hold_band(problem: CondensedMPC | None, state: np.ndarray, u_past: np.ndarray,
-                 band: np.ndarray) -> bool:
-    """Whether an MPC holds (fires nothing, solves nothing) at ``state``: the free response
-    of ``problem`` (:meth:`CondensedMPC.free_response`) keeps every axis of the pose within
-    ``band`` at every step of the horizon (the ``hold_band`` setting of the MPCs).
+def constant_input_response(Ad: np.ndarray, B_const: np.ndarray, N: int) -> np.ndarray:
+    """The stacked states ``x_0 .. x_N`` from rest under a constant input of per-step effect
+    ``B_const`` (``x_k = sum_{l<k} Ad^(k-1-l) B_const``), shape ``((N+1) nx,)``."""
+    nx = Ad.shape[0]
+    X = np.zeros((N + 1) * nx)
+    acc = np.zeros(nx)
+    for k in range(1, N + 1):
+        acc = Ad @ acc + B_const
+        X[k * nx:(k + 1) * nx] = acc
+    return X
+
+
+class Coasting:
+    """The free response of a discrete linear model over ``N`` steps: no new move, the moves
+    already sent acting through the input delay, a known constant input (a valve stuck open).
 
     Parameters
     ----------
-    problem : CondensedMPC or None
+    Ad : ndarray, shape (nx, nx)
+    Bs : list of ndarray
+        The delayed-input matrices of :func:`delayed_input_matrices`.
+    N : int
+        Horizon, steps.
+    B_const : ndarray, shape (nx,), optional
+        Per-step effect of the constant input.
+    """
+
+    def __init__(self, Ad: np.ndarray, Bs: list[np.ndarray], N: int,
+                 B_const: np.ndarray | None = None):
+        self.Phi, _, self.Gamma_past = prediction_matrices(Ad, list(Bs), N)
+        self.N = N
+        self.X_const = None if B_const is None else constant_input_response(Ad, B_const, N)
+
+    def states(self, x0: np.ndarray, u_past: np.ndarray | None = None) -> np.ndarray:
+        """The states ``x_0 .. x_N`` from ``x0`` with the moves ``u_past`` still acting.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (nx,)
+        u_past : ndarray, shape (p n_a,), optional
+            ``[u_{-p}; ...; u_{-1}]``, default zeros.
+
+        Returns
+        -------
+        ndarray, shape (N + 1, nx)
+        """
+        X = self.Phi @ np.asarray(x0, dtype=float)
+        if u_past is not None and self.Gamma_past.size:
+            X += self.Gamma_past @ u_past
+        if self.X_const is not None:
+            X += self.X_const
+        return X.reshape(self.N + 1, -1)
+
+
+def hold_coasting(robot: Robot, B: np.ndarray, Ts: float, info: Any, N: int) -> Coasting:
+    """What an MPC's hold band tests: the coasting of the nominal robot's linear model *with*
+    its cable damping (the platform left alone decays; the MPCs' own prediction leaves that
+    out by default, as the paper), the valves' mean delay and those known stuck open.
+
+    Parameters
+    ----------
+    robot : Robot
+    B : ndarray, shape (nx, n_a)
+        The continuous input matrix under the told thrusts.
+    Ts : float
+        Period, s.
+    info : ActuatorInfo
+        The told valves (delay, usable, stuck open).
+    N : int
+        Horizon, steps.
+
+    Returns
+    -------
+    Coasting
+    """
+    Ad, Bs = delayed_input_matrices(linearize(robot, cable_damping=True).A, B, Ts, info.delay)
+    free = info.healthy & ~info.stuck_open
+    stuck = info.stuck_open
+    B_const = sum(Bj[:, stuck].sum(axis=1) for Bj in Bs) if stuck.any() else None
+    return Coasting(Ad, [Bj[:, free] for Bj in Bs], N, B_const)
+
+
+def in_hold_band(coasting: Coasting | None, state: np.ndarray, u_past: np.ndarray,
+                 band: np.ndarray) -> bool:
+    """Whether an MPC holds (fires nothing, solves nothing) at ``state``: its coasting
+    (:func:`hold_coasting`) keeps every axis of the pose within ``band`` at every step of the
+    horizon (the ``hold_band`` setting of the MPCs).
+
+    Parameters
+    ----------
+    coasting : Coasting or None
+        ``None``: no band, or no valve to plan.
     state : ndarray, shape (2 n,)
         ``[dx, xdot]``, SI.
     u_past : ndarray
@@ -740,11 +778,11 @@ def in_hold_band(problem: CondensedMPC | None, state: np.ndarray, u_past: np.nda
     Returns
     -------
     bool
-        Always false with a zero band on some axis or no problem (no valve to plan).
+        Always false with a zero band on some axis.
     """
-    if problem is None or not np.all(band > 0):
+    if coasting is None or not np.all(band > 0):
         return False
-    X = problem.free_response(np.asarray(state, dtype=float), u_past)
+    X = coasting.states(state, u_past)
     return bool(np.all(np.abs(X[:, : len(band)]) <= band))
 
 
@@ -890,6 +928,8 @@ class MPCController:
         self._u_prev = np.zeros(self.n_plan)
         self._past = np.zeros((len(Bs) - 1) * self.n_plan)
         self._hold = chk.sized(self.settings.hold_band, n, "hold_band")
+        self._coast = (hold_coasting(robot, B, Ts, info, self.N)
+                       if self.n_plan and np.all(self._hold > 0) else None)
 
     # -- one sample -------------------------------------------------------------------------
     def solve(self, state: np.ndarray) -> Solution:
@@ -935,9 +975,10 @@ class MPCController:
         return sol
 
     def holds(self, state: np.ndarray) -> bool:
-        """Whether the MPC fires nothing in the coming period without solving: the free
-        response of its prediction (:meth:`CondensedMPC.free_response`, the moves already
-        sent included) keeps every axis of the pose within ``hold_band`` over the horizon.
+        """Whether the MPC fires nothing in the coming period without solving: the robot's
+        coasting (:func:`hold_coasting`: its linear model with cable damping, the moves
+        already sent included) keeps every axis of the pose within ``hold_band`` over the
+        horizon.
 
         Parameters
         ----------
@@ -949,7 +990,7 @@ class MPCController:
         bool
             Always false with a zero band on some axis (the default) or no valve to plan.
         """
-        return in_hold_band(self.problem, state, self._past, self._hold)
+        return in_hold_band(self._coast, state, self._past, self._hold)
 
     def step(self, t: float, state: np.ndarray) -> ValveCommand:
         """Solve, apply the first move of the plan for the coming period (or hold:
