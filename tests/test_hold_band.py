@@ -168,6 +168,25 @@ def test_the_continuous_mpc_holds_without_solving(planar):
     assert cmd.info["hold"] == 0.0 and calls and cmd.info["status"] == 0.0
 
 
+@pytest.mark.parametrize("modulation", ["pwm", "pwpf", "sigma-delta"])
+def test_the_continuous_mpc_closes_every_valve_when_it_holds_whatever_its_modulator(
+        planar, modulation):
+    """A modulator with memory (PWPF's filter) would keep a valve open into the held period
+    (found in review): holding closes every valve and clears that memory."""
+    from cdpr_damping.controllers.continuous_mpc import ContinuousMPCController
+
+    c = ContinuousMPCController(N=10, qp_solver="scipy", hold_band=1e-3, modulation=modulation)
+    c.reset(planar, linearize(planar), 0.01)
+    fired = False
+    for k in range(3):  # fire into a deviation first
+        cmd = c.step(0.01 * k, np.array([8e-3, -6e-3, 1e-2, 0.05, 0.0, 0.0]))
+        fired |= bool(np.any(cmd.close_at > cmd.open_at))
+    assert fired
+    cmd = c.step(0.03, np.zeros(6))
+    assert cmd.info["hold"] == 1.0 and not np.any(cmd.close_at > cmd.open_at)
+    assert not np.any(c._u_prev) and not np.any(c._past)
+
+
 @pytest.mark.parametrize("cls", ["mpc", "continuous-mpc"])
 def test_a_bad_band_is_refused_naming_the_field(planar, cls):
     from cdpr_damping.controllers.continuous_mpc import ContinuousMPCSettings

@@ -354,17 +354,22 @@ class ContinuousMPCController:
         """
         t0 = time.perf_counter()
         duty = np.zeros(self.n_a)
-        info: dict[str, float] = {"status": float(STATUS_CODES["optimal"])}
-        if np.all(self._hold > 0):
-            info["hold"] = 0.0
         if in_hold_band(self._coast, state, self._past, self._hold):
-            info = {"hold": 1.0}  # zero duties, no solve (no status)
-            move = np.zeros(self.n_plan)
-        elif self.problem is not None:
+            # every valve closed, no solve (no status); the modulator forgets its memory (a
+            # PWPF filter would otherwise keep a valve open): the valves are left alone
+            self._u_prev = np.zeros(self.n_plan)
+            if self._past.size:
+                self._past = np.concatenate([self._past[self.n_plan:], self._u_prev])
+            self.modulator.clear()
+            return ValveCommand.from_states(duty, self.Ts, {
+                "hold": 1.0, "step_time": time.perf_counter() - t0})
+        info: dict[str, float] = {"status": float(STATUS_CODES["optimal"])}
+        if self._coast is not None:
+            info["hold"] = 0.0
+        if self.problem is not None:
             U, flag = self.plan(state)
             move = U[: self.n_plan]
             info["status"] = float(STATUS_CODES["optimal" if flag == 1 else "error"])
-        if self.problem is not None:
             duty[self._free] = move
             self._u_prev = move
             if self._past.size:

@@ -96,6 +96,10 @@ class Modulator(Protocol):
 class _Base:
     """Storage of the sizes common to the modulators."""
 
+    def clear(self) -> None:
+        """Forget the per-valve memory, if any (none here): what a modulator holds for
+        valves closed and left alone."""
+
     def __init__(self) -> None:
         self.n_a = 0
         self.T_max = np.zeros(0)
@@ -152,8 +156,13 @@ class _Memory(_Base):
         """
         self._configure(n_a, T_max, Ts)
         if any(len(getattr(self, name)) != self.n_a for name, _ in self._memory):
-            for name, dtype in self._memory:
-                setattr(self, name, np.zeros(self.n_a, dtype=dtype))
+            self.clear()
+
+    def clear(self) -> None:
+        """Forget the per-valve memory (filter and trigger states, carried remainders): what
+        a modulator holds for valves closed and left alone."""
+        for name, dtype in self._memory:
+            setattr(self, name, np.zeros(self.n_a, dtype=dtype))
 
 
 class PWM(_Base):
@@ -265,6 +274,10 @@ class SchmittTrigger(_Base):
             Period, s.
         """
         self._configure(n_a, T_max, Ts)
+        self.clear()
+
+    def clear(self) -> None:
+        """Close every valve (clear the hysteresis state), the sizes kept."""
         self.state = np.zeros(self.n_a, dtype=np.int8)
 
     def update(self, t_thrust: np.ndarray) -> np.ndarray:
