@@ -74,7 +74,6 @@ def is_number(v: Any) -> bool:
     return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
 
 
-
 def number(value: Any, field: str, *, low: float | None = None, high: float | None = None,
            low_open: bool = False, high_open: bool = False, finite: bool = True) -> float:
     """A real number within ``[low, high]`` (``low_open`` / ``high_open``: strict bounds).

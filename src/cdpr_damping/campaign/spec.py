@@ -154,21 +154,6 @@ class Fixed(Settings):
 
     value: Any
 
-    @property
-    def low(self) -> Any:
-        """The value (a fixed value is both ends of its range)."""
-        return self.value
-
-    @property
-    def high(self) -> Any:
-        """The value."""
-        return self.value
-
-    @property
-    def fixed(self) -> bool:
-        """True: nothing is drawn."""
-        return True
-
 
 @dataclass(frozen=True, eq=False)
 class Box(Settings):
@@ -427,6 +412,8 @@ def _check_space(scenario: Scenario,
     alone, then all the lows together and all the highs together, through the scenario's own
     checks (timing against Ts, horizons against delays, ...), before anything runs."""
     def bound(r: Range | Box | Fixed, end: str) -> Any:
+        if isinstance(r, Fixed):  # no range: the value is both its ends
+            return r.value
         v = getattr(r, end)
         return v.tolist() if isinstance(v, np.ndarray) else v
 

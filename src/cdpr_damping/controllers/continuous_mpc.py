@@ -47,6 +47,7 @@ from .mpc import (
     delayed_input_matrices,
     hold_coasting,
     in_hold_band,
+    planned_inputs,
 )
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -291,8 +292,7 @@ class ContinuousMPCController:
         self._free = np.flatnonzero(free)
         self.n_plan = len(self._free)
         Ad, Bs = delayed_input_matrices(self.model.A, B, self.Ts, info.delay)
-        stuck = info.stuck_open
-        B_const = sum(Bj[:, stuck].sum(axis=1) for Bj in Bs) if stuck.any() else None
+        Bs_free, B_const = planned_inputs(Bs, info)
         P = None
         if s.terminal == "free-response":
             Ac = linearize(robot, cable_damping=True).c2d(self.Ts).A
@@ -302,7 +302,7 @@ class ContinuousMPCController:
         self.qp = None
         if self.n_plan:
             with _blas.single_threaded():
-                self.problem = condense(Ad, [Bj[:, free] for Bj in Bs], Q, s.r, s.N, P=P,
+                self.problem = condense(Ad, Bs_free, Q, s.r, s.N, P=P,
                                         w_s=s.switch_penalty, B_const=B_const)
             self.qp = BoxQP(self.problem.H, s.qp_solver)
         self._u_prev = np.zeros(self.n_plan)

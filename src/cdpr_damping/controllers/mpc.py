@@ -676,6 +676,30 @@ def condense(Ad: np.ndarray, Bd: np.ndarray | list[np.ndarray], Q: np.ndarray,
     return CondensedMPC(H, F, G, S_prev, Qx, P, Rm, N, n_a, w_s, F_past, f_const)
 
 
+def planned_inputs(Bs: list[np.ndarray], info: Any
+                   ) -> tuple[list[np.ndarray], np.ndarray | None]:
+    """The delayed-input matrices split by what the told valves can do: the columns of the
+    valves planned (healthy, not stuck open), and the per-step effect of those stuck open (a
+    constant input; ``None`` when there is none).
+
+    Parameters
+    ----------
+    Bs : list of ndarray
+        :func:`delayed_input_matrices`' list, every valve's column.
+    info : ActuatorInfo
+        The told valves.
+
+    Returns
+    -------
+    Bs_free : list of ndarray
+    B_const : ndarray, shape (nx,), or None
+    """
+    free = info.healthy & ~info.stuck_open
+    stuck = info.stuck_open
+    B_const = sum(Bj[:, stuck].sum(axis=1) for Bj in Bs) if stuck.any() else None
+    return [Bj[:, free] for Bj in Bs], B_const
+
+
 def constant_input_response(Ad: np.ndarray, B_const: np.ndarray, N: int) -> np.ndarray:
     """The stacked states ``x_0 .. x_N`` from rest under a constant input of per-step effect
     ``B_const`` (``x_k = sum_{l<k} Ad^(k-1-l) B_const``), shape ``((N+1) nx,)``."""
@@ -752,10 +776,8 @@ def hold_coasting(robot: Robot, B: np.ndarray, Ts: float, info: Any, N: int) -> 
     Coasting
     """
     Ad, Bs = delayed_input_matrices(linearize(robot, cable_damping=True).A, B, Ts, info.delay)
-    free = info.healthy & ~info.stuck_open
-    stuck = info.stuck_open
-    B_const = sum(Bj[:, stuck].sum(axis=1) for Bj in Bs) if stuck.any() else None
-    return Coasting(Ad, [Bj[:, free] for Bj in Bs], N, B_const)
+    Bs_free, B_const = planned_inputs(Bs, info)
+    return Coasting(Ad, Bs_free, N, B_const)
 
 
 def in_hold_band(coasting: Coasting | None, state: np.ndarray, u_past: np.ndarray,
@@ -894,9 +916,7 @@ class MPCController:
         self._free = np.flatnonzero(free)
         self.n_plan = len(self._free)
         Ad, Bs = delayed_input_matrices(self.model.A, B, Ts, info.delay)
-        Bs_free = [Bj[:, free] for Bj in Bs]
-        stuck = info.stuck_open
-        B_const = sum(Bj[:, stuck].sum(axis=1) for Bj in Bs) if stuck.any() else None
+        Bs_free, B_const = planned_inputs(Bs, info)
         P = None
         if self.terminal == "free-response":
             Ac = linearize(robot, cable_damping=True).c2d(Ts).A
@@ -1036,7 +1056,7 @@ class MPCController:
                 "work": float(sol.info.get("work", np.nan)),
                 "nodes": float(sol.nodes),
             }
-            if np.all(self._hold > 0):
+            if self._coast is not None:
                 info["hold"] = 0.0
         u0[self._free] = move
         self._u_prev = move
