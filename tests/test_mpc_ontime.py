@@ -15,12 +15,13 @@ from cdpr_damping.controllers.mpc import (
     ontime_command,
     ontime_model_error,
     ontime_response,
+    ontime_round,
 )
 from cdpr_damping.errors import SettingsError
 from cdpr_damping.linear import linearize
 from cdpr_damping.metrics import switch_count
 from cdpr_damping.simulate import simulate
-from cdpr_damping.valves import command_edges
+from cdpr_damping.valves import ValveDriver, ValveSettings, command_edges
 
 from .conftest import DX0_PLANAR
 
@@ -86,20 +87,84 @@ def test_command_places_and_merges_pulses():
 
 
 def test_bounds_from_the_valves():
-    lo, hi = ontime_bounds(Ts, 1e-3)
-    assert (lo, hi) == (pytest.approx(0.1), 1.0)
-    lo, hi = ontime_bounds(Ts, 1e-3, min_on=2e-3, min_off=2e-3, delay_open=1e-3,
-                           delay_close=1.5e-3)
-    assert lo == pytest.approx(0.2) and hi == pytest.approx(0.9)
+    lo, part = ontime_bounds(Ts, 1e-3)
+    assert (lo, part) == (pytest.approx(0.1), 1.0)  # ideal valves: any pulse up to the period
+    lo, part = ontime_bounds(Ts, 1e-3, min_on=2e-3, min_off=2e-3, delay_open=1e-3,
+                             delay_close=1.5e-3)
+    assert lo == pytest.approx(0.2) and part == pytest.approx(0.8)  # min_off before a full one
     lo, _ = ontime_bounds(Ts, 1e-3, min_on=1e-3, delay_open=1e-3, delay_close=2.5e-3)
     assert lo == pytest.approx(0.25)  # the command (tau - 1.5 ms) lasts min_pulse
-    lo, hi = ontime_bounds(Ts, 1e-3, delay_open=2e-3, delay_close=1e-3)
-    assert hi == pytest.approx(0.9)  # the command (tau + 1 ms) fits in the period
+    lo, part = ontime_bounds(Ts, 1e-3, delay_open=2e-3, delay_close=1e-3)
+    assert part == pytest.approx(0.9)  # the command (tau + 1 ms) fits in the period
     # the command makes the physical pulse v Ts long through the delays
     cmd = ontime_command(np.array([0.4]), Ts, 1, delta=5e-4)
     assert cmd.close_at[0] == pytest.approx(0.4 * Ts - 5e-4)
+    # ... once per opening: a start-aligned pulse that continues one is not trimmed again
+    cmd = ontime_command(np.array([0.4]), Ts, 1, delta=5e-4, open_at_start=np.array([True]))
+    assert cmd.close_at[0] == pytest.approx(0.4 * Ts)
+    # a full period: from delta when it opens the valve, from 0 when it continues
+    cmd = ontime_command(np.array([1.0, 1.0]), Ts, 0, delta=5e-4,
+                         open_at_start=np.array([False, True]))
+    np.testing.assert_allclose(cmd.open_at, [5e-4, 0.0])
+    np.testing.assert_allclose(cmd.close_at, Ts)
     with pytest.raises(SettingsError, match="min_pulse"):
-        ontime_bounds(Ts, 9.5e-3, min_off=2e-3)
+        ontime_bounds(Ts, 8.5e-3, min_off=2e-3)
+    # between the longest partial pulse and the full period: the nearer of the two
+    np.testing.assert_allclose(ontime_round(np.array([0.0, 0.5, 0.8, 0.85, 0.9, 0.95, 1.0]),
+                                            0.8), [0.0, 0.5, 0.8, 0.8, 1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(ontime_round(np.array([0.93]), 1.0), [0.93])
+
+
+@pytest.mark.parametrize("delay_open,delay_close", [(0.0, 0.0), (1e-3, 1.5e-3), (2e-3, 1e-3)])
+def test_commanded_plans_never_need_the_valve_driver(delay_open, delay_close):
+    """Any plan in the box, rounded (:func:`ontime_round`) and commanded period by period as
+    the controller does, gives physical pulses and gaps no shorter than the valves'
+    ``min_on`` and ``min_off``, so the driver never stretches one; consecutive periods merge
+    exactly when the valve is open across their boundary, and each opening lasts the sum of
+    its periods' physical on-times ``v Ts`` (exact for ``delay_close >= delay_open``; with a
+    longer opening delay, an opening that starts with a full period is that much shorter).
+    Checked on :class:`~cdpr_damping.valves.ValveDriver`, the plant's own valves."""
+    m = 2e-3
+    settings = ValveSettings(delay_open=delay_open, delay_close=delay_close, min_on=m,
+                             min_off=m)
+    delta = delay_close - delay_open
+    lo, part = ontime_bounds(Ts, 1e-3, m, m, delay_open, delay_close)
+    rng = np.random.default_rng(20261224)
+    n_a, K = 4, 400
+    kind = rng.integers(0, 4, size=(K, n_a))  # off, partial, between, full
+    v = np.where(kind == 0, 0.0, np.where(kind == 1, rng.uniform(lo, part, (K, n_a)),
+                                          np.where(kind == 2, rng.uniform(part, 1.0, (K, n_a)),
+                                                   1.0)))
+    v = ontime_round(v, part)
+    v[-1] = 0.0  # every valve closed at the end
+    drv = ValveDriver(n_a, settings)
+    open_end = np.zeros(n_a, dtype=bool)
+    for k in range(K):
+        cmd = ontime_command(v[k], Ts, k, None, delta, open_end)
+        drv.command(k * Ts, k * Ts, Ts, cmd)
+        open_end = (cmd.close_at >= Ts) & (cmd.close_at > cmd.open_at)
+    t_end = (K + 1) * Ts
+    for i in range(n_a):
+        ivs = drv.intervals(i, 0.0, t_end)
+        lengths = np.array([b - a for a, b in ivs])
+        gaps = np.array([b[0] - a[1] for a, b in zip(ivs[:-1], ivs[1:])])
+        assert lengths.min() >= m - 1e-12 and gaps.min() >= m - 1e-12
+        # the openings the plan makes: periods merge when the valve is open across the
+        # boundary (an end-aligned or full pulse, then a start-aligned or full one)
+        on = v[:, i] > 0
+        ends_open = on & ((np.arange(K) % 2 == 0) | (v[:, i] >= 1.0))
+        starts_open = on & ((np.arange(K) % 2 == 1) | (v[:, i] >= 1.0))
+        merge = ends_open[:-1] & starts_open[1:]
+        first = on & ~np.r_[False, merge]
+        groups = np.cumsum(first) - 1
+        want = np.bincount(groups[on], weights=v[on, i] * Ts)
+        assert len(ivs) == first.sum()
+        if delta >= 0.0:
+            np.testing.assert_allclose(lengths, want, rtol=0, atol=1e-12)
+        else:  # an opening that starts with a full period cannot be commanded before it
+            full_first = (v[first, i] >= 1.0)
+            np.testing.assert_allclose(lengths, want + np.where(full_first, delta, 0.0),
+                                       rtol=0, atol=1e-12)
 
 
 def test_settings_checked():

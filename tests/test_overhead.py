@@ -32,14 +32,23 @@ def same_bits(a, b) -> bool:
     return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
-def _ontime_reference(v, Ts, parity, delta):
-    """The vectorised placement the per-valve loop replaced."""
+def _ontime_reference(v, Ts, parity, delta, cont):
+    """The vectorised placement the per-valve loop replaced: a partial pulse ``v Ts - delta``
+    long unless it is start-aligned and continues an opening (``cont``), a full one the
+    period from ``delta`` (``0`` when it continues)."""
     v = np.asarray(v, dtype=float)
-    tau = np.where(v > 0.0, np.clip(v * Ts - delta, 0.0, Ts), 0.0)
+    odd = parity % 2 == 1
+    tau = np.where(v > 0.0, np.clip(np.where(cont & odd, v * Ts, v * Ts - delta), 0.0, Ts),
+                   0.0)
     on = tau > 0.0
-    if parity % 2 == 0:
-        return np.where(on, Ts - tau, 0.0), np.where(on, Ts, 0.0)
-    return np.zeros_like(tau), tau
+    if not odd:
+        op, cl = np.where(on, Ts - tau, 0.0), np.where(on, Ts, 0.0)
+    else:
+        op, cl = np.zeros_like(tau), tau
+    full = v >= 1.0
+    op = np.where(full, np.where(cont, 0.0, np.clip(delta, 0.0, Ts)), op)
+    cl = np.where(full, Ts, cl)
+    return op, cl
 
 
 def test_ontime_command_is_the_vectorised_formula():
@@ -49,14 +58,18 @@ def test_ontime_command_is_the_vectorised_formula():
         n = int(rng.integers(1, 9))
         v = rng.uniform(-0.2, 1.3, n)
         v[rng.random(n) < 0.3] = 0.0
+        v[rng.random(n) < 0.2] = 1.0
+        cont = rng.random(n) < 0.5
         delta = float(rng.choice([0.0, 5e-4, -5e-4, 0.003]))
         if trial % 7 == 0:
             v[0] = delta / Ts  # a commanded pulse of exactly zero length
         for parity in (0, 1, 2, 3):
-            cmd = ontime_command(v, Ts, parity, {"k": 1.0}, delta)
-            ref_open, ref_close = _ontime_reference(v, Ts, parity, delta)
+            cmd = ontime_command(v, Ts, parity, {"k": 1.0}, delta, cont)
+            ref_open, ref_close = _ontime_reference(v, Ts, parity, delta, cont)
             assert isinstance(cmd, ValveCommand) and cmd.info == {"k": 1.0}
             assert same_bits(cmd.open_at, ref_open) and same_bits(cmd.close_at, ref_close)
+        cmd = ontime_command(v, Ts, 0, None, delta)  # nothing open before: none continues
+        assert same_bits(cmd.open_at, _ontime_reference(v, Ts, 0, delta, np.zeros(n, bool))[0])
 
 
 def test_objectives_are_the_index_formulas():

@@ -22,11 +22,15 @@ Option (off by default, the paper has none): a switching penalty
 binary QP.
 
 On-time input (``input = "on-time"``; ``"binary"`` is the default): each entry of ``U`` is
-the on-time fraction ``v = tau / Ts`` of a pulse, ``v in {0} U [tau_min/Ts, v_max]`` (a
+the on-time fraction ``v = tau / Ts`` of a pulse, ``v in {0} U [tau_min/Ts, 1]`` (a
 semi-continuous QP, solved by the backends with ``SEMICONTINUOUS``: ``bnb``, ``gurobi``).
-Pulses are placed alternately at the end (even sample count) and at the start (odd) of their
-period, so a pulse that ends a period merges with one that starts the next: one opening, no
-edge at the boundary (:func:`ontime_command`). The prediction uses the chord of the exact
+Partial pulses are placed alternately at the end (even sample count) and at the start (odd)
+of their period, so a pulse that ends a period merges with one that starts the next; a full
+period (``v = 1``) merges with both neighbours, so sustained firing is one opening, as the
+binary MPC's. No edge at a merged boundary (:func:`ontime_command`). Partial pulses last at
+most ``v_part`` (``min_off`` before a full period, :func:`ontime_bounds`); a planned ``v``
+between ``v_part`` and 1 is fired as the nearer of the two (:func:`ontime_round`), so the
+valves' minimum pulse and gap always hold and the driver never changes a command. The prediction uses the chord of the exact
 response in ``v`` (:func:`ontime_input_matrices`): exact for no pulse and for a full-period
 pulse (the binary model), linear in between; :func:`ontime_model_error` measures it against
 the exact discretisation of each pulse at its place (Van Loan, ``scipy.linalg.expm``).
@@ -60,6 +64,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["INPUTS", "CondensedMPC", "MPCController", "MPCSettings", "condense",
            "ontime_bounds", "ontime_command", "ontime_model_error", "ontime_response",
+           "ontime_round",
            "prediction_matrices"]
 
 #: Reference weights (the paper's Table 2 converted to SI, docs/reference.md).
@@ -319,15 +324,20 @@ def ontime_response(A: np.ndarray, B: np.ndarray, Ts: float, a: float, b: float
 
 def ontime_bounds(Ts: float, min_pulse: float, min_on: float = 0.0, min_off: float = 0.0,
                   delay_open: float = 0.0, delay_close: float = 0.0) -> tuple[float, float]:
-    """The "on" box ``[v_min, v_max]`` of the on-time fraction ``v = tau / Ts``.
+    """The on-time fractions ``v = tau / Ts`` a valve can fire in a period: a *partial*
+    pulse in ``[v_min, v_part]`` or the *full* period ``v = 1`` (the plan's box is
+    ``[v_min, 1]``; :func:`ontime_round` applies a planned ``v`` in ``(v_part, 1)`` as the
+    nearer of the two).
 
-    ``v`` is the *physical* on-time: the command is ``tau - Delta`` long, ``Delta =
-    delay_close - delay_open`` (:func:`ontime_command`), so ``tau_min = max(min_on,
+    ``v`` is the *physical* on-time: a pulse that opens the valve is commanded ``Delta =
+    delay_close - delay_open`` shorter (:func:`ontime_command`), so ``tau_min = max(min_on,
     min_pulse, min_pulse + Delta)`` (the physical pulse lasts at least ``min_on`` and
-    ``min_pulse``, the commanded one at least ``min_pulse``); ``v_max = min(1 - min_off /
-    (2 Ts), 1 + Delta / Ts)``: a start-aligned pulse and the next period's end-aligned one
-    are then at least ``min_off`` apart (pulses that merge, end-aligned then start-aligned,
-    have no gap), and the command fits in its period.
+    ``min_pulse``, the commanded one at least ``min_pulse``). ``v_part = 1 - (min_off +
+    max(0, -Delta)) / Ts``: the gap between a partial pulse and a pulse in the neighbouring
+    period that does not merge with it (a start-aligned pulse and the next period's
+    end-aligned or full one, a full one and the next end-aligned one) is then at least
+    ``min_off``, and the command fits in its period. Full pulses in consecutive periods, and
+    an end-aligned pulse with the next period's start-aligned or full one, merge: no gap.
 
     Parameters
     ----------
@@ -342,32 +352,61 @@ def ontime_bounds(Ts: float, min_pulse: float, min_on: float = 0.0, min_off: flo
 
     Returns
     -------
-    (v_min, v_max) : tuple of float
+    (v_min, v_part) : tuple of float
         Dimensionless.
 
     Raises
     ------
     SettingsError
-        When the box is empty (the valves cannot fire a pulse inside a period).
+        When no partial pulse fits (``tau_min > v_part Ts``).
     """
     delta = delay_close - delay_open
     tau_min = max(min_on, min_pulse, min_pulse + delta)
-    v_lo, v_hi = tau_min / Ts, min(1.0 - 0.5 * min_off / Ts, 1.0 + delta / Ts)
-    if not 0.0 < v_lo <= v_hi:
+    v_lo, v_part = tau_min / Ts, 1.0 - (min_off + max(0.0, -delta)) / Ts
+    if not 0.0 < v_lo <= v_part:
         raise SettingsError("min_pulse", f"the on-time MPC needs tau_min = {tau_min:g} s <= "
-                            f"Ts - min_off/2 = {Ts * v_hi:g} s", min_pulse)
-    return v_lo, v_hi
+                            f"Ts - min_off - max(0, delay_open - delay_close) = "
+                            f"{Ts * v_part:g} s", min_pulse)
+    return v_lo, v_part
+
+
+def ontime_round(v: np.ndarray, v_part: float) -> np.ndarray:
+    """The on-times applied for planned ones ``v``: a ``v`` in ``(v_part, 1)`` (between the
+    longest partial pulse and the full period, see :func:`ontime_bounds`) becomes the nearer
+    of ``v_part`` and 1; anything else is kept.
+
+    Parameters
+    ----------
+    v : ndarray
+        Planned on-time fractions.
+    v_part : float
+        Longest partial pulse, fraction of the period.
+
+    Returns
+    -------
+    ndarray
+        The same shape as ``v``.
+    """
+    v = np.asarray(v, dtype=float)
+    if v_part >= 1.0:
+        return v
+    between = (v > v_part) & (v < 1.0)
+    return np.where(between, np.where(v >= 0.5 * (1.0 + v_part), 1.0, v_part), v)
 
 
 def ontime_command(v: np.ndarray, Ts: float, parity: int, info: dict[str, float] | None = None,
-                   delta: float = 0.0) -> ValveCommand:
-    """The valve command of on-time fractions ``v``: end-aligned on even ``parity``
-    (``[Ts - tau, Ts)``), start-aligned on odd (``[0, tau)``), ``tau = v Ts - delta`` (the
-    command that gives a physical pulse of ``v Ts`` through edge delays ``delta =
-    delay_close - delay_open``; two merged pulses then last ``delta`` less than the sum).
+                   delta: float = 0.0, open_at_start: np.ndarray | None = None) -> ValveCommand:
+    """The valve command of on-time fractions ``v``: a partial pulse end-aligned on even
+    ``parity`` (``[Ts - tau, Ts)``), start-aligned on odd (``[0, tau)``), a full one
+    (``v >= 1``) the whole period.
 
-    An end-aligned pulse and the next period's start-aligned one form one pulse (no edge at
-    the boundary, see :func:`cdpr_damping.valves.command_edges`).
+    A pulse that opens the valve is commanded ``delta = delay_close - delay_open`` shorter
+    than its physical on-time ``v Ts`` (the delays lengthen it by ``delta``): ``tau = v Ts -
+    delta``, and a full one ``[delta, Ts)``. A pulse that continues an opening (the valve
+    was left open at the end of the last period, ``open_at_start``: a start-aligned or a
+    full pulse after an end-aligned or a full one) is not trimmed again, so a merged opening
+    lasts the sum of its parts. No edge at the boundary
+    (:func:`cdpr_damping.valves.command_edges`).
 
     Parameters
     ----------
@@ -381,18 +420,26 @@ def ontime_command(v: np.ndarray, Ts: float, parity: int, info: dict[str, float]
         Diagnostics.
     delta : float
         ``delay_close - delay_open``, s (default 0).
+    open_at_start : ndarray of bool, shape (n_a,), optional
+        Valves the last command left open at the end of its period (default none).
 
     Returns
     -------
     ValveCommand
     """
     v = np.asarray(v, dtype=float)
-    # per valve, in Python floats (a few valves: a dozen small NumPy calls cost more); the
-    # same IEEE operations as the vectorised tau = where(v > 0, clip(v Ts - delta, 0, Ts), 0)
+    # per valve, in Python floats (a few valves: a dozen small NumPy calls cost more)
     end_aligned = parity % 2 == 0
+    cont = ([False] * v.size if open_at_start is None
+            else np.asarray(open_at_start, dtype=bool).reshape(-1).tolist())
     open_at, close_at = [], []
-    for vi in v.reshape(-1).tolist():
-        tau = min(max(vi * Ts - delta, 0.0), Ts) if vi > 0.0 else 0.0
+    for vi, ci in zip(v.reshape(-1).tolist(), cont):
+        if vi >= 1.0:  # the full period: the valve stays open across both boundaries
+            open_at.append(0.0 if ci else min(max(delta, 0.0), Ts))
+            close_at.append(Ts)
+            continue
+        tau = (vi * Ts if ci and not end_aligned else vi * Ts - delta) if vi > 0.0 else 0.0
+        tau = min(max(tau, 0.0), Ts)
         if tau > 0.0:
             open_at.append(Ts - tau if end_aligned else 0.0)
             close_at.append(Ts if end_aligned else tau)
@@ -881,6 +928,7 @@ class MPCController:
         self.n_a = robot.n_a
         self.actuators = ActuatorInfo(T_max=np.asarray(robot.T_max, float))
         self._k = 0  # samples so far (the on-time pulses' alignment alternates with it)
+        self._open_end = np.zeros(self.n_a, dtype=bool)  # valves the last command left open
         self._build()
         self.problems = []
         self.n_errors = 0
@@ -937,10 +985,11 @@ class MPCController:
             opts = {"block_size": self.n_plan, **self.solver_options}
             if ontime:
                 self.problem.f_const = self.problem.f_const + 0.5 * self.r
-                v_lo, v_hi = ontime_bounds(Ts, self.settings.min_pulse, info.min_on,
-                                           info.min_off, info.delay_open, info.delay_close)
-                self.on_box = (v_lo, v_hi)
-                opts.update(lower=v_lo, upper=v_hi)
+                v_lo, self._v_part = ontime_bounds(
+                    Ts, self.settings.min_pulse, info.min_on, info.min_off, info.delay_open,
+                    info.delay_close)
+                self.on_box = (v_lo, 1.0)  # partial pulses up to v_part, or the full period
+                opts.update(lower=v_lo, upper=1.0)
                 if self.switch_penalty:
                     opts["on_cost"] = 2.0 * self.switch_penalty
             self.solver = make_solver(self.solver_name, self.problem.H, **opts)
@@ -1045,6 +1094,8 @@ class MPCController:
             sol = self.solve(state)
             self._plan = np.asarray(sol.x, dtype=float)
             move = self._plan[: self.n_plan]
+            if self.settings.input == "on-time":  # what is fired (and predicted from now on)
+                move = ontime_round(move, self._v_part)
             self.last_solution = sol
             info = {
                 "objective": sol.objective,
@@ -1065,5 +1116,8 @@ class MPCController:
         info["step_time"] = time.perf_counter() - t0
         if self.settings.input == "on-time":
             a = self.actuators
-            return ontime_command(u0, self.Ts, parity, info, a.delay_close - a.delay_open)
+            cmd = ontime_command(u0, self.Ts, parity, info, a.delay_close - a.delay_open,
+                                 self._open_end)
+            self._open_end = (cmd.close_at >= self.Ts) & (cmd.close_at > cmd.open_at)
+            return cmd
         return ValveCommand.from_states(u0, self.Ts, info)
