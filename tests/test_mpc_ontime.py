@@ -147,7 +147,7 @@ def test_commanded_plans_never_need_the_valve_driver(delay_open, delay_close):
     for i in range(n_a):
         ivs = drv.intervals(i, 0.0, t_end)
         lengths = np.array([b - a for a, b in ivs])
-        gaps = np.array([b[0] - a[1] for a, b in zip(ivs[:-1], ivs[1:])])
+        gaps = np.array([b[0] - a[1] for a, b in zip(ivs[:-1], ivs[1:], strict=True)])
         assert lengths.min() >= m - 1e-12 and gaps.min() >= m - 1e-12
         # the openings the plan makes: periods merge when the valve is open across the
         # boundary (an end-aligned or full pulse, then a start-aligned or full one)

@@ -30,10 +30,11 @@ period (``v = 1``) merges with both neighbours, so sustained firing is one openi
 binary MPC's. No edge at a merged boundary (:func:`ontime_command`). Partial pulses last at
 most ``v_part`` (``min_off`` before a full period, :func:`ontime_bounds`); a planned ``v``
 between ``v_part`` and 1 is fired as the nearer of the two (:func:`ontime_round`), so the
-valves' minimum pulse and gap always hold and the driver never changes a command. The prediction uses the chord of the exact
-response in ``v`` (:func:`ontime_input_matrices`): exact for no pulse and for a full-period
-pulse (the binary model), linear in between; :func:`ontime_model_error` measures it against
-the exact discretisation of each pulse at its place (Van Loan, ``scipy.linalg.expm``).
+valves' minimum pulse and gap always hold and the driver never changes a command. The
+prediction uses the chord of the exact response in ``v`` (:func:`ontime_input_matrices`):
+exact for no pulse and for a full-period pulse (the binary model), linear in between;
+:func:`ontime_model_error` measures it against the exact discretisation of each pulse at its
+place (Van Loan, ``scipy.linalg.expm``).
 The input cost is ``r (v^2 + v) / 2`` per valve and step (``r`` for a full pulse, as in the
 binary QP, and between the gas ``r v`` and ``r v^2``); the switching penalty is a charge of
 ``2 w_s`` per planned pulse (the binary penalty of a lone pulse, its two edges), whatever its
@@ -433,7 +434,7 @@ def ontime_command(v: np.ndarray, Ts: float, parity: int, info: dict[str, float]
     cont = ([False] * v.size if open_at_start is None
             else np.asarray(open_at_start, dtype=bool).reshape(-1).tolist())
     open_at, close_at = [], []
-    for vi, ci in zip(v.reshape(-1).tolist(), cont):
+    for vi, ci in zip(v.reshape(-1).tolist(), cont, strict=True):
         if vi >= 1.0:  # the full period: the valve stays open across both boundaries
             open_at.append(0.0 if ci else min(max(delta, 0.0), Ts))
             close_at.append(Ts)
