@@ -4,10 +4,12 @@ Usage::
 
     python benchmarks/ontime_damping.py                  # the shipped MPC-ot, 8 cases + the paper's
     python benchmarks/ontime_damping.py --grid           # Q scale x w_s, 6 cases of another seed
+    python benchmarks/ontime_damping.py --scenario real-robot   # the same on the real robot
 
 The goal: at a damping time equal to or better than MPC-ws, fewer switches and less gas.
-Both controllers of ``paper-table3-extended`` (ideal world, 10 s runs, the deterministic
-5 ms work budget) start from the same initial deviations: the paper's and ``--cases``
+Both controllers of ``paper-table3-extended`` (ideal world; ``--scenario real-robot``: its
+sensing, Kalman filter, valves, tank and robot as built; 10 s runs, the deterministic 5 ms
+work budget, each scenario's own weights) start from the same initial deviations: the paper's and ``--cases``
 uniform ones in the disturbance box ``+-[30 mm, 30 mm, 50 mrad]`` drawn from
 ``numpy.random.SeedSequence(--seed)``. Per case, the damping time of every axis, the switch
 count and the gas of MPC-ot are compared with MPC-ws's; a case is a *win* when all three
@@ -48,14 +50,16 @@ def initial_deviations(seed: int, k: int) -> list[tuple[float, ...]]:
     return [tuple(map(float, rng.uniform(-1.0, 1.0, 3) * BOX)) for _ in range(k)]
 
 
-def run(job: tuple[str, float, float, tuple[float, ...]]) -> dict:
+def run(job: tuple[str, str, float, float | None, tuple[float, ...]]) -> dict:
     """One 10 s run: damping time per axis (s), switches, gas (thruster-s)."""
-    name, q_scale, w_s, dx0 = job
-    sc = load_scenario(SCENARIO).replace(dx0=np.asarray(dx0))
+    scenario, name, q_scale, w_s, dx0 = job
+    job = job[1:]  # the tables key on (name, q_scale, w_s, dx0)
+    sc = load_scenario(scenario).replace(dx0=np.asarray(dx0))
     spec = sc.controller(name)
     if name == "MPC-ot":
         st = spec.settings.replace(Q=(np.asarray(spec.settings.Q) * q_scale).tolist(),
-                                   switch_penalty=w_s)
+                                   switch_penalty=(spec.settings.switch_penalty
+                                                   if w_s is None else w_s))
         spec = type(spec)(spec.name, spec.type, st)
     log = run_controller(sc, with_budget(spec, "work"))
     ref = sc.controller("MPC-ws").settings  # J_cl under the paper's weights, for both
@@ -80,7 +84,8 @@ def table(rows: list[dict], variants: list[tuple[float, float]]) -> str:
         gs = np.array([r["gas"] / ref[r["job"][3]]["gas"] for r in mine])
         lower = sum(r["J_cl"] < ref[r["job"][3]]["J_cl"] for r in mine)
         k = len(mine)
-        lines.append(f"| {q:g}, {w:g} | {int(np.sum(slow & fewer & less))} / {k} | "
+        lines.append(f"| {q:g}, {'shipped' if w is None else format(w, 'g')} | "
+                     f"{int(np.sum(slow & fewer & less))} / {k} | "
                      f"{int(slow.sum())} | {int(fewer.sum())} | {int(less.sum())} | "
                      f"{d.mean():+.1f} ({d.min():+.1f}, {d.max():+.1f}) | "
                      f"{ns.mean():.2f} | {gs.mean():.2f} | {lower} |")
@@ -112,17 +117,19 @@ def main(argv=None) -> None:
     p.add_argument("--cases", type=int, default=None,
                    help="sampled deviations (default 8; --grid 6)")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--scenario", default=SCENARIO,
+                   help=f"scenario with MPC-ws and MPC-ot (default {SCENARIO})")
     a = p.parse_args(argv)
     seed = a.seed if a.seed is not None else (20261224 if a.grid else 20261225)
     k = a.cases if a.cases is not None else (6 if a.grid else 8)
     cases = initial_deviations(seed, k) if a.grid else [PAPER, *initial_deviations(seed, k)]
-    variants = [(q, w) for q in GRID_Q for w in GRID_WS] if a.grid else [(1.0, 0.5)]
-    jobs = [("MPC-ws", 1.0, 0.5, c) for c in cases]
-    jobs += [("MPC-ot", q, w, c) for q, w in variants for c in cases]
+    variants = [(q, w) for q in GRID_Q for w in GRID_WS] if a.grid else [(1.0, None)]
+    jobs = [(a.scenario, "MPC-ws", 1.0, None, c) for c in cases]
+    jobs += [(a.scenario, "MPC-ot", q, w, c) for q, w in variants for c in cases]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as pool:
         rows = list(pool.map(run, jobs))
-    print(f"{SCENARIO}, {len(cases)} initial deviations "
+    print(f"{a.scenario}, {len(cases)} initial deviations "
           f"({'' if a.grid else 'the paper' + chr(39) + 's and '}{k} of seed {seed}), "
           f"{len(jobs)} runs in {time.perf_counter() - t0:.0f} s\n")
     print(table(rows, variants))
