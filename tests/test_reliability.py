@@ -126,6 +126,15 @@ def test_valve_delays_beyond_the_mpc_horizon_are_refused():
     assert "never fire" in str(err)
     scenario_from_dict(scenario(valves={"delay_open": delay, "delay_close": delay,
                                         "known": False}))  # the MPC is not told: it fires
+    # every controller with a horizon, not the MPC alone: the continuous MPC plans with the
+    # same delays (audit: N = 5 with 0.1 s delays was accepted and never fired)
+    cmpc = {"name": "cMPC", "type": "continuous-mpc", "N": 5}
+    slow = {"delay_open": 0.1, "delay_close": 0.1}
+    err = refused(scenario(controllers=[PAPER["controllers"][0], cmpc], valves=slow),
+                  "controllers[1].N")
+    assert "never fire" in str(err) and "N > 10" in str(err)
+    scenario_from_dict(scenario(controllers=[PAPER["controllers"][0], {**cmpc, "N": 11}],
+                                valves=slow))
 
 
 def test_seeds_true_needs_something_random():
@@ -484,6 +493,38 @@ def test_a_controller_step_names_a_bad_state(name):
     with pytest.raises(SettingsError, match=r"shape \(6,\)") as info:
         ctrl.step(0.0, np.zeros(3))
     assert info.value.field == "state"
+
+
+def test_simulate_applies_the_scenario_files_contradiction_checks():
+    from cdpr_damping.disturbances import Kick
+    from cdpr_damping.estimation import EstimatorSettings
+    from cdpr_damping.realtime import run_realtime
+    from cdpr_damping.sensing import SensorSettings
+    from cdpr_damping.simulate import simulate
+    from cdpr_damping.valves import FaultSettings, ValveSettings
+
+    sc = load_scenario("paper-table3")
+    robot, dx0 = sc.robot, sc.dx0
+    noisy = SensorSettings(pose_noise=1e-4, rate=200.0)
+    slow = ValveSettings(delay_open=0.5, delay_close=0.5)
+    cases = [
+        (dict(faults=(FaultSettings(valve=2, kind="stuck_closed", t=0.1),
+                      FaultSettings(valve=2, kind="stuck_open", t=0.2))), "faults[1].valve"),
+        (dict(faults=(FaultSettings(valve=1, t=0.5),)), "faults[0].t"),  # t_end = 0.5
+        (dict(kicks=(Kick(t=0.7, duration=0.01, wrench=[1.0, 0.0, 0.0]),)), "kicks[0].t"),
+        (dict(sensor=noisy), "sensor"),  # the exact estimator reads no sensor
+    ]
+    for kwargs, field in cases:
+        for run in (simulate, run_realtime):
+            with pytest.raises(SettingsError) as info:
+                run(robot, None, dx0, t_end=0.5, **kwargs)
+            assert info.value.field == field, (run.__name__, str(info.value))
+    with pytest.raises(SettingsError, match="never fire") as info:  # the MPC's horizon
+        simulate(robot, sc.controller("MPC").build(), dx0, t_end=0.5, valves=slow)
+    assert info.value.field == "controller.N"
+    # the same settings, made consistent, run
+    simulate(robot, None, dx0, t_end=0.05, sensor=noisy,
+             estimator=EstimatorSettings(type="kalman"))
 
 
 def test_run_campaign_names_an_unknown_format(tmp_path):

@@ -33,7 +33,7 @@ from .controller_side import STAGES, StageTimer
 from .controllers.base import Controller
 from .robot import Robot
 from .runlog import RunLog
-from .simulate import Loop, SimulationSettings
+from .simulate import Loop, SimulationSettings, check_run
 
 __all__ = ["RealtimeResult", "run_realtime"]
 
@@ -170,6 +170,9 @@ def run_realtime(robot: Robot, controller: Controller | None, dx0: np.ndarray,
     if deadline is None:
         deadline = settings.compute_delay or Ts
     deadline = chk.number(deadline, "deadline", low=0.0, low_open=True)
+    check_run(t_end, Ts, controller, simulation=settings,
+              **{k: options[k] for k in ("sensor", "estimator", "valves", "faults", "kicks")
+                 if k in options})  # the scenario's rules, as simulate() applies them
     warm_up(robot, controller, dx0, Ts, xdot0=xdot0, simulation=settings, **options)
     loop = Loop(robot, controller, dx0, t_end, Ts, xdot0=xdot0, simulation=settings, **options)
     n_steps = loop.n_steps

@@ -65,7 +65,7 @@ from .robot import Robot
 from .robotfile import load_robot
 from .runlog import RunLog
 from .sensing import SensorSettings
-from .simulate import SimulationSettings, check_run_timing
+from .simulate import SimulationSettings, check_in_run, check_run_combinations, check_run_timing
 from .tomlio import located, read_toml, shipped_names
 from .valves import FaultSettings, TankSettings, ValveSettings
 
@@ -219,36 +219,17 @@ class Scenario:
 
     def _check_combinations(self) -> None:
         """Refuse settings that contradict each other or cannot have an effect (each valid
-        alone): two faults on one valve, an event after the run, a sensor nobody reads, an
-        MPC horizon that ends before its valves act."""
-        first: dict[int, int] = {}
-        for i, fault in enumerate(self.faults):
-            if fault.valve in first:
-                raise SettingsError(f"faults[{i}].valve", f"valve T{fault.valve} already has "
-                                    f"a fault (faults[{first[fault.valve]}]); give one fault "
-                                    "per valve", fault.valve)
-            first[fault.valve] = i
-        for key in LISTS:
-            for i, entry in enumerate(getattr(self, key)):
-                check_in_run(entry.t, self.t_end, f"{key}[{i}].t")
-        if self.estimator.type == "exact":
-            if self.sensor.to_dict() != SensorSettings().to_dict():
-                raise SettingsError("sensor", "has no effect with the exact estimator (the "
-                                    "controllers see the true state): add [estimator] "
-                                    "type = \"kalman\", or remove [sensor]")
+        alone): the rules of :func:`~cdpr_damping.simulate.check_run_combinations` (one
+        definition with :func:`~cdpr_damping.simulate.simulate`), and a Kalman filter whose
+        steady gain does not exist for these noises."""
+        check_run_combinations(self.t_end, self.Ts, self.valves, self.sensor,
+                               self.estimator.type, self.faults, self.kicks,
+                               [(f"controllers[{i}].N", getattr(spec.settings, "N", None))
+                                for i, spec in enumerate(self.controllers)])
         if self.estimator.type == "kalman":
             # the filter built once (about 2 ms): its steady gain must exist for these noises
             make_estimator(self.estimator, self.sensor, self.robot, linearize(self.robot),
                            self.valves.told(), self.Ts)
-        d_on, d_off = self.valves.told().effective_delays()  # what the MPC plans with
-        delay = 0.5 * (d_on + d_off)
-        for i, spec in enumerate(self.controllers):
-            N = getattr(spec.settings, "N", None)
-            if spec.type == "mpc" and N is not None and delay >= N * self.Ts - 1e-12:
-                raise SettingsError(f"controllers[{i}].N", f"a horizon of {N} x Ts = "
-                                    f"{N * self.Ts:g} s ends before the valves act (mean "
-                                    f"delay {delay:g} s): the MPC would never fire; use "
-                                    f"N > {delay / self.Ts:g}", N)
 
     # -- access -----------------------------------------------------------------------------
     def controller(self, name: str) -> ControllerSpec:
@@ -362,33 +343,6 @@ class Scenario:
                 **{key: [e.to_dict() for e in getattr(self, key)] for key in LISTS},
                 "controllers": [{"name": s.name, "type": s.type, **s.params}
                                 for s in self.controllers]}
-
-
-def check_in_run(t: float, t_end: float, field_name: str) -> float:
-    """The one rule for the time of an event (a fault, a kick, a sampled kick): within the
-    run, ``0 <= t < t_end``.
-
-    Parameters
-    ----------
-    t : float
-        The event's time, s.
-    t_end : float
-        Duration of the run, s.
-    field_name : str
-        For the error.
-
-    Returns
-    -------
-    float
-
-    Raises
-    ------
-    SettingsError
-    """
-    if not t < t_end:
-        raise SettingsError(field_name, f"must be before the end of the run t_end = {t_end:g} "
-                            "s (an event after it has no effect)", t)
-    return t
 
 
 def build_controller(spec: ControllerSpec) -> Controller:

@@ -47,8 +47,8 @@ from .sensing import SensorSettings
 from .settings import Settings
 from .valves import FaultSettings, TankSettings, ValveBank, ValveSettings
 
-__all__ = ["Loop", "RobotSide", "SimulationSettings", "Simulator", "check_run_timing",
-           "simulate"]
+__all__ = ["Loop", "RobotSide", "SimulationSettings", "Simulator", "check_in_run",
+           "check_run", "check_run_combinations", "check_run_timing", "simulate"]
 
 
 #: Smallest RK4 step a scenario accepts, s: far below the fastest mode of a cable robot (the
@@ -146,6 +146,87 @@ def check_run_timing(t_end: float, Ts: float, simulation: SimulationSettings,
             check()
         except SettingsError as err:  # a rule may blame the run's own t_end or Ts
             raise err.within("" if err.field in ("t_end", "Ts") else prefix) from err
+
+
+def check_in_run(t: float, t_end: float, field_name: str) -> float:
+    """The one rule for the time of an event (a fault, a kick, a sampled kick): within the
+    run, ``0 <= t < t_end``.
+
+    Parameters
+    ----------
+    t : float
+        The event's time, s.
+    t_end : float
+        Duration of the run, s.
+    field_name : str
+        For the error.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    SettingsError
+    """
+    if not t < t_end:
+        raise SettingsError(field_name, f"must be before the end of the run t_end = {t_end:g} "
+                            "s (an event after it has no effect)", t)
+    return t
+
+
+def check_run_combinations(t_end: float, Ts: float, valves: ValveSettings,
+                           sensor: SensorSettings, estimator_type: str,
+                           faults: Sequence[FaultSettings] = (), kicks: Sequence[Kick] = (),
+                           horizons: Sequence[tuple[str, int | None]] = ()) -> None:
+    """Refuse settings of a run that contradict each other or cannot have an effect (each
+    valid alone), the one definition for :func:`simulate` and the scenario: two faults on
+    one valve, an event after the run, a sensor nobody reads, a predictive controller whose
+    horizon ends before its valves act.
+
+    Parameters
+    ----------
+    t_end, Ts : float
+        Duration and controller period, s.
+    valves : ValveSettings
+        The valves (the controllers plan with what they are told, :meth:`~ValveSettings.told`).
+    sensor : SensorSettings
+    estimator_type : str
+        ``"exact"`` or ``"kalman"``.
+    faults : sequence of FaultSettings
+    kicks : sequence of Kick
+    horizons : sequence of (str, int or None)
+        ``(field name, N)`` of each controller with a prediction horizon of ``N`` periods
+        (``None``: the controller has none), e.g. ``("controllers[2].N", 40)``.
+
+    Raises
+    ------
+    SettingsError
+        Naming the field (``faults[1].valve``, ``kicks[0].t``, ``sensor``, the horizon's).
+    """
+    first: dict[int, int] = {}
+    for i, fault in enumerate(faults):
+        if fault.valve in first:
+            raise SettingsError(f"faults[{i}].valve", f"valve T{fault.valve} already has "
+                                f"a fault (faults[{first[fault.valve]}]); give one fault "
+                                "per valve", fault.valve)
+        first[fault.valve] = i
+    for key, entries in (("faults", faults), ("kicks", kicks)):
+        for i, entry in enumerate(entries):
+            check_in_run(entry.t, t_end, f"{key}[{i}].t")
+    if estimator_type == "exact" and sensor.to_dict() != SensorSettings().to_dict():
+        raise SettingsError("sensor", "has no effect with the exact estimator (the "
+                            "controllers see the true state): add [estimator] "
+                            "type = \"kalman\", or remove [sensor]")
+    # every controller with a horizon (the MPC, the continuous MPC) plans its thrust with
+    # the mean of the valves' effective delays: a horizon shorter than it sees no thrust
+    d_on, d_off = valves.told().effective_delays()
+    delay = 0.5 * (d_on + d_off)
+    for name, N in horizons:
+        if N is not None and delay >= N * Ts - 1e-12:
+            raise SettingsError(name, f"a horizon of {N} x Ts = {N * Ts:g} s ends before the "
+                                f"valves act (mean delay {delay:g} s): the controller would "
+                                f"never fire; use N > {delay / Ts:g}", N)
 
 
 #: Largest number of samples on a run's output grid (memory of the log: about 1 GiB).
@@ -525,6 +606,35 @@ class RobotSide:
         self.sim.advance(t1)
 
 
+def check_run(t_end: float, Ts: float, controller: Controller | None, *,
+              simulation: SimulationSettings | None = None, sensor: Any = None,
+              estimator: Any = None, valves: ValveSettings | None = None,
+              faults: Sequence[FaultSettings] = (), kicks: Sequence[Kick] = ()) -> None:
+    """The scenario's rules on the keywords of :func:`simulate` (defaults filled in): its
+    timing (:func:`check_run_timing`) and its combinations (:func:`check_run_combinations`).
+
+    Parameters
+    ----------
+    t_end, Ts : float
+        Duration and controller period, s.
+    controller : Controller or None
+        Its horizon ``settings.N`` is checked when it has one.
+    simulation, sensor, estimator, valves, faults, kicks
+        As :func:`simulate` takes them (``None``: the default).
+
+    Raises
+    ------
+    SettingsError
+    """
+    sensor = SensorSettings() if sensor is None else sensor
+    valves = ValveSettings() if valves is None else valves
+    check_run_timing(t_end, Ts, SimulationSettings() if simulation is None else simulation,
+                     valves, sensor)
+    N = getattr(getattr(controller, "settings", None), "N", None)
+    check_run_combinations(t_end, Ts, valves, sensor, getattr(estimator, "type", "exact"),
+                           tuple(faults), tuple(kicks), [("controller.N", N)])
+
+
 @_blas.single_threaded_call
 def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end: float = 10.0,
              Ts: float = 0.01, *, xdot0: np.ndarray | None = None,
@@ -583,9 +693,8 @@ def simulate(robot: Robot, controller: Controller | None, dx0: np.ndarray, t_end
     RunLog
     """
     chk.number(Ts, "Ts", low=0.0, low_open=True)
-    check_run_timing(t_end, Ts, SimulationSettings() if simulation is None else simulation,
-                     ValveSettings() if valves is None else valves,
-                     SensorSettings() if sensor is None else sensor)  # the scenario's rules too
+    check_run(t_end, Ts, controller, simulation=simulation, sensor=sensor,
+              estimator=estimator, valves=valves, faults=faults, kicks=kicks)
     loop = Loop(robot, controller, dx0, t_end, Ts, xdot0=xdot0, model=model,
                 simulation=simulation, plant=plant, sensor=sensor, estimator=estimator,
                 valves=valves, tank=tank, faults=faults, kicks=kicks, fdi=fdi)
