@@ -433,6 +433,23 @@ def test_ts_off_the_output_grid_is_no_sensor_error():
     assert "sensor" not in info.value.field, str(info.value)
 
 
+def test_a_tank_below_its_regulator_names_the_field_the_file_set():
+    # only the pressure given: the default regulator (6 bar) is above it; the file never set
+    # tank.regulator, so the error names tank.pressure and says where 6 bar comes from
+    err = refused(scenario(tank={"volume": 1e-3, "pressure": 2e5}), "tank.pressure")
+    assert "default" in str(err) and "600000 Pa" in str(err) and "200000" in str(err)
+    # the regulator set equal to the pressure: the regulator's fault, the pressure named
+    err = refused(scenario(tank={"volume": 1e-3, "pressure": 2e5, "regulator": 2e5}),
+                  "tank.regulator")
+    assert "'pressure' = 200000 Pa" in str(err) and "start empty" in str(err)
+    err = refused(scenario(tank={"volume": 1e-3, "pressure": 2e5, "regulator": 3e5,
+                                 "empty_pressure": 1e5}), "tank.regulator")
+    assert "more than the tank holds" in str(err)
+    # with an empty pressure of its own, a regulator at the tank's pressure is fine
+    scenario_from_dict(scenario(tank={"volume": 1e-3, "pressure": 2e5, "regulator": 2e5,
+                                      "empty_pressure": 1e5}))
+
+
 def test_a_tuning_space_error_names_the_field_once():
     from cdpr_damping.campaign.tune import TuneFileError, tuning_from_dict
 

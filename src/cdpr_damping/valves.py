@@ -165,6 +165,10 @@ class ValveSettings(Settings):
                                     f"{Ts:g} s", getattr(self, name))
 
 
+#: Regulated feed pressure of a tank that does not give one, Pa (6 bar).
+REGULATOR_DEFAULT = 6e5
+
+
 @dataclass(frozen=True, eq=False)
 class TankSettings(Settings):
     """An on-board cold-gas tank feeding every thruster (optional scenario section).
@@ -195,7 +199,7 @@ class TankSettings(Settings):
 
     volume: float = 0.5e-3
     pressure: float = 200e5
-    regulator: float | None = 6e5
+    regulator: float | None = REGULATOR_DEFAULT
     empty_pressure: float | None = None
     temperature: float = 293.15
     gas_constant: float = 287.05
@@ -208,9 +212,7 @@ class TankSettings(Settings):
         set_(self, "volume", chk.number(self.volume, "volume", low=0.0, low_open=True))
         set_(self, "pressure", chk.number(self.pressure, "pressure", low=0.0, low_open=True))
         if self.regulator is not None:
-            set_(self, "regulator", chk.number(self.regulator, "regulator", low=0.0,
-                                               low_open=True, high=self.pressure,
-                                               high_open=self.empty_pressure is None))
+            set_(self, "regulator", self._checked_regulator())
         empty = self.empty_pressure
         if empty is None:
             empty = self.regulator if self.regulator is not None else 0.1 * self.pressure
@@ -220,6 +222,27 @@ class TankSettings(Settings):
             set_(self, name, chk.number(getattr(self, name), name, low=0.0, low_open=True))
         set_(self, "polytropic", chk.number(self.polytropic, "polytropic", low=1.0, high=1.7))
         set_(self, "inform", chk.boolean(self.inform, "inform"))
+
+    def _checked_regulator(self) -> float:
+        """The regulator pressure, below the initial pressure (or at it, with an
+        ``empty_pressure`` of its own: the default empty pressure is the regulator's, which
+        a tank must start above). A default regulator above a low ``pressure`` is the
+        pressure's fault: the message names the field the table gave."""
+        reg = chk.number(self.regulator, "regulator", low=0.0, low_open=True)
+        strict = self.empty_pressure is None
+        if reg < self.pressure or (reg == self.pressure and not strict):
+            return reg
+        if reg == REGULATOR_DEFAULT:
+            raise SettingsError("pressure", f"must be above the regulator's {reg:g} Pa (the "
+                                "default of 'regulator' when it is not given): give a lower "
+                                "regulator, or regulator = \"none\" for a tank without one",
+                                self.pressure)
+        why = ("a regulator cannot feed more than the tank holds" if reg > self.pressure
+               else "the tank counts as empty below the regulator's pressure, the default "
+               "empty_pressure: it would start empty")
+        raise SettingsError("regulator", f"must be {'below' if strict else 'at most'} the "
+                            f"initial tank pressure 'pressure' = {self.pressure:g} Pa ({why})",
+                            reg)
 
     @property
     def initial_mass(self) -> float:
