@@ -450,6 +450,16 @@ def test_a_tank_below_its_regulator_names_the_field_the_file_set():
                                       "empty_pressure": 1e5}))
 
 
+def test_a_command_line_override_the_scenario_refuses_names_the_option_and_the_file(
+        tmp_path, capsys, monkeypatch):
+    sc = write(tmp_path / "f.toml", scenario(faults=[{"valve": 1, "t": 0.5}]))
+    for extra in ([], ["--dx0", "0", "0", "0.01"]):  # the option at fault named alone
+        err = _cli(["compare", "--scenario", str(sc), "--t-end", "0.3", *extra], capsys,
+                   monkeypatch)
+        assert "'--t-end'" in err and "--t-end 0.3" in err and str(sc) in err, err
+        assert "faults[0].t" in err and "--dx0" not in err, err
+
+
 def test_a_tuning_space_error_names_the_field_once():
     from cdpr_damping.campaign.tune import TuneFileError, tuning_from_dict
 

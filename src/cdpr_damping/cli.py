@@ -372,19 +372,44 @@ def _pose_arg(values, robot, flag: str) -> np.ndarray:
 
 # -- compare ----------------------------------------------------------------------------------
 def _scenario_with_overrides(args):
+    """The scenario of ``args.scenario`` with the command line's ``--dx0``, ``--xdot0``,
+    ``--t-end`` and ``--band``; a change the scenario refuses (a fault after a shorter
+    ``--t-end``) names the option, its value and the scenario file."""
+    from .errors import SettingsError
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
-    changes = {}
+    given = {}  # scenario field -> (option, value as typed, value)
     if getattr(args, "dx0", None) is not None:
-        changes["dx0"] = _pose_arg(args.dx0, scenario.robot, "--dx0")
+        given["dx0"] = ("--dx0", args.dx0, _pose_arg(args.dx0, scenario.robot, "--dx0"))
     if getattr(args, "xdot0", None) is not None:
-        changes["xdot0"] = _pose_arg(args.xdot0, scenario.robot, "--xdot0")
+        given["xdot0"] = ("--xdot0", args.xdot0,
+                          _pose_arg(args.xdot0, scenario.robot, "--xdot0"))
     if getattr(args, "t_end", None) is not None:
-        changes["t_end"] = args.t_end
+        given["t_end"] = ("--t-end", args.t_end, args.t_end)
     if getattr(args, "band", None) is not None:
-        changes["settling_band"] = _pose_arg(args.band, scenario.robot, "--band")
-    return scenario.replace(**changes) if changes else scenario
+        given["settling_band"] = ("--band", args.band,
+                                  _pose_arg(args.band, scenario.robot, "--band"))
+    if not given:
+        return scenario
+    try:
+        return scenario.replace(**{k: v[2] for k, v in given.items()})
+    except SettingsError as err:
+        def refuses(key: str) -> bool:
+            try:
+                scenario.replace(**{key: given[key][2]})
+            except SettingsError:
+                return True
+            return False
+
+        # the option that the scenario refuses alone, else all of them together
+        blamed = next(([k] for k in given if refuses(k)), list(given))
+        flags = [given[k][0] for k in blamed]
+        typed = " ".join(f"{given[k][0]} " + (" ".join(f"{x:g}" for x in given[k][1])
+                                               if isinstance(given[k][1], list)
+                                               else f"{given[k][1]:g}") for k in blamed)
+        raise SettingsError(", ".join(flags), f"{typed} does not suit scenario file "
+                            f"{scenario.source} ({err})") from err
 
 
 def _mpc_changes(args) -> dict:
