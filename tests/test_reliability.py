@@ -192,6 +192,50 @@ def test_damaged_parquet_parts_are_set_aside_and_run_again(tmp_path):
         f".damaged-{p.name}" for p in (garbage, cut, swapped))
 
 
+def test_a_foreign_file_among_the_parquet_parts_is_set_aside_not_read(tmp_path):
+    c = campaign_from_dict(small(cases=2))
+    ref = reference(c, tmp_path)
+    out = tmp_path / "out"
+    run_campaign(c, out, executor="inline", quiet=True)
+    store = campaign_store(c, out, "parquet")
+    (store.path / "extra.parquet").write_text("junk\n")  # not a part: a file copied in
+    (store.path / "notes").mkdir()  # a directory the dataset reader would descend into
+    (store.path / "notes" / "a.parquet").write_text("junk\n")
+    run = run_campaign(c, out, executor="inline", quiet=True)  # resumes, nothing to do
+    assert run.before == 4 and run.ran == 0 and run.unfinished == 0
+    assert sum("extra.parquet: not a result part" in n for n in run.notes) == 1, run.notes
+    assert any(n.startswith("notes: not a result part") for n in run.notes), run.notes
+    pd.testing.assert_frame_equal(rows(c, out), ref)
+    assert {p.name for p in store.path.glob(".foreign-*")} == {".foreign-extra.parquet",
+                                                               ".foreign-notes"}
+    assert len(pd.read_parquet(store.path)) == 4  # the directory reads as one dataset again
+    # a foreign file that appears while the store is open is not read either
+    (store.path / "late.parquet").write_text("junk\n")
+    assert len(store.read()) == 4
+
+
+def test_a_csv_of_other_columns_is_refused_naming_the_file(tmp_path, capsys):
+    from cdpr_damping import cli
+
+    data = small(cases=1)
+    spec = str(write(tmp_path / "c.toml", data))
+    out = tmp_path / "out"
+    args = ["campaign", spec, "--out", str(out), "--executor", "inline", "--format", "csv",
+            "--quiet", "--no-plots"]
+    assert cli.main(args) == 0
+    path = out / "results.csv"
+    lines = path.read_text().splitlines(keepends=True)
+    lines[0] = lines[0].replace("controller", "kontroller").replace("status", "state")
+    path.write_text("".join(lines))
+    before = path.read_bytes()
+    capsys.readouterr()
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err, err
+    assert str(path) in err and "controller" in err and "kontroller" in err, err
+    assert path.read_bytes() == before  # refused, not rewritten
+
+
 def test_a_garbled_csv_line_is_dropped_and_run_again(tmp_path):
     c = campaign_from_dict(small())
     ref = reference(c, tmp_path, "csv")

@@ -285,6 +285,7 @@ def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "pro
     total = campaign.cases * len(campaign.controllers)
     report = CampaignRun(total=total, before=len(done))
     report.notes += [f"damaged result set aside, run again: {d}" for d in store.damaged]
+    report.notes += store.foreign
     if len(done) == total:
         report.wall_s = time.perf_counter() - t0
         return report

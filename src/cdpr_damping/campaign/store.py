@@ -14,7 +14,10 @@ Damaged results are found, not trusted: on resume every Parquet part is checked 
 bytes, its footer, one row of this table's columns, the key its name says) and every CSV line
 parsed against the columns' types; a damaged part is moved aside to a hidden
 ``.damaged-NAME`` (which the dataset reader skips) and a garbled line dropped, so that run is
-done again.
+done again. The store reads only its own part files (``case-*.parquet``); anything else in
+the directory (a file copied in by hand) is moved aside to a hidden ``.foreign-NAME``, with a
+note, so that the directory stays readable as one dataset. A CSV file whose header is not this
+campaign's columns is refused (:class:`ResultFileError`), never rewritten.
 
 The single writer is the campaign's driver process (workers return rows, they never write).
 """
@@ -30,13 +33,23 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from ..errors import CdprError
 from ._deps import require
 from .columns import Column
 
-__all__ = ["FORMATS", "ResultStore"]
+__all__ = ["FORMATS", "ResultFileError", "ResultStore"]
 
 #: Result formats: name -> file or directory name inside the campaign directory.
 FORMATS: dict[str, str] = {"parquet": "results.parquet", "csv": "results.csv"}
+
+
+#: The name of a Parquet part file of the store (see :meth:`ResultStore.part_name`).
+PART_PATTERN = re.compile(r"case-(\d{7,})(-.+)\.parquet")
+
+
+class ResultFileError(CdprError):
+    """A result file that is not this campaign's (a CSV header of other columns): the
+    message names the file."""
 
 
 def _slug(name: str) -> str:
@@ -72,6 +85,8 @@ class ResultStore:
         self._csv_keys: set[tuple[int, str]] | None = None
         #: Damaged parts moved aside and garbled lines dropped (one line each).
         self.damaged: list[str] = []
+        #: Files of the Parquet directory that are not part files, moved aside (one each).
+        self.foreign: list[str] = []
         if fmt == "parquet":
             pa = require("pyarrow")
             self._schema = pa.schema([(c.name, _arrow_type(pa, c.kind)) for c in self.columns])
@@ -126,18 +141,39 @@ class ResultStore:
         names = list(controllers)
         if self.fmt == "csv":
             return {k for k in self._read_csv_keys() if k[1] in names}
-        if not self.path.is_dir():
-            return set()
-        suffix = {f"-{_slug(n)}.parquet": n for n in names}
+        suffix = {f"-{_slug(n)}": n for n in names}
         out = set()
-        for p in self.path.iterdir():
-            m = re.fullmatch(r"case-(\d{7,})(-.+)", p.name)
+        for p in self._parts():
+            m = PART_PATTERN.fullmatch(p.name)
             if m is None or m.group(2) not in suffix:
                 continue
             key = (int(m.group(1)), suffix[m.group(2)])
             if self._sound_part(p, key):
                 out.add(key)
         return out
+
+    def _parts(self) -> list[Path]:
+        """The part files of the Parquet directory (one listing); any other visible entry is
+        moved aside to a hidden ``.foreign-NAME`` (the dataset reader skips hidden names),
+        with a note in :attr:`foreign`."""
+        if not self.path.is_dir():
+            return []
+        parts = []
+        for p in sorted(self.path.iterdir()):
+            if p.name.startswith((".", "_")):  # ours (temporaries, set aside) or skipped
+                continue
+            if PART_PATTERN.fullmatch(p.name) and p.is_file():
+                parts.append(p)
+                continue
+            aside = p.with_name(f".foreign-{p.name}")
+            try:
+                os.replace(p, aside)
+                self.foreign.append(f"{p.name}: not a result part of this campaign, moved "
+                                    f"aside to {aside.name}")
+            except OSError as exc:
+                self.foreign.append(f"{p.name}: not a result part of this campaign, ignored "
+                                    f"(cannot move it aside: {exc.strerror or exc})")
+        return parts
 
     def _sound_part(self, path: Path, key: tuple[int, str]) -> bool:
         """Whether a part file is one whole row of this table with key ``key``; a damaged
@@ -222,7 +258,16 @@ class ResultStore:
         rows = list(csv.reader(text.splitlines(keepends=True)))
         header = rows[0] if rows else None
         if header is not None and header != self.names:
-            raise ValueError(f"{self.path} has other columns than this campaign's")
+            missing = [n for n in self.names if n not in header]
+            unknown = [n for n in header if n not in self.names]
+            what = "; ".join(x for x in (
+                f"missing {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}"
+                if missing else "",
+                f"not of this campaign {', '.join(unknown[:5])}"
+                f"{' ...' if len(unknown) > 5 else ''}" if unknown else "") if x)
+            raise ResultFileError(f"{self.path}: its header is not this campaign's columns ("
+                                  f"{what or 'in another order'}); the file is damaged or "
+                                  "another campaign's: move it away to run again")
         good = [r for r in rows[1:] if self._sound_line(r)]
         if len(good) != len(rows) - 1:
             self.damaged.append(f"{self.path.name}: {len(rows) - 1 - len(good)} garbled "
@@ -298,23 +343,18 @@ class ResultStore:
         """
         pd = require("pandas")
         if self.fmt == "parquet":
-            if not self.path.is_dir() or not any(self.path.glob("case-*.parquet")):
-                df = pd.DataFrame({n: pd.Series(dtype=_pandas_dtype(c.kind))
-                                   for n, c in zip(self.names, self.columns, strict=True)})
-            else:
-                import pyarrow.dataset as ds
+            import pyarrow.dataset as ds
 
-                try:
-                    table = ds.dataset(self.path, format="parquet",
-                                       schema=self._schema).to_table()
-                except (OSError, ValueError):  # a damaged part: set it aside, read the rest
-                    for p in list(self.path.glob("case-*.parquet")):
-                        m = re.fullmatch(r"case-(\d{7,})-.+", p.name)
-                        if m is not None:
-                            self._sound_any(p)
-                    table = ds.dataset(self.path, format="parquet",
-                                       schema=self._schema).to_table()
-                df = table.to_pandas()
+            def table_of(parts: list[Path]) -> Any:
+                return ds.dataset([str(p) for p in parts], format="parquet",
+                                  schema=self._schema).to_table()
+
+            parts = self._parts()  # its own part files only
+            try:
+                table = table_of(parts)
+            except (OSError, ValueError):  # a damaged part: set it aside, read the rest
+                table = table_of([p for p in parts if self._sound_any(p)])
+            df = table.to_pandas()
         else:
             if not self.path.exists():
                 df = pd.DataFrame(columns=self.names)
