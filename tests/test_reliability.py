@@ -606,6 +606,52 @@ def test_run_campaign_names_an_unknown_format(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("timeout", [-1.0, 0.0, float("inf"), float("nan"), "10"])
+def test_run_campaign_refuses_a_bad_timeout_before_anything_runs(tmp_path, timeout):
+    c = campaign_from_dict(small())
+    with pytest.raises(SettingsError) as info:
+        run_campaign(c, tmp_path / "out", executor="inline", quiet=True, timeout=timeout)
+    assert info.value.field == "timeout", str(info.value)
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(CampaignFileError) as info:  # the file's rule is the same one
+        campaign_from_dict(small(timeout=timeout))
+    assert info.value.field == "timeout"
+
+
+def test_the_inline_executor_honours_the_timeout(tmp_path, monkeypatch):
+    from cdpr_damping.campaign import worker
+
+    ticks = iter(range(10**9))  # a clock that moves 1 s at every reading: no machine speed
+    monkeypatch.setattr(worker, "_clock", lambda: float(next(ticks)))
+    c = campaign_from_dict(small(cases=1))
+    run = run_campaign(c, tmp_path / "out", executor="inline", quiet=True, timeout=2.5)
+    assert run.ran == 2 and run.failed == 2
+    df = campaign_store(c, tmp_path / "out", "parquet").read()
+    assert all(e.startswith("timeout: the run exceeded 2.5 s") for e in df["error"]), df
+
+
+def test_a_refused_executor_leaves_no_campaign_json_behind(tmp_path):
+    pytest.importorskip("distributed")
+    import socket
+
+    from cdpr_damping.campaign.executors import ExecutorError
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    c = campaign_from_dict(small())
+    out = tmp_path / "out"
+    with pytest.raises(ExecutorError, match="connection refused"):
+        run_campaign(c, out, executor=f"tcp://127.0.0.1:{port}", quiet=True)
+    assert not out.exists()
+    out.mkdir()  # an empty directory given: still empty after
+    with pytest.raises(ExecutorError):
+        run_campaign(c, out, executor=f"tcp://127.0.0.1:{port}", quiet=True)
+    assert list(out.iterdir()) == []
+    run_campaign(c, out, executor="inline", quiet=True)  # and usable as it is
+    assert (out / "campaign.json").exists()
+
+
 # -- TOML can say everything the settings can --------------------------------------------------
 def _settings_classes():
     import cdpr_damping.campaign.spec  # noqa: F401 - registers the campaign's classes

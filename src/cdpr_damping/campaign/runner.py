@@ -28,7 +28,8 @@ from .store import FORMATS, ResultStore
 from .worker import Task, package_provenance, run_task
 
 __all__ = ["MAX_POOL_RESTARTS", "CampaignDirError", "CampaignRun", "campaign_keys",
-           "campaign_store", "done_in", "plan_tasks", "run_campaign"]
+           "campaign_store", "check_directory", "done_in", "plan_tasks", "prepare_directory",
+           "run_campaign"]
 
 JSON_FORMAT = "cdpr-damping-campaign-1"
 
@@ -145,8 +146,9 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
-def prepare_directory(campaign: Campaign, directory: Path, fmt: str) -> None:
-    """Create ``directory`` for ``campaign``, or check that it is this campaign's.
+def check_directory(campaign: Campaign, directory: Path, fmt: str) -> None:
+    """Refuse ``directory`` unless it is new, empty, or this campaign's in format ``fmt``
+    (nothing is written).
 
     Parameters
     ----------
@@ -157,8 +159,8 @@ def prepare_directory(campaign: Campaign, directory: Path, fmt: str) -> None:
     Raises
     ------
     CampaignDirError
-        Another campaign's directory, another format, or a non-empty directory that is not
-        a campaign's.
+        Another campaign's directory, another format, a non-empty directory that is not a
+        campaign's, or one that cannot be written.
     """
     from ..errors import SettingsError
     from ..outputs import check_output_dir
@@ -168,7 +170,6 @@ def prepare_directory(campaign: Campaign, directory: Path, fmt: str) -> None:
         check_output_dir(directory, "--out")
     except SettingsError as err:
         raise CampaignDirError(str(err)) from err
-    version, commit = package_provenance()
     if meta_path.exists():
         try:
             meta = json.loads(meta_path.read_text())
@@ -189,15 +190,40 @@ def prepare_directory(campaign: Campaign, directory: Path, fmt: str) -> None:
     elif directory.exists() and any(directory.iterdir()):
         raise CampaignDirError(f"--out {directory} is not empty and holds no campaign.json; "
                                "use a new or empty directory")
+
+
+def _write_meta(campaign: Campaign, directory: Path, fmt: str) -> None:
+    """Create ``directory`` and write its ``campaign.json`` (checked by
+    :func:`check_directory` first)."""
+    version, commit = package_provenance()
     try:
         directory.mkdir(parents=True, exist_ok=True)
-        _write_json(meta_path, {"format_version": JSON_FORMAT, "format": fmt,
-                                "results": FORMATS[fmt], "fingerprint": campaign.fingerprint(),
-                                "cases": campaign.cases, "version": version, "git": commit,
-                                "campaign": campaign.to_dict()})
+        _write_json(directory / "campaign.json", {
+            "format_version": JSON_FORMAT, "format": fmt, "results": FORMATS[fmt],
+            "fingerprint": campaign.fingerprint(), "cases": campaign.cases,
+            "version": version, "git": commit, "campaign": campaign.to_dict()})
     except OSError as exc:
         raise CampaignDirError(f"--out {directory} cannot be written: {exc.strerror or exc}"
                                ) from exc
+
+
+def prepare_directory(campaign: Campaign, directory: Path, fmt: str) -> None:
+    """Create ``directory`` for ``campaign``, or check that it is this campaign's
+    (:func:`check_directory`, then its ``campaign.json`` written).
+
+    Parameters
+    ----------
+    campaign : Campaign
+    directory : Path
+    fmt : {"parquet", "csv"}
+
+    Raises
+    ------
+    CampaignDirError
+        See :func:`check_directory`.
+    """
+    check_directory(campaign, directory, fmt)
+    _write_meta(campaign, directory, fmt)
 
 
 def _failed_row(task: Task, error: str) -> dict[str, Any]:
@@ -244,7 +270,10 @@ def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "pro
     fmt : {"parquet", "csv"}
         Result format.
     timeout : float, optional
-        Per-run wall-clock timeout, s (default: the campaign file's, else none).
+        Per-run wall-clock timeout, s, finite and > 0 (default: the campaign file's, else
+        none). It is cooperative and works on every executor, ``inline`` included: a run
+        checks the clock at its progress callback (about every 5 % of the run) and stops
+        with a ``failed`` row; a run is not interrupted inside one controller step.
     quiet : bool
         No progress bar.
     on_row : callable, optional
@@ -262,20 +291,22 @@ def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "pro
     CampaignDirError
         ``directory`` belongs to another campaign, or cannot be written.
     SettingsError
-        An unknown ``fmt`` or ``executor``.
+        An unknown ``fmt`` or ``executor``, a ``timeout`` that is not a finite number > 0.
     ExecutorError
-        The executor cannot be started.
+        The executor cannot be started (nothing has been written to ``directory`` then).
     """
     from ..errors import SettingsError
     from .executors import parse_executor
+    from .spec import check_timeout
 
     if fmt not in FORMATS:
         raise SettingsError("fmt", "must be one of " + ", ".join(repr(f) for f in FORMATS),
                             fmt)
     parse_executor(executor)
+    timeout = check_timeout(timeout)
     directory = Path(directory)
     t0 = time.perf_counter()
-    prepare_directory(campaign, directory, fmt)
+    check_directory(campaign, directory, fmt)  # campaign.json once the executor answers
     store = campaign_store(campaign, directory, fmt)
     done = done_in(campaign, store)
     if retry_failed and done:
@@ -287,6 +318,7 @@ def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "pro
     report.notes += [f"damaged result set aside, run again: {d}" for d in store.damaged]
     report.notes += store.foreign
     if len(done) == total:
+        _write_meta(campaign, directory, fmt)
         report.wall_s = time.perf_counter() - t0
         return report
     from ._deps import require
@@ -307,6 +339,7 @@ def run_campaign(campaign: Campaign, directory: str | Path, executor: str = "pro
 
     try:
         with open_executor(executor, workers) as handle:
+            _write_meta(campaign, directory, fmt)
             report.executor = handle.description
             if not quiet:
                 print(f"campaign {campaign.name}: {total - len(done)} of {total} runs to do "

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -62,7 +61,7 @@ from ..tomlio import located, read_toml
 
 __all__ = ["BUDGETS", "CAMPAIGN_KEYS", "Box", "Campaign", "CampaignFileError", "EnergySample",
            "FaultSample", "Fixed", "KickSample", "Range", "SampleSpec", "campaign_from_dict",
-           "load_campaign"]
+           "check_timeout", "load_campaign"]
 
 #: Top-level keys of a campaign file.
 CAMPAIGN_KEYS: tuple[str, ...] = ("name", "description", "scenario", "controllers", "cases",
@@ -85,6 +84,31 @@ class CampaignFileError(FileError):
     """
 
     KIND = "campaign"
+
+
+def check_timeout(value: Any, field_name: str = "timeout") -> float | None:
+    """The one rule for a per-run timeout (the campaign file's ``timeout``,
+    :func:`~cdpr_damping.campaign.runner.run_campaign`'s, the command line's ``--timeout``
+    alike): a finite number of seconds > 0, or ``None`` for no limit.
+
+    Parameters
+    ----------
+    value : object
+        Wall-clock seconds per run, or ``None``.
+    field_name : str
+        For the error.
+
+    Returns
+    -------
+    float or None
+
+    Raises
+    ------
+    SettingsError
+    """
+    if value is None:
+        return None
+    return chk.number(value, field_name, low=0.0, low_open=True)
 
 
 def _is_range_table(value: Any) -> bool:
@@ -718,9 +742,7 @@ def campaign_from_dict(data: dict[str, Any], source: str = "<dict>",
         cases = chk.integer(data["cases"], "cases", low=1, high=MAX_CASES)
         seed = chk.integer(data["seed"], "seed", low=0)
         budget = chk.choice(data.get("budget", "work"), "budget", BUDGETS)
-        timeout = data.get("timeout")
-        if timeout is not None:
-            timeout = chk.number(timeout, "timeout", low=0.0, low_open=True)
+        timeout = check_timeout(data.get("timeout"))
         if "t_end" in data:
             t_end = chk.number(data["t_end"], "t_end", low=0.0, low_open=True)
             try:
@@ -758,8 +780,6 @@ def campaign_from_dict(data: dict[str, Any], source: str = "<dict>",
         description = data.get("description", "")
         if not isinstance(description, str):
             raise SettingsError("description", "must be a string", description)
-    if timeout is not None and not math.isfinite(timeout):
-        raise fail("timeout", "must be finite", timeout)
     return Campaign(scenario=scenario, controllers=tuple(specs), cases=cases, seed=seed,
                     sample=sample, budget=budget, timeout=timeout, name=name,
                     description=description, source=source, scenario_ref=ref)
