@@ -159,6 +159,32 @@ def test_sampled_ranges_are_checked_against_the_scenario_rules(section, fields, 
     assert "high end" in str(info.value)
 
 
+def test_two_sampled_fields_that_interact_are_checked_at_every_corner():
+    # each end alone is fine (against the other's scenario value) and so are all-low and
+    # all-high; the corner regulator high, pressure low is not: it failed cases at run time
+    tank = {"regulator": {"low": 3e5, "high": 9e5}, "pressure": {"low": 6.5e5, "high": 9.5e5}}
+    data = small(scenario="real-robot", controllers=["PWM"], sample={"tank": tank})
+    with pytest.raises(CampaignFileError) as info:
+        campaign_from_dict(data, "c.toml")
+    text = str(info.value)
+    assert info.value.field == "sample.tank.regulator", text
+    assert "corner" in text and "c.toml" in text
+    assert "sample.tank.regulator = 900000.0 (high)" in text
+    assert "sample.tank.pressure = 650000.0 (low)" in text
+    tank["regulator"]["high"] = 6e5  # below every pressure the box holds: accepted
+    campaign_from_dict(data)
+
+
+def test_the_corners_checked_are_all_of_a_small_box_and_a_fixed_sample_of_a_large_one():
+    from cdpr_damping.campaign.spec import _corners
+
+    assert sorted(_corners(3, 6, 64)) == [(a, b, c) for a in (0, 1) for b in (0, 1)
+                                          for c in (0, 1)]
+    big = _corners(20, 6, 64)
+    assert big == _corners(20, 6, 64) and 32 <= len(big) <= 64 and len(set(big)) == len(big)
+    assert all(len(c) == 20 for c in big)
+
+
 def test_a_sampled_sensor_rate_is_checked_before_anything_runs():
     # any rate is a valid frame rate (frames at their exact instants), 333 Hz included
     campaign_from_dict(small(scenario="real-robot", controllers=["PWM"],

@@ -430,31 +430,65 @@ def _seeded_sections(scenario: Scenario, sampled: Any = ()) -> list[str]:
             if "seed" in v.keys() and (getattr(v, "random", True) or k in sampled)]
 
 
+#: Sampled numeric fields up to which every corner of the sampled box goes through the whole
+#: scenario's checks (2^6 = 64 scenarios, about 2 s on the real robot's, whose Kalman filter
+#: and controllers are checked each time); beyond, the ends and a seeded sample of corners.
+SCENARIO_CORNER_FIELDS = 6
+#: Sampled numeric fields of one section up to which every corner of the section's box goes
+#: through the section's own checks (2^12 settings objects, well under a second); beyond, a
+#: seeded sample of this many corners.
+SECTION_CORNER_FIELDS = 12
+#: Corners of the seeded samples (fixed seed: the same check on every load).
+SAMPLED_CORNERS = {"scenario": 64, "section": 2**12}
+
+
+def _corners(k: int, limit: int, sample: int) -> list[tuple[int, ...]]:
+    """Corners of a box of ``k`` dimensions as 0 (low) / 1 (high) per dimension: all
+    ``2^k`` when ``k <= limit``, else a fixed seeded sample of ``sample`` distinct ones."""
+    import itertools
+
+    if k <= limit:
+        return list(itertools.product((0, 1), repeat=k))
+    rng = np.random.default_rng(20240522)
+    picks = {tuple(int(b) for b in row) for row in rng.integers(0, 2, size=(sample, k))}
+    return sorted(picks)
+
+
 def _check_space(scenario: Scenario,
                  sections: dict[str, dict[str, Range | Box | Fixed]]) -> None:
-    """Every sampled value must make a scenario its loader accepts: each bound of each range
-    alone, then all the lows together and all the highs together, through the scenario's own
-    checks (timing against Ts, horizons against delays, ...), before anything runs."""
+    """Every sampled value must make a scenario its loader accepts, checked before anything
+    runs through the scenario's own checks (timing against Ts, horizons against delays, a
+    tank's regulator against its pressure, ...):
+
+    1. each end of each range alone (the other fields as the scenario has them);
+    2. every corner of the sampled box (each sampled numeric field at its low or its high
+       end, the fixed values as given), through each section's own checks: all ``2^k``
+       corners of a section's ``k`` sampled fields when ``k <= SECTION_CORNER_FIELDS``,
+       else a fixed seeded sample of ``SAMPLED_CORNERS["section"]`` of them;
+    3. every corner through the whole scenario's checks (rules across sections) when all
+       sections together sample ``k <= SCENARIO_CORNER_FIELDS`` numeric fields, else the
+       all-low and all-high corners and a fixed seeded sample of
+       ``SAMPLED_CORNERS["scenario"]`` corners.
+
+    A vector field (a ``Box``) is one field: all its components at their low, or all at
+    their high, ends. The first failing corner is refused, every sampled field named with
+    its value.
+    """
+    from .. import _blas
+
     def bound(r: Range | Box | Fixed, end: str) -> Any:
         if isinstance(r, Fixed):  # no range: the value is both its ends
             return r.value
         v = getattr(r, end)
         return v.tolist() if isinstance(v, np.ndarray) else v
 
-    trials: list[tuple[str, dict[str, dict[str, Any]]]] = []
-    for key, fields in sections.items():
-        for fname, rng in fields.items():
-            if isinstance(rng, Fixed):  # no range: the value alone
-                trials.append(("", {key: {fname: rng.value}}))
-                continue
-            for end in ("low", "high"):
-                trials.append((f"at the {end} end of sample.{key}.{fname}",
-                               {key: {fname: bound(rng, end)}}))
-    for end in ("low", "high"):
-        trials.append((f"with every sampled field at the {end} end of its range",
-                       {k: {f: bound(r, end) for f, r in fields.items()}
-                        for k, fields in sections.items()}))
-    for where, changes in trials:
+    def fail(err: SettingsError, section: str, where: str) -> SettingsError:
+        inner = err.within(section)
+        return SettingsError(f"sample.{inner.field}",
+                             f"{where}: {inner.problem}" if where else inner.problem,
+                             inner.value)
+
+    def scenario_with(changes: dict[str, dict[str, Any]], where: str) -> None:
         section = ""
         try:
             new = {}
@@ -463,10 +497,50 @@ def _check_space(scenario: Scenario,
             section = ""
             scenario.replace(**new)
         except SettingsError as err:
-            inner = err.within(section)
-            raise SettingsError(f"sample.{inner.field}",
-                                f"{where}: {inner.problem}" if where else inner.problem,
-                                inner.value) from err
+            raise fail(err, section, where) from err
+
+    def spans(r: Range | Box | Fixed) -> bool:
+        return not isinstance(r, Fixed) and bool(np.any(np.asarray(r.high) != r.low))
+
+    ends = ("low", "high")
+    with _blas.single_threaded():  # many small factorisations: threads only cost here
+        for key, fields in sections.items():  # 1. each end alone
+            for fname, rng in fields.items():
+                if isinstance(rng, Fixed):  # no range: the value alone
+                    scenario_with({key: {fname: rng.value}}, "")
+                    continue
+                for end in ends:
+                    scenario_with({key: {fname: bound(rng, end)}},
+                                  f"at the {end} end of sample.{key}.{fname}")
+        dims = [(k, f) for k, fields in sections.items() for f, r in fields.items()
+                if spans(r)]
+
+        def corner(bits: tuple[int, ...], where: list[tuple[str, str]]
+                   ) -> tuple[dict[str, dict[str, Any]], str]:
+            values = {k: {f: bound(r, "low") for f, r in fields.items()}
+                      for k, fields in sections.items()}  # fixed values and single points
+            for (k, f), b in zip(where, bits, strict=True):
+                values[k][f] = bound(sections[k][f], ends[b])
+            text = ", ".join(f"sample.{k}.{f} = {values[k][f]} ({ends[b]})"
+                             for (k, f), b in zip(where, bits, strict=True))
+            return values, f"at the corner of the sampled box {text}"
+
+        # corners find a rule between two fields that holds at both ends of each (a
+        # regulator below the tank's pressure); a rule that fails only inside the box (not
+        # monotone in the fields) is not found by them, and fails the case that meets it
+        for key in sections:  # 2. within each section, by the section's own checks
+            mine = [d for d in dims if d[0] == key]
+            for bits in _corners(len(mine), SECTION_CORNER_FIELDS,
+                                 SAMPLED_CORNERS["section"]):
+                values, where = corner(bits, mine)
+                try:
+                    getattr(scenario, key).replace(**values[key])
+                except SettingsError as err:
+                    raise fail(err, key, where) from err
+        # 3. across sections, by the whole scenario's checks
+        all_bits = _corners(len(dims), SCENARIO_CORNER_FIELDS, SAMPLED_CORNERS["scenario"])
+        for bits in dict.fromkeys([(0,) * len(dims), (1,) * len(dims), *all_bits]):
+            scenario_with(*corner(bits, dims))
 
 
 def _work_budget_supported() -> bool:
