@@ -81,5 +81,94 @@ def test_a_run_that_empties_its_tank_says_so():
     from cdpr_damping.experiment import run_open_loop, score
 
     m = score(sc, [log], run_open_loop(sc))[0]
-    assert m.gas_Ns == pytest.approx(log.tank.impulse_Ns)
-    assert m.gas_Ns < float(sc.robot.T_max[0]) * m.gas_s  # the real thrust fell
+    assert m.gas_Ns == pytest.approx(log.tank.impulse_Ns)  # the real impulse, tail included
+
+
+def _dry_run():
+    from cdpr_damping.experiment import run_controller, run_open_loop, score
+    from cdpr_damping.scenario import load_scenario
+
+    # a tank of 0.05 g: empty within 0.01 s, while PWM keeps opening valves for 2 s
+    sc = load_scenario("paper-table3").replace(
+        t_end=2.0, tank=TankSettings(volume=2e-5, pressure=2.2e5, regulator=2e5))
+    log = run_controller(sc, sc.controller("PWM"))
+    return sc, log, score(sc, [log], run_open_loop(sc))[0]
+
+
+def test_gas_stops_counting_when_the_tank_empties():
+    from cdpr_damping.metrics import gas
+
+    sc, log, m = _dry_run()
+    t_empty = log.tank.empty_at
+    assert t_empty is not None and t_empty < 0.05
+    open_s, open_per = gas(log.valve_times, log.valve_states)  # every open second
+    fed_s, fed_per = gas(log.valve_times, log.valve_states, until=t_empty)
+    assert 0 < fed_s < 0.01 * open_s  # nearly all the open time came after the tank emptied
+    assert m.gas_s == fed_s and np.array_equal(m.gas_per_thruster, fed_per)
+    assert m.tank["dry_open_s"] == pytest.approx(open_s - fed_s, rel=1e-12)
+    # the damping window counts the same gas (never settled: all of it is damping)
+    assert m.effort.damping_gas_s == pytest.approx(fed_s)
+    assert m.effort.disturbances_per_tank < 1.0  # the tank did not suffice for one
+    # regulated until it emptied: the gas counted is the usable gas, at T_max
+    assert float(sc.robot.T_max[0]) * fed_s / sc.tank.exhaust_velocity == pytest.approx(
+        log.tank.usable_kg, rel=1e-6)
+
+
+def test_a_tank_that_does_not_empty_counts_every_open_second():
+    from cdpr_damping.experiment import run_controller, run_open_loop, score
+    from cdpr_damping.metrics import gas
+    from cdpr_damping.scenario import load_scenario
+
+    sc = load_scenario("paper-table3").replace(
+        t_end=0.5, tank=TankSettings(volume=1e-3, pressure=200e5))
+    log = run_controller(sc, sc.controller("PWM"))
+    m = score(sc, [log], run_open_loop(sc))[0]
+    assert log.tank.empty_at is None and m.tank["dry_open_s"] == 0.0
+    assert m.gas_s == gas(log.valve_times, log.valve_states)[0] > 0
+
+
+def test_the_dry_tank_warning_says_when_it_emptied_and_what_it_held():
+    sc, log, _ = _dry_run()
+    (warning,) = [w for w in log.meta["warnings"] if "the tank emptied" in w]
+    content = sc.tank.initial_mass
+    assert f"at t = {log.tank.empty_at:.3f} s" in warning
+    assert f"{content * 1e3:.3g} g of gas" in warning  # its content
+    assert f"usable {sc.tank.usable_mass * 1e3:.3g} g" in warning
+    assert "g of gas left" not in warning  # not the 1e-167 g left at the end
+
+
+def test_the_gas_used_never_exceeds_the_content():
+    sc, log, _ = _dry_run()
+    assert log.tank.used_kg <= sc.tank.initial_mass  # exactly, not within rounding
+    assert log.tank.used_kg == pytest.approx(sc.tank.initial_mass, rel=1e-12)  # all of it
+
+
+def test_holding_gas_is_counted_while_the_tank_gave_gas():
+    """Valve 2 pulses at 20 % duty while holding (settled at 2 s), the tank empties at 6 s:
+    the holding gas rate is the rate while fed, the switch rates are over the whole hold."""
+    from cdpr_damping.metrics import effort
+    from cdpr_damping.runlog import RunLog, TankReport
+
+    T, t_s, period, duty, t_empty = 10.0, 2.0, 0.05, 0.2, 6.0
+    t = np.linspace(0.0, T, 10001)
+    dx = np.zeros((len(t), 3))
+    dx[:, 0] = np.where(t < t_s / 0.9, 0.01 * (1 - t * 0.9 / t_s), 0.0)  # 1 mm at t_s
+    times, states, k = [0.0, t_s], [[1, 0, 0, 0]], t_s
+    while k < T - 1e-12:
+        times += [k + duty * period, min(k + period, T)]
+        states += [[0, 1, 0, 0], [0, 0, 0, 0]]
+        k += period
+    used, usable = 0.02, 0.02  # all the usable gas, spent by 6 s
+    log = RunLog(t=t, x=dx, xdot=np.zeros_like(dx), tension=np.zeros((len(t), 3)),
+                 x_e=np.zeros(3), valve_times=np.array(times),
+                 valve_states=np.array(states, dtype=np.int8), Ts=0.01, controller="c",
+                 robot="r", tank=TankReport(used_kg=used, remaining_kg=0.001, pressure_Pa=1e5,
+                                            usable_kg=usable, empty_at=t_empty))
+    e = effort(log, (1e-3, 1e-3, 5e-3), 0.0, T_max=2.0)
+    assert e.t_settled == pytest.approx(t_s, abs=1e-9)
+    assert e.damping_gas_s == pytest.approx(t_s)
+    assert e.hold_gas_rate == pytest.approx(duty, rel=1e-6)  # over 2..6 s, not 2..10 s
+    assert e.hold_switch_rate == pytest.approx((2 * (T - t_s) / period + 1) / (T - t_s),
+                                               rel=1e-9)  # the valves switch to the end
+    kg_per_s = usable / (t_s + duty * (t_empty - t_s))  # the gas counted: until 6 s
+    assert e.hold_minutes == pytest.approx(usable / (duty * kg_per_s) / 60.0, rel=1e-6)

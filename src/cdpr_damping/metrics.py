@@ -3,6 +3,8 @@
 - ``N_s``: number of valve state changes (0->1 and 1->0), summed over all thrusters, on [0, T].
 - ``T_d`` per axis: earliest time after which ``|dx_j|`` stays within ``tol_j`` until the end.
 - gas: ``sum_i int u_i dt`` in thruster-seconds, and the impulse ``T_max`` times that in N s.
+  With a tank, open-valve time counts as gas until the tank counts as empty
+  (:func:`gas_supply_end`): an open valve of an empty tank gives no usable gas.
 - improvement per axis: ``100 (1 - RMS(dx_j closed loop) / RMS(dx_j open loop))`` in %,
   *undefined* (NaN, JSON ``null``) when the open loop's RMS is below :data:`RMS_FLOOR` times
   the axis's settling band (0.1 mm, 0.5 mrad by default): there was nothing to damp, and the
@@ -39,7 +41,8 @@ from cdpr_damping.runlog import RunLog, SolverReport
 __all__ = [
     "SETTLING_BAND", "DEFAULT_TOL_PLANAR", "DEFAULT_TOL_SPATIAL", "default_tol", "Metrics",
     "evaluate",
-    "switch_counts", "switch_count", "gas", "impulse", "damping_time", "damping_times",
+    "switch_counts", "switch_count", "gas", "gas_supply_end", "impulse", "damping_time",
+    "damping_times",
     "rms", "rms_improvement", "solver_statistics", "estimation_statistics", "tank_statistics",
     "fault_statistics", "Effort", "effort", "window_usage", "VALVE_LIFE_CYCLES", "HOLD_MIN",
     "RMS_FLOOR",
@@ -161,7 +164,8 @@ def switch_count(
     return int(switch_counts(valve_times, valve_states, initial).sum())
 
 
-def gas(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[float, np.ndarray]:
+def gas(valve_times: np.ndarray, valve_states: np.ndarray, until: float = math.inf
+        ) -> tuple[float, np.ndarray]:
     """Open-valve time ``sum_i int u_i dt`` (Table 3's gas), exact from the breakpoints.
 
     Parameters
@@ -170,6 +174,9 @@ def gas(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[float, np.nd
         Breakpoints, s, non-decreasing.
     valve_states : ndarray, shape (M, n_a)
         Valve state (0 closed, 1 open) on each segment.
+    until : float
+        Count the open time before this instant only, s (default: all of it); a run's gas
+        is counted until :func:`gas_supply_end`.
 
     Returns
     -------
@@ -179,8 +186,27 @@ def gas(valve_times: np.ndarray, valve_states: np.ndarray) -> tuple[float, np.nd
         Open time of each thruster, s.
     """
     times, states = _check_valves(valve_times, valve_states)
-    per_thruster = np.diff(times) @ states.astype(float)
+    per_thruster = np.diff(np.minimum(times, until)) @ states.astype(float)
     return float(per_thruster.sum()), per_thruster
+
+
+def gas_supply_end(log: RunLog) -> float:
+    """Until when a run's open-valve time counts as gas, s: the instant its tank counted as
+    empty (its pressure fell below the empty pressure; the usable gas,
+    ``TankSettings.usable_mass``, is spent), ``inf`` without a tank or when it did not
+    empty. After it a valve may still open, but gives no usable gas: the open time after it
+    is :func:`tank_statistics`' ``dry_open_s``, not gas.
+
+    Parameters
+    ----------
+    log : RunLog
+
+    Returns
+    -------
+    float
+    """
+    tank = log.tank
+    return math.inf if tank is None or tank.empty_at is None else float(tank.empty_at)
 
 
 def impulse(valve_times: np.ndarray, valve_states: np.ndarray,
@@ -376,7 +402,8 @@ class Effort:
         ``max(t_settled - t_disturbance, 0)``: the worst axis's damping time from the
         disturbance, s (``inf``: never settled).
     damping_gas_s : float
-        Open-valve time before ``t_settled`` (whole run if never), thruster-seconds.
+        Gas before ``t_settled`` (whole run if never): open-valve time while the tank
+        supplied gas (:func:`gas_supply_end`), thruster-seconds.
     damping_impulse_Ns : float
         ``T_max`` times that, N s.
     damping_switches : int
@@ -384,8 +411,8 @@ class Effort:
     hold_s : float
         Length of the settled part ``[t_settled, T)``, s (0 if never settled).
     hold_gas_rate : float
-        Open-valve time per second once settled, thruster-s per s (NaN when ``hold_s`` is
-        shorter than :data:`HOLD_MIN`).
+        Gas per second once settled, thruster-s per s, over the part of the holding while
+        the tank supplied gas (NaN when that is shorter than :data:`HOLD_MIN`).
     hold_thrust_N : float
         Mean thrust spent holding, ``T_max hold_gas_rate``, N.
     hold_switch_rate : float
@@ -397,7 +424,9 @@ class Effort:
     hold_minutes : float or None
         Minutes of holding a full tank lasts (None without a tank; inf without holding gas).
     disturbances_per_tank : float or None
-        Disturbances like this one a full tank damps (damping gas only; None without tank).
+        Disturbances like this one a full tank damps (damping gas only: the damping's
+        open-valve time at the tank's regulated flow, so below 1 when the tank emptied
+        while damping; None without tank).
     """
 
     t_disturbance: float
@@ -455,28 +484,39 @@ def effort(log: RunLog, tol: Sequence[float] | np.ndarray, t_disturbance: float,
     t_settled = float(np.max(damping_times(log.t, log.dx, tol)))
     cut = min(t_settled, T)
     vt, vs = log.valve_times, log.valve_states
-    g_damp, n_damp = window_usage(vt, vs, 0.0, cut)
-    g_hold, n_hold = window_usage(vt, vs, cut, T + 1.0)
+    supply = gas_supply_end(log)  # gas until then (the tank emptied), switches to the end
+    open_damp, n_damp = window_usage(vt, vs, 0.0, cut)  # asked of the valves, fed or not
+    _, n_hold = window_usage(vt, vs, cut, T + 1.0)
+    g_damp = window_usage(vt, vs, 0.0, min(cut, supply))[0]
+    g_hold = window_usage(vt, vs, cut, max(cut, min(T + 1.0, supply)))[0]
     hold_s = T - cut
+    fed_s = max(min(T, supply) - cut, 0.0)  # the holding while the tank gave gas
     thrust = np.broadcast_to(np.asarray(T_max, float), g_damp.shape)
     nan = math.nan
+    gas_rate = hold_thrust = nan
+    if fed_s >= hold_min and fed_s > 0:
+        gas_rate = float(g_hold.sum()) / fed_s
+        hold_thrust = float(thrust @ g_hold) / fed_s
     if hold_s >= hold_min and hold_s > 0:
-        gas_rate = float(g_hold.sum()) / hold_s
-        hold_thrust = float(thrust @ g_hold) / hold_s
         sw_rate = float(n_hold.sum()) / hold_s
         cph = float(n_hold.max(initial=0)) / 2.0 / hold_s * 3600.0
         life = life_cycles / cph if cph > 0 else math.inf
     else:
-        gas_rate = sw_rate = cph = life = hold_thrust = nan
+        sw_rate = cph = life = nan
     tank_min = per_tank = None
     tank = log.tank
     g_total = float(g_damp.sum() + g_hold.sum())
     if tank is not None and g_total > 0:
-        kg_per_s = float(tank.used_kg) / g_total  # regulated: a constant flow per valve
         usable = float(tank.usable_kg)
+        # regulated: a constant flow per valve, over the gas counted (an empty tank has
+        # given its usable gas by then; what it gives after is not counted)
+        kg_per_s = min(float(tank.used_kg), usable) / g_total
         tank_min = (usable / (gas_rate * kg_per_s) / 60.0 if gas_rate > 0 else
                     nan if math.isnan(gas_rate) else math.inf)
-        per_tank = usable / (float(g_damp.sum()) * kg_per_s) if g_damp.sum() > 0 else math.inf
+        # the damping's demand at that flow: its open time, also after an empty tank (a
+        # tank that emptied while damping covers less than one disturbance)
+        demand = float(open_damp.sum())
+        per_tank = usable / (demand * kg_per_s) if demand > 0 else math.inf
     return Effort(
         t_disturbance=float(t_disturbance), t_settled=t_settled,
         T_d_worst=max(t_settled - t_disturbance, 0.0) if math.isfinite(t_settled) else math.inf,
@@ -626,14 +666,20 @@ def tank_statistics(log: RunLog) -> dict[str, float] | None:
     -------
     dict or None
         ``used_kg``, ``remaining_kg``, ``rejections_per_tank`` (usable gas of a full tank
-        over the gas of this run); ``None`` without a tank.
+        over the gas of this run), ``dry_open_s`` (open-valve time after the tank emptied,
+        thruster-seconds: not counted as gas, 0 if it did not empty); ``None`` without a
+        tank.
     """
     tank = log.tank
     if tank is None:
         return None
     used = tank.used_kg
+    supply = gas_supply_end(log)
+    dry = (0.0 if not math.isfinite(supply) else
+           float(window_usage(log.valve_times, log.valve_states, supply, math.inf)[0].sum()))
     return {"used_kg": used, "remaining_kg": tank.remaining_kg,
-            "rejections_per_tank": tank.usable_kg / used if used > 0 else math.inf}
+            "rejections_per_tank": tank.usable_kg / used if used > 0 else math.inf,
+            "dry_open_s": dry}
 
 
 def fault_statistics(log: RunLog) -> dict[str, Any] | None:
@@ -695,9 +741,10 @@ class Metrics:
     tol : ndarray, shape (n,)
         Settling bands of ``T_d`` (m, rad).
     gas_s : float
-        Open-valve time summed over the thrusters, thruster-seconds.
+        Gas: open-valve time summed over the thrusters while the tank, if any, supplied gas
+        (until :func:`gas_supply_end`), thruster-seconds.
     gas_per_thruster : ndarray, shape (n_a,)
-        Open time of each thruster, s.
+        The same per thruster, s.
     gas_Ns : float
         Impulse: each valve's thrust times its open time, summed, N s (``T_max gas_s`` for
         equal thrusters).
@@ -839,7 +886,7 @@ def evaluate(
         with np.errstate(divide="ignore", invalid="ignore"):
             value = 100.0 * (1.0 - np.asarray(rms(log.t, dx)) / ref)
         improvement = _frozen(np.where(ref < RMS_FLOOR * tol_arr, np.nan, value))
-    gas_s, gas_per = gas(log.valve_times, log.valve_states)
+    gas_s, gas_per = gas(log.valve_times, log.valve_states, gas_supply_end(log))
     return Metrics(
         controller=log.controller,
         robot=log.robot,

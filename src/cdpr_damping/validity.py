@@ -76,7 +76,10 @@ def run_warnings(log: RunLog, model_robot: Robot, time_limit: float | None = Non
                    "was applied instead)")
     tank = log.tank
     if tank is not None and tank.empty_at is not None:
-        out.append(f"the tank emptied at t = {tank.empty_at:.3f} s (its pressure fell below "
-                   f"the empty pressure; {tank.remaining_kg * 1e3:.3g} g of gas left): from "
-                   "then on every valve's thrust falls with the tank's pressure")
+        content = tank.used_kg + tank.remaining_kg
+        out.append(f"the tank emptied at t = {tank.empty_at:.3f} s: its pressure fell below "
+                   f"the empty pressure, the usable {tank.usable_kg * 1e3:.3g} g of its "
+                   f"{content * 1e3:.3g} g of gas spent ({tank.used_kg * 1e3:.3g} g used by "
+                   "the end of the run); from then on every valve's thrust falls with the "
+                   "tank's pressure, and open-valve time no longer counts as gas")
     return out

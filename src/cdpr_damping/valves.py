@@ -324,7 +324,8 @@ class Tank:
         ve = self.settings.exhaust_velocity
         dm = min(max(impulse, 0.0) / ve, max(self.mass, 0.0))
         self.mass -= dm
-        self.used += dm
+        # the sum of the draws may round above the content (by 1e-20 kg): never report more
+        self.used = min(self.used + dm, self.settings.initial_mass)
         self.impulse += dm * ve
         if self.empty_at is None and self.mass <= self._empty_mass * (1 + 1e-12):
             self.empty_at = float(t)
