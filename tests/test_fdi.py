@@ -237,6 +237,26 @@ def test_all_four_valves_stuck_closed_are_not_read_as_stuck_open():
     assert not [f for f in found if f[1] == "stuck_open"], found
 
 
+@pytest.mark.parametrize("name", ["PWM", "ST"])
+def test_all_four_valves_stuck_closed_before_the_tests_are_not_read_as_stuck_open(name):
+    """Issue 22, with the Kalman filter: every valve stuck closed from 0.2 s, before the tests
+    begin. T2 is found "failed" (kind unknown: the filter's offset learnt its mean); the
+    offset had learnt the others' too, and PWM's T3 later read as stuck *open* (2.4 s). After
+    a "failed" declaration every later one is "failed" as well."""
+    from cdpr_damping.scenario import load_scenario
+    from cdpr_damping.valves import FaultSettings
+
+    sc = load_scenario("real-robot").replace(
+        t_end=3.0, faults=tuple(FaultSettings(valve=v, kind="stuck_closed", t=0.2)
+                                for v in (1, 2, 3, 4)))
+    assert sc.estimator.type == "kalman"
+    found = _declared(sc, name)
+    assert not [f for f in found if f[1] == "stuck_open"], found
+    kinds = [k for _, k, *_ in found]
+    if "failed" in kinds:
+        assert set(kinds[kinds.index("failed"):]) == {"failed"}, found
+
+
 def test_a_kick_is_not_read_as_a_valve_fault_with_the_exact_state():
     """The manual's faults-and-kicks example: T1 stuck closed, then a kick. The fault is
     found; the kick (an unknown impulse explains it better than any valve) is not."""

@@ -160,7 +160,9 @@ class FaultDetectionSettings(Settings):
         mean thrust error learnt as part of that offset; what is left, the thrust error's
         variation with the commands, is the same for a valve that gives nothing when open
         and one that gives thrust when closed. The valve is then not used again, which is safe
-        under both: a stuck-open valve's thrust is learnt as part of the offset. Not used with
+        under both: a stuck-open valve's thrust is learnt as part of the offset. After a
+        ``"failed"`` declaration every later one is ``"failed"`` too (the offset may hold
+        other valves' faults as old, whose remainder reads as either kind). Not used with
         the exact state nor with a filter without the offset state.
     kick_rival : {"significance", "fit"}
         When the unknown impulse (a kick) rules out a valve hypothesis in a window.
@@ -565,7 +567,8 @@ class FaultDetector:
         #: Only while the tests run (not during ``holdoff``); what a large kick leaves may be
         #: recorded again if it raises a new spike ``IMPULSE_MAX`` or more after its onset
         self.kicks: list[float] = []
-        #: declarations before this time are ``"failed"`` (kind unknown), s
+            #: declarations before this time are ``"failed"`` (kind unknown), s; ``inf`` once a
+        #: valve has been declared ``"failed"``
         self.kind_known_after = -np.inf
 
     def restart(self) -> None:
@@ -929,6 +932,12 @@ class FaultDetector:
             kind = "failed"
             self.health.factor[i] = 0.0
             self._done[[i, i + self.n_a]] = True
+            # a fault that predates the tests was found: the filter's offset holds its mean
+            # thrust error, and may hold that of other valves' faults as old (several valves
+            # failing together); what is left of one of those, found later, reads as either
+            # kind (all four stuck closed from 0.2 s read as T3 stuck open at 2.4 s): every
+            # later declaration is "failed" too
+            self.kind_known_after = np.inf
         elif k < self.n_a:
             # the thrust left after this loss (on top of earlier ones); little left: failed
             remaining = self.health.factor[i] * max(0.0, 1.0 - size)
