@@ -619,7 +619,7 @@ def check_run(t_end: float, Ts: float, controller: Controller | None, *,
         Duration and controller period, s.
     controller : Controller or None
         Its horizon ``settings.N`` is checked when it has one.
-    simulation, sensor, estimator, valves, faults, kicks
+    simulation, sensor, estimator, valves, faults, kicks : optional
         As :func:`simulate` takes them (``None``: the default).
 
     Raises
