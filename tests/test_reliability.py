@@ -126,6 +126,15 @@ def test_valve_delays_beyond_the_mpc_horizon_are_refused():
     assert "never fire" in str(err)
     scenario_from_dict(scenario(valves={"delay_open": delay, "delay_close": delay,
                                         "known": False}))  # the MPC is not told: it fires
+    # every controller with a horizon, not the MPC alone: the continuous MPC plans with the
+    # same delays (audit: N = 5 with 0.1 s delays was accepted and never fired)
+    cmpc = {"name": "cMPC", "type": "continuous-mpc", "N": 5}
+    slow = {"delay_open": 0.1, "delay_close": 0.1}
+    err = refused(scenario(controllers=[PAPER["controllers"][0], cmpc], valves=slow),
+                  "controllers[1].N")
+    assert "never fire" in str(err) and "N > 10" in str(err)
+    scenario_from_dict(scenario(controllers=[PAPER["controllers"][0], {**cmpc, "N": 11}],
+                                valves=slow))
 
 
 def test_seeds_true_needs_something_random():
@@ -148,6 +157,32 @@ def test_sampled_ranges_are_checked_against_the_scenario_rules(section, fields, 
         campaign_from_dict(small(sample={section: fields}))
     assert info.value.field == field, str(info.value)
     assert "high end" in str(info.value)
+
+
+def test_two_sampled_fields_that_interact_are_checked_at_every_corner():
+    # each end alone is fine (against the other's scenario value) and so are all-low and
+    # all-high; the corner regulator high, pressure low is not: it failed cases at run time
+    tank = {"regulator": {"low": 3e5, "high": 9e5}, "pressure": {"low": 6.5e5, "high": 9.5e5}}
+    data = small(scenario="real-robot", controllers=["PWM"], sample={"tank": tank})
+    with pytest.raises(CampaignFileError) as info:
+        campaign_from_dict(data, "c.toml")
+    text = str(info.value)
+    assert info.value.field == "sample.tank.regulator", text
+    assert "corner" in text and "c.toml" in text
+    assert "sample.tank.regulator = 900000.0 (high)" in text
+    assert "sample.tank.pressure = 650000.0 (low)" in text
+    tank["regulator"]["high"] = 6e5  # below every pressure the box holds: accepted
+    campaign_from_dict(data)
+
+
+def test_the_corners_checked_are_all_of_a_small_box_and_a_fixed_sample_of_a_large_one():
+    from cdpr_damping.campaign.spec import _corners
+
+    assert sorted(_corners(3, 6, 64)) == [(a, b, c) for a in (0, 1) for b in (0, 1)
+                                          for c in (0, 1)]
+    big = _corners(20, 6, 64)
+    assert big == _corners(20, 6, 64) and 32 <= len(big) <= 64 and len(set(big)) == len(big)
+    assert all(len(c) == 20 for c in big)
 
 
 def test_a_sampled_sensor_rate_is_checked_before_anything_runs():
@@ -181,6 +216,50 @@ def test_damaged_parquet_parts_are_set_aside_and_run_again(tmp_path):
     pd.testing.assert_frame_equal(rows(c, out), ref)
     assert sorted(p.name for p in store.path.glob(".damaged-*")) == sorted(
         f".damaged-{p.name}" for p in (garbage, cut, swapped))
+
+
+def test_a_foreign_file_among_the_parquet_parts_is_set_aside_not_read(tmp_path):
+    c = campaign_from_dict(small(cases=2))
+    ref = reference(c, tmp_path)
+    out = tmp_path / "out"
+    run_campaign(c, out, executor="inline", quiet=True)
+    store = campaign_store(c, out, "parquet")
+    (store.path / "extra.parquet").write_text("junk\n")  # not a part: a file copied in
+    (store.path / "notes").mkdir()  # a directory the dataset reader would descend into
+    (store.path / "notes" / "a.parquet").write_text("junk\n")
+    run = run_campaign(c, out, executor="inline", quiet=True)  # resumes, nothing to do
+    assert run.before == 4 and run.ran == 0 and run.unfinished == 0
+    assert sum("extra.parquet: not a result part" in n for n in run.notes) == 1, run.notes
+    assert any(n.startswith("notes: not a result part") for n in run.notes), run.notes
+    pd.testing.assert_frame_equal(rows(c, out), ref)
+    assert {p.name for p in store.path.glob(".foreign-*")} == {".foreign-extra.parquet",
+                                                               ".foreign-notes"}
+    assert len(pd.read_parquet(store.path)) == 4  # the directory reads as one dataset again
+    # a foreign file that appears while the store is open is not read either
+    (store.path / "late.parquet").write_text("junk\n")
+    assert len(store.read()) == 4
+
+
+def test_a_csv_of_other_columns_is_refused_naming_the_file(tmp_path, capsys):
+    from cdpr_damping import cli
+
+    data = small(cases=1)
+    spec = str(write(tmp_path / "c.toml", data))
+    out = tmp_path / "out"
+    args = ["campaign", spec, "--out", str(out), "--executor", "inline", "--format", "csv",
+            "--quiet", "--no-plots"]
+    assert cli.main(args) == 0
+    path = out / "results.csv"
+    lines = path.read_text().splitlines(keepends=True)
+    lines[0] = lines[0].replace("controller", "kontroller").replace("status", "state")
+    path.write_text("".join(lines))
+    before = path.read_bytes()
+    capsys.readouterr()
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err, err
+    assert str(path) in err and "controller" in err and "kontroller" in err, err
+    assert path.read_bytes() == before  # refused, not rewritten
 
 
 def test_a_garbled_csv_line_is_dropped_and_run_again(tmp_path):
@@ -424,6 +503,33 @@ def test_ts_off_the_output_grid_is_no_sensor_error():
     assert "sensor" not in info.value.field, str(info.value)
 
 
+def test_a_tank_below_its_regulator_names_the_field_the_file_set():
+    # only the pressure given: the default regulator (6 bar) is above it; the file never set
+    # tank.regulator, so the error names tank.pressure and says where 6 bar comes from
+    err = refused(scenario(tank={"volume": 1e-3, "pressure": 2e5}), "tank.pressure")
+    assert "default" in str(err) and "600000 Pa" in str(err) and "200000" in str(err)
+    # the regulator set equal to the pressure: the regulator's fault, the pressure named
+    err = refused(scenario(tank={"volume": 1e-3, "pressure": 2e5, "regulator": 2e5}),
+                  "tank.regulator")
+    assert "'pressure' = 200000 Pa" in str(err) and "start empty" in str(err)
+    err = refused(scenario(tank={"volume": 1e-3, "pressure": 2e5, "regulator": 3e5,
+                                 "empty_pressure": 1e5}), "tank.regulator")
+    assert "more than the tank holds" in str(err)
+    # with an empty pressure of its own, a regulator at the tank's pressure is fine
+    scenario_from_dict(scenario(tank={"volume": 1e-3, "pressure": 2e5, "regulator": 2e5,
+                                      "empty_pressure": 1e5}))
+
+
+def test_a_command_line_override_the_scenario_refuses_names_the_option_and_the_file(
+        tmp_path, capsys, monkeypatch):
+    sc = write(tmp_path / "f.toml", scenario(faults=[{"valve": 1, "t": 0.5}]))
+    for extra in ([], ["--dx0", "0", "0", "0.01"]):  # the option at fault named alone
+        err = _cli(["compare", "--scenario", str(sc), "--t-end", "0.3", *extra], capsys,
+                   monkeypatch)
+        assert "'--t-end'" in err and "--t-end 0.3" in err and str(sc) in err, err
+        assert "faults[0].t" in err and "--dx0" not in err, err
+
+
 def test_a_tuning_space_error_names_the_field_once():
     from cdpr_damping.campaign.tune import TuneFileError, tuning_from_dict
 
@@ -486,12 +592,90 @@ def test_a_controller_step_names_a_bad_state(name):
     assert info.value.field == "state"
 
 
+def test_simulate_applies_the_scenario_files_contradiction_checks():
+    from cdpr_damping.disturbances import Kick
+    from cdpr_damping.estimation import EstimatorSettings
+    from cdpr_damping.realtime import run_realtime
+    from cdpr_damping.sensing import SensorSettings
+    from cdpr_damping.simulate import simulate
+    from cdpr_damping.valves import FaultSettings, ValveSettings
+
+    sc = load_scenario("paper-table3")
+    robot, dx0 = sc.robot, sc.dx0
+    noisy = SensorSettings(pose_noise=1e-4, rate=200.0)
+    slow = ValveSettings(delay_open=0.5, delay_close=0.5)
+    cases = [
+        (dict(faults=(FaultSettings(valve=2, kind="stuck_closed", t=0.1),
+                      FaultSettings(valve=2, kind="stuck_open", t=0.2))), "faults[1].valve"),
+        (dict(faults=(FaultSettings(valve=1, t=0.5),)), "faults[0].t"),  # t_end = 0.5
+        (dict(kicks=(Kick(t=0.7, duration=0.01, wrench=[1.0, 0.0, 0.0]),)), "kicks[0].t"),
+        (dict(sensor=noisy), "sensor"),  # the exact estimator reads no sensor
+    ]
+    for kwargs, field in cases:
+        for run in (simulate, run_realtime):
+            with pytest.raises(SettingsError) as info:
+                run(robot, None, dx0, t_end=0.5, **kwargs)
+            assert info.value.field == field, (run.__name__, str(info.value))
+    with pytest.raises(SettingsError, match="never fire") as info:  # the MPC's horizon
+        simulate(robot, sc.controller("MPC").build(), dx0, t_end=0.5, valves=slow)
+    assert info.value.field == "controller.N"
+    # the same settings, made consistent, run
+    simulate(robot, None, dx0, t_end=0.05, sensor=noisy,
+             estimator=EstimatorSettings(type="kalman"))
+
+
 def test_run_campaign_names_an_unknown_format(tmp_path):
     c = campaign_from_dict(small())
     with pytest.raises(SettingsError) as info:
         run_campaign(c, tmp_path / "out", fmt="xlsx")
     assert info.value.field == "fmt" and "parquet" in str(info.value)
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("timeout", [-1.0, 0.0, float("inf"), float("nan"), "10"])
+def test_run_campaign_refuses_a_bad_timeout_before_anything_runs(tmp_path, timeout):
+    c = campaign_from_dict(small())
+    with pytest.raises(SettingsError) as info:
+        run_campaign(c, tmp_path / "out", executor="inline", quiet=True, timeout=timeout)
+    assert info.value.field == "timeout", str(info.value)
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(CampaignFileError) as info:  # the file's rule is the same one
+        campaign_from_dict(small(timeout=timeout))
+    assert info.value.field == "timeout"
+
+
+def test_the_inline_executor_honours_the_timeout(tmp_path, monkeypatch):
+    from cdpr_damping.campaign import worker
+
+    ticks = iter(range(10**9))  # a clock that moves 1 s at every reading: no machine speed
+    monkeypatch.setattr(worker, "_clock", lambda: float(next(ticks)))
+    c = campaign_from_dict(small(cases=1))
+    run = run_campaign(c, tmp_path / "out", executor="inline", quiet=True, timeout=2.5)
+    assert run.ran == 2 and run.failed == 2
+    df = campaign_store(c, tmp_path / "out", "parquet").read()
+    assert all(e.startswith("timeout: the run exceeded 2.5 s") for e in df["error"]), df
+
+
+def test_a_refused_executor_leaves_no_campaign_json_behind(tmp_path):
+    pytest.importorskip("distributed")
+    import socket
+
+    from cdpr_damping.campaign.executors import ExecutorError
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    c = campaign_from_dict(small())
+    out = tmp_path / "out"
+    with pytest.raises(ExecutorError, match="connection refused"):
+        run_campaign(c, out, executor=f"tcp://127.0.0.1:{port}", quiet=True)
+    assert not out.exists()
+    out.mkdir()  # an empty directory given: still empty after
+    with pytest.raises(ExecutorError):
+        run_campaign(c, out, executor=f"tcp://127.0.0.1:{port}", quiet=True)
+    assert list(out.iterdir()) == []
+    run_campaign(c, out, executor="inline", quiet=True)  # and usable as it is
+    assert (out / "campaign.json").exists()
 
 
 # -- TOML can say everything the settings can --------------------------------------------------

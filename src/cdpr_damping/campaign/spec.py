@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -62,7 +61,7 @@ from ..tomlio import located, read_toml
 
 __all__ = ["BUDGETS", "CAMPAIGN_KEYS", "Box", "Campaign", "CampaignFileError", "EnergySample",
            "FaultSample", "Fixed", "KickSample", "Range", "SampleSpec", "campaign_from_dict",
-           "load_campaign"]
+           "check_timeout", "load_campaign"]
 
 #: Top-level keys of a campaign file.
 CAMPAIGN_KEYS: tuple[str, ...] = ("name", "description", "scenario", "controllers", "cases",
@@ -85,6 +84,31 @@ class CampaignFileError(FileError):
     """
 
     KIND = "campaign"
+
+
+def check_timeout(value: Any, field_name: str = "timeout") -> float | None:
+    """The one rule for a per-run timeout (the campaign file's ``timeout``,
+    :func:`~cdpr_damping.campaign.runner.run_campaign`'s, the command line's ``--timeout``
+    alike): a finite number of seconds > 0, or ``None`` for no limit.
+
+    Parameters
+    ----------
+    value : object
+        Wall-clock seconds per run, or ``None``.
+    field_name : str
+        For the error.
+
+    Returns
+    -------
+    float or None
+
+    Raises
+    ------
+    SettingsError
+    """
+    if value is None:
+        return None
+    return chk.number(value, field_name, low=0.0, low_open=True)
 
 
 def _is_range_table(value: Any) -> bool:
@@ -406,31 +430,65 @@ def _seeded_sections(scenario: Scenario, sampled: Any = ()) -> list[str]:
             if "seed" in v.keys() and (getattr(v, "random", True) or k in sampled)]
 
 
+#: Sampled numeric fields up to which every corner of the sampled box goes through the whole
+#: scenario's checks (2^6 = 64 scenarios, about 2 s on the real robot's, whose Kalman filter
+#: and controllers are checked each time); beyond, the ends and a seeded sample of corners.
+SCENARIO_CORNER_FIELDS = 6
+#: Sampled numeric fields of one section up to which every corner of the section's box goes
+#: through the section's own checks (2^12 settings objects, well under a second); beyond, a
+#: seeded sample of this many corners.
+SECTION_CORNER_FIELDS = 12
+#: Corners of the seeded samples (fixed seed: the same check on every load).
+SAMPLED_CORNERS = {"scenario": 64, "section": 2**12}
+
+
+def _corners(k: int, limit: int, sample: int) -> list[tuple[int, ...]]:
+    """Corners of a box of ``k`` dimensions as 0 (low) / 1 (high) per dimension: all
+    ``2^k`` when ``k <= limit``, else a fixed seeded sample of ``sample`` distinct ones."""
+    import itertools
+
+    if k <= limit:
+        return list(itertools.product((0, 1), repeat=k))
+    rng = np.random.default_rng(20240522)
+    picks = {tuple(int(b) for b in row) for row in rng.integers(0, 2, size=(sample, k))}
+    return sorted(picks)
+
+
 def _check_space(scenario: Scenario,
                  sections: dict[str, dict[str, Range | Box | Fixed]]) -> None:
-    """Every sampled value must make a scenario its loader accepts: each bound of each range
-    alone, then all the lows together and all the highs together, through the scenario's own
-    checks (timing against Ts, horizons against delays, ...), before anything runs."""
+    """Every sampled value must make a scenario its loader accepts, checked before anything
+    runs through the scenario's own checks (timing against Ts, horizons against delays, a
+    tank's regulator against its pressure, ...):
+
+    1. each end of each range alone (the other fields as the scenario has them);
+    2. every corner of the sampled box (each sampled numeric field at its low or its high
+       end, the fixed values as given), through each section's own checks: all ``2^k``
+       corners of a section's ``k`` sampled fields when ``k <= SECTION_CORNER_FIELDS``,
+       else a fixed seeded sample of ``SAMPLED_CORNERS["section"]`` of them;
+    3. every corner through the whole scenario's checks (rules across sections) when all
+       sections together sample ``k <= SCENARIO_CORNER_FIELDS`` numeric fields, else the
+       all-low and all-high corners and a fixed seeded sample of
+       ``SAMPLED_CORNERS["scenario"]`` corners.
+
+    A vector field (a ``Box``) is one field: all its components at their low, or all at
+    their high, ends. The first failing corner is refused, every sampled field named with
+    its value.
+    """
+    from .. import _blas
+
     def bound(r: Range | Box | Fixed, end: str) -> Any:
         if isinstance(r, Fixed):  # no range: the value is both its ends
             return r.value
         v = getattr(r, end)
         return v.tolist() if isinstance(v, np.ndarray) else v
 
-    trials: list[tuple[str, dict[str, dict[str, Any]]]] = []
-    for key, fields in sections.items():
-        for fname, rng in fields.items():
-            if isinstance(rng, Fixed):  # no range: the value alone
-                trials.append(("", {key: {fname: rng.value}}))
-                continue
-            for end in ("low", "high"):
-                trials.append((f"at the {end} end of sample.{key}.{fname}",
-                               {key: {fname: bound(rng, end)}}))
-    for end in ("low", "high"):
-        trials.append((f"with every sampled field at the {end} end of its range",
-                       {k: {f: bound(r, end) for f, r in fields.items()}
-                        for k, fields in sections.items()}))
-    for where, changes in trials:
+    def fail(err: SettingsError, section: str, where: str) -> SettingsError:
+        inner = err.within(section)
+        return SettingsError(f"sample.{inner.field}",
+                             f"{where}: {inner.problem}" if where else inner.problem,
+                             inner.value)
+
+    def scenario_with(changes: dict[str, dict[str, Any]], where: str) -> None:
         section = ""
         try:
             new = {}
@@ -439,10 +497,50 @@ def _check_space(scenario: Scenario,
             section = ""
             scenario.replace(**new)
         except SettingsError as err:
-            inner = err.within(section)
-            raise SettingsError(f"sample.{inner.field}",
-                                f"{where}: {inner.problem}" if where else inner.problem,
-                                inner.value) from err
+            raise fail(err, section, where) from err
+
+    def spans(r: Range | Box | Fixed) -> bool:
+        return not isinstance(r, Fixed) and bool(np.any(np.asarray(r.high) != r.low))
+
+    ends = ("low", "high")
+    with _blas.single_threaded():  # many small factorisations: threads only cost here
+        for key, fields in sections.items():  # 1. each end alone
+            for fname, rng in fields.items():
+                if isinstance(rng, Fixed):  # no range: the value alone
+                    scenario_with({key: {fname: rng.value}}, "")
+                    continue
+                for end in ends:
+                    scenario_with({key: {fname: bound(rng, end)}},
+                                  f"at the {end} end of sample.{key}.{fname}")
+        dims = [(k, f) for k, fields in sections.items() for f, r in fields.items()
+                if spans(r)]
+
+        def corner(bits: tuple[int, ...], where: list[tuple[str, str]]
+                   ) -> tuple[dict[str, dict[str, Any]], str]:
+            values = {k: {f: bound(r, "low") for f, r in fields.items()}
+                      for k, fields in sections.items()}  # fixed values and single points
+            for (k, f), b in zip(where, bits, strict=True):
+                values[k][f] = bound(sections[k][f], ends[b])
+            text = ", ".join(f"sample.{k}.{f} = {values[k][f]} ({ends[b]})"
+                             for (k, f), b in zip(where, bits, strict=True))
+            return values, f"at the corner of the sampled box {text}"
+
+        # corners find a rule between two fields that holds at both ends of each (a
+        # regulator below the tank's pressure); a rule that fails only inside the box (not
+        # monotone in the fields) is not found by them, and fails the case that meets it
+        for key in sections:  # 2. within each section, by the section's own checks
+            mine = [d for d in dims if d[0] == key]
+            for bits in _corners(len(mine), SECTION_CORNER_FIELDS,
+                                 SAMPLED_CORNERS["section"]):
+                values, where = corner(bits, mine)
+                try:
+                    getattr(scenario, key).replace(**values[key])
+                except SettingsError as err:
+                    raise fail(err, key, where) from err
+        # 3. across sections, by the whole scenario's checks
+        all_bits = _corners(len(dims), SCENARIO_CORNER_FIELDS, SAMPLED_CORNERS["scenario"])
+        for bits in dict.fromkeys([(0,) * len(dims), (1,) * len(dims), *all_bits]):
+            scenario_with(*corner(bits, dims))
 
 
 def _work_budget_supported() -> bool:
@@ -718,9 +816,7 @@ def campaign_from_dict(data: dict[str, Any], source: str = "<dict>",
         cases = chk.integer(data["cases"], "cases", low=1, high=MAX_CASES)
         seed = chk.integer(data["seed"], "seed", low=0)
         budget = chk.choice(data.get("budget", "work"), "budget", BUDGETS)
-        timeout = data.get("timeout")
-        if timeout is not None:
-            timeout = chk.number(timeout, "timeout", low=0.0, low_open=True)
+        timeout = check_timeout(data.get("timeout"))
         if "t_end" in data:
             t_end = chk.number(data["t_end"], "t_end", low=0.0, low_open=True)
             try:
@@ -758,8 +854,6 @@ def campaign_from_dict(data: dict[str, Any], source: str = "<dict>",
         description = data.get("description", "")
         if not isinstance(description, str):
             raise SettingsError("description", "must be a string", description)
-    if timeout is not None and not math.isfinite(timeout):
-        raise fail("timeout", "must be finite", timeout)
     return Campaign(scenario=scenario, controllers=tuple(specs), cases=cases, seed=seed,
                     sample=sample, budget=budget, timeout=timeout, name=name,
                     description=description, source=source, scenario_ref=ref)
