@@ -9,8 +9,8 @@ Usage::
 The goal: at a damping time equal to or better than MPC-ws, fewer switches and less gas.
 Both controllers of ``paper-table3-extended`` (ideal world; ``--scenario real-robot``: its
 sensing, Kalman filter, valves, tank and robot as built; 10 s runs, the deterministic 5 ms
-work budget, each scenario's own weights) start from the same initial deviations: the paper's and ``--cases``
-uniform ones in the disturbance box ``+-[30 mm, 30 mm, 50 mrad]`` drawn from
+work budget, each scenario's own weights) start from the same initial deviations: the
+paper's and ``--cases`` uniform ones in the disturbance box ``+-[30 mm, 30 mm, 50 mrad]`` drawn from
 ``numpy.random.SeedSequence(--seed)``. Per case, the damping time of every axis, the switch
 count and the gas of MPC-ot are compared with MPC-ws's; a case is a *win* when all three
 hold (every axis no slower, fewer switches, less gas).

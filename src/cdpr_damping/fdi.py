@@ -567,7 +567,7 @@ class FaultDetector:
         #: Only while the tests run (not during ``holdoff``); what a large kick leaves may be
         #: recorded again if it raises a new spike ``IMPULSE_MAX`` or more after its onset
         self.kicks: list[float] = []
-            #: declarations before this time are ``"failed"`` (kind unknown), s; ``inf`` once a
+        #: declarations before this time are ``"failed"`` (kind unknown), s; ``inf`` once a
         #: valve has been declared ``"failed"``
         self.kind_known_after = -np.inf
 
