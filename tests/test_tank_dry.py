@@ -172,3 +172,20 @@ def test_holding_gas_is_counted_while_the_tank_gave_gas():
                                                rel=1e-9)  # the valves switch to the end
     kg_per_s = usable / (t_s + duty * (t_empty - t_s))  # the gas counted: until 6 s
     assert e.hold_minutes == pytest.approx(usable / (duty * kg_per_s) / 60.0, rel=1e-6)
+
+
+def test_the_default_empty_pressure_follows_a_replaced_regulator():
+    """A campaign samples a tank's fields by ``replace``: the empty pressure left at its
+    default must be the new regulator's (it was the old one's, fixed at construction), while
+    one the file gave stays."""
+    tank = TankSettings(volume=1e-3, pressure=8e5, regulator=6e5)
+    assert tank.empty_at == 6e5
+    assert tank.replace(regulator=3e5).empty_at == 3e5
+    assert tank.replace(regulator=None).empty_at == pytest.approx(0.1 * 8e5)
+    given = TankSettings(volume=1e-3, pressure=8e5, regulator=6e5, empty_pressure=2e5)
+    assert given.replace(regulator=3e5).empty_at == 2e5
+    # the usable gas is the gas above it: more of it with a lower regulator
+    assert tank.replace(regulator=3e5).usable_mass > tank.usable_mass
+    # a regulator at the tank's pressure starts empty by default: still refused after replace
+    with pytest.raises(SettingsError, match="regulator"):
+        tank.replace(regulator=8e5)

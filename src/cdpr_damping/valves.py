@@ -213,11 +213,10 @@ class TankSettings(Settings):
         set_(self, "pressure", chk.number(self.pressure, "pressure", low=0.0, low_open=True))
         if self.regulator is not None:
             set_(self, "regulator", self._checked_regulator())
-        empty = self.empty_pressure
-        if empty is None:
-            empty = self.regulator if self.regulator is not None else 0.1 * self.pressure
-        set_(self, "empty_pressure", chk.number(empty, "empty_pressure", low=0.0,
-                                                high=self.pressure, high_open=True))
+        if self.empty_pressure is not None:  # kept as given: the default follows a replace()
+            set_(self, "empty_pressure", chk.number(self.empty_pressure, "empty_pressure",
+                                                    low=0.0, high=self.pressure,
+                                                    high_open=True))
         for name in ("temperature", "gas_constant", "exhaust_velocity"):
             set_(self, name, chk.number(getattr(self, name), name, low=0.0, low_open=True))
         set_(self, "polytropic", chk.number(self.polytropic, "polytropic", low=1.0, high=1.7))
@@ -245,6 +244,14 @@ class TankSettings(Settings):
                             reg)
 
     @property
+    def empty_at(self) -> float:
+        """Tank pressure below which it counts as empty, Pa: ``empty_pressure``, or by
+        default the regulator pressure, or 10 % of the initial pressure without one."""
+        if self.empty_pressure is not None:
+            return float(self.empty_pressure)
+        return float(self.regulator) if self.regulator is not None else 0.1 * self.pressure
+
+    @property
     def initial_mass(self) -> float:
         """Gas mass at the start, kg (ideal gas)."""
         return self.pressure * self.volume / (self.gas_constant * self.temperature)
@@ -265,7 +272,7 @@ class TankSettings(Settings):
     @property
     def usable_mass(self) -> float:
         """Gas mass between the initial and the empty pressure, kg."""
-        return self.initial_mass - self.mass_at(float(self.empty_pressure))
+        return self.initial_mass - self.mass_at(self.empty_at)
 
 
 #: Shortest span the tank's thrust factor cuts, s (a tank that empties within milliseconds is
@@ -289,7 +296,7 @@ class Tank:
         self.impulse = 0.0
         #: time the pressure first fell below the empty pressure, s (``None``: not yet)
         self.empty_at: float | None = None
-        self._empty_mass = settings.mass_at(float(settings.empty_pressure))
+        self._empty_mass = settings.mass_at(settings.empty_at)
 
     @property
     def pressure(self) -> float:
