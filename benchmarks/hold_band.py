@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/hold_band.py                     # ideal world and real robot, 5 bands
     python benchmarks/hold_band.py --cases 4 --seed 7  # 4 more initial deviations per world
+    python benchmarks/hold_band.py --worlds "real robot" --controllers MPC-ot   # one row block
 
 Each MPC of the shipped scenarios (``paper-table3-extended``: the ideal world;
 ``real-robot``: motion capture and a Kalman filter, real valves, a tank, the robot as built)
@@ -61,10 +62,13 @@ def main() -> None:
     p.add_argument("--cases", type=int, default=2, help="initial deviations beyond the scenario's")
     p.add_argument("--seed", type=int, default=20261226)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--worlds", nargs="+", choices=list(WORLDS), default=list(WORLDS))
+    p.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS))
     a = p.parse_args()
+    worlds = {w: WORLDS[w] for w in a.worlds}
     rng = np.random.default_rng(np.random.SeedSequence(a.seed))
     starts = [None] + [tuple(map(float, rng.uniform(-1, 1, 3) * BOX)) for _ in range(a.cases)]
-    jobs = [(sc, name, b, x) for sc in WORLDS.values() for name in CONTROLLERS
+    jobs = [(sc, name, b, x) for sc in worlds.values() for name in a.controllers
             for b in SCALES for x in starts]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as pool:
@@ -74,8 +78,8 @@ def main() -> None:
     print("| world | MPC | hold band / settling band | switches | gas [thr-s] | worst T_d [s] | "
           "holding gas [thr-s/s] | steps held | solver CPU per run [s] |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for world, sc in WORLDS.items():
-        for name in CONTROLLERS:
+    for world, sc in worlds.items():
+        for name in a.controllers:
             for b in SCALES:
                 rs = [rows[(sc, name, b, x)] for x in starts]
 
