@@ -138,13 +138,17 @@ def test_commanded_plans_never_need_the_valve_driver(delay_open, delay_close):
     v = ontime_round(v, part)
     v[-1] = 0.0  # every valve closed at the end
     drv = ValveDriver(n_a, settings)
+    free = ValveDriver(n_a, settings.replace(min_on=0.0, min_off=0.0))  # enforces nothing
     open_end = np.zeros(n_a, dtype=bool)
     for k in range(K):
         cmd = ontime_command(v[k], Ts, k, None, delta, open_end)
         drv.command(k * Ts, k * Ts, Ts, cmd)
+        free.command(k * Ts, k * Ts, Ts, cmd)
         open_end = (cmd.close_at >= Ts) & (cmd.close_at > cmd.open_at)
     t_end = (K + 1) * Ts
     for i in range(n_a):
+        # the driver that enforces min_on / min_off changed no edge
+        assert drv.times[i] == free.times[i] and drv.states[i] == free.states[i]
         ivs = drv.intervals(i, 0.0, t_end)
         lengths = np.array([b - a for a, b in ivs])
         gaps = np.array([b[0] - a[1] for a, b in zip(ivs[:-1], ivs[1:], strict=True)])

@@ -137,6 +137,29 @@ def test_valve_delays_beyond_the_mpc_horizon_are_refused():
                                 valves=slow))
 
 
+def test_valves_that_leave_no_on_time_pulse_are_refused_at_load():
+    """An on-time MPC whose shortest pulse does not fit the valves' minimum gap in a period
+    is refused when the scenario loads (and by ``simulate()``), naming the controller's
+    input: it used to load and fail at its first step, naming ``min_pulse``."""
+    ot = {"name": "MPC-ot", "type": "mpc", "N": 10, "input": "on-time"}
+    tight = {"min_on": 2e-3, "min_off": 9e-3}
+    err = refused(scenario(controllers=[PAPER["controllers"][0], ot], valves=tight),
+                  "controllers[1].input")
+    assert "min_off = 0.009" in str(err) and "binary" in str(err)
+    scenario_from_dict(scenario(controllers=[PAPER["controllers"][0], ot],
+                                valves={**tight, "min_off": 7e-3}))  # 2 ms fit in 3 ms
+    scenario_from_dict(scenario(controllers=[PAPER["controllers"][0],
+                                             {**ot, "input": "binary"}], valves=tight))
+    from cdpr_damping.controllers.mpc import MPCController
+    from cdpr_damping.robotfile import load_robot
+    from cdpr_damping.simulate import simulate
+    from cdpr_damping.valves import ValveSettings
+
+    with pytest.raises(SettingsError, match=r"controller\.input"):
+        simulate(load_robot("planar-3c4t"), MPCController(input="on-time", N=10),
+                 np.zeros(3), t_end=0.05, valves=ValveSettings(**tight))
+
+
 def test_seeds_true_needs_something_random():
     with pytest.raises(CampaignFileError) as info:
         campaign_from_dict(small(sample={"dx0": BOX, "seeds": True}))

@@ -179,11 +179,11 @@ def test_the_default_empty_pressure_follows_a_replaced_regulator():
     default must be the new regulator's (it was the old one's, fixed at construction), while
     one the file gave stays."""
     tank = TankSettings(volume=1e-3, pressure=8e5, regulator=6e5)
-    assert tank.empty_at == 6e5
-    assert tank.replace(regulator=3e5).empty_at == 3e5
-    assert tank.replace(regulator=None).empty_at == pytest.approx(0.1 * 8e5)
+    assert tank.empty_below == 6e5
+    assert tank.replace(regulator=3e5).empty_below == 3e5
+    assert tank.replace(regulator=None).empty_below == pytest.approx(0.1 * 8e5)
     given = TankSettings(volume=1e-3, pressure=8e5, regulator=6e5, empty_pressure=2e5)
-    assert given.replace(regulator=3e5).empty_at == 2e5
+    assert given.replace(regulator=3e5).empty_below == 2e5
     # the usable gas is the gas above it: more of it with a lower regulator
     assert tank.replace(regulator=3e5).usable_mass > tank.usable_mass
     # a regulator at the tank's pressure starts empty by default: still refused after replace

@@ -225,7 +225,10 @@ class Scenario:
         check_run_combinations(self.t_end, self.Ts, self.valves, self.sensor,
                                self.estimator.type, self.faults, self.kicks,
                                [(f"controllers[{i}].N", getattr(spec.settings, "N", None))
-                                for i, spec in enumerate(self.controllers)])
+                                for i, spec in enumerate(self.controllers)],
+                               [(f"controllers[{i}].input", spec.settings.min_pulse)
+                                for i, spec in enumerate(self.controllers)
+                                if getattr(spec.settings, "input", None) == "on-time"])
         if self.estimator.type == "kalman":
             # the filter built once (about 2 ms): its steady gain must exist for these noises
             make_estimator(self.estimator, self.sensor, self.robot, linearize(self.robot),

@@ -38,6 +38,7 @@ import numpy as np
 from . import _blas, _kernels
 from . import settings as chk
 from .controllers.base import Controller, ValveCommand
+from .controllers.mpc import ontime_bounds
 from .disturbances import Kick, external_wrench, next_kick_event
 from .errors import ModelError, SettingsError
 from .linear import LinearModel
@@ -178,11 +179,13 @@ def check_in_run(t: float, t_end: float, field_name: str) -> float:
 def check_run_combinations(t_end: float, Ts: float, valves: ValveSettings,
                            sensor: SensorSettings, estimator_type: str,
                            faults: Sequence[FaultSettings] = (), kicks: Sequence[Kick] = (),
-                           horizons: Sequence[tuple[str, int | None]] = ()) -> None:
+                           horizons: Sequence[tuple[str, int | None]] = (),
+                           ontime: Sequence[tuple[str, float]] = ()) -> None:
     """Refuse settings of a run that contradict each other or cannot have an effect (each
     valid alone), the one definition for :func:`simulate` and the scenario: two faults on
     one valve, an event after the run, a sensor nobody reads, a predictive controller whose
-    horizon ends before its valves act.
+    horizon ends before its valves act, an on-time MPC whose shortest pulse does not fit the
+    valves' minimum gap in a period.
 
     Parameters
     ----------
@@ -198,6 +201,10 @@ def check_run_combinations(t_end: float, Ts: float, valves: ValveSettings,
     horizons : sequence of (str, int or None)
         ``(field name, N)`` of each controller with a prediction horizon of ``N`` periods
         (``None``: the controller has none), e.g. ``("controllers[2].N", 40)``.
+    ontime : sequence of (str, float)
+        ``(field name, min_pulse)`` of each on-time MPC (``input = "on-time"``), e.g.
+        ``("controllers[4].input", 0.001)``: its pulses
+        (:func:`~cdpr_damping.controllers.mpc.ontime_bounds`) must fit the valves.
 
     Raises
     ------
@@ -227,6 +234,16 @@ def check_run_combinations(t_end: float, Ts: float, valves: ValveSettings,
             raise SettingsError(name, f"a horizon of {N} x Ts = {N * Ts:g} s ends before the "
                                 f"valves act (mean delay {delay:g} s): the controller would "
                                 f"never fire; use N > {delay / Ts:g}", N)
+    told = valves.told()
+    for name, min_pulse in ontime:
+        try:
+            ontime_bounds(Ts, min_pulse, told.min_on, told.min_off, d_on, d_off)
+        except SettingsError as err:
+            raise SettingsError(name, f"{err.problem}: the valves' min_on = {told.min_on:g} s, "
+                                f"min_off = {told.min_off:g} s and delays leave no on-time "
+                                "pulse in a period; lower valves.min_on or valves.min_off "
+                                "(or the controller's min_pulse), or use input = \"binary\"",
+                                "on-time") from err
 
 
 #: Largest number of samples on a run's output grid (memory of the log: about 1 GiB).
@@ -630,9 +647,12 @@ def check_run(t_end: float, Ts: float, controller: Controller | None, *,
     valves = ValveSettings() if valves is None else valves
     check_run_timing(t_end, Ts, SimulationSettings() if simulation is None else simulation,
                      valves, sensor)
-    N = getattr(getattr(controller, "settings", None), "N", None)
+    settings = getattr(controller, "settings", None)
+    N = getattr(settings, "N", None)
+    ontime = ([("controller.input", settings.min_pulse)]
+              if getattr(settings, "input", None) == "on-time" else [])
     check_run_combinations(t_end, Ts, valves, sensor, getattr(estimator, "type", "exact"),
-                           tuple(faults), tuple(kicks), [("controller.N", N)])
+                           tuple(faults), tuple(kicks), [("controller.N", N)], ontime)
 
 
 @_blas.single_threaded_call

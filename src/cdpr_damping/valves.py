@@ -231,11 +231,11 @@ class TankSettings(Settings):
         strict = self.empty_pressure is None
         if reg < self.pressure or (reg == self.pressure and not strict):
             return reg
-        if reg == REGULATOR_DEFAULT:
-            raise SettingsError("pressure", f"must be above the regulator's {reg:g} Pa (the "
-                                "default of 'regulator' when it is not given): give a lower "
-                                "regulator, or regulator = \"none\" for a tank without one",
-                                self.pressure)
+        if reg == REGULATOR_DEFAULT:  # given or not: name both fields
+            raise SettingsError("pressure", f"must be above the regulator pressure "
+                                f"'regulator' = {reg:g} Pa (also its default when not "
+                                "given): give a lower regulator, or regulator = \"none\" "
+                                "for a tank without one", self.pressure)
         why = ("a regulator cannot feed more than the tank holds" if reg > self.pressure
                else "the tank counts as empty below the regulator's pressure, the default "
                "empty_pressure: it would start empty")
@@ -244,7 +244,7 @@ class TankSettings(Settings):
                             reg)
 
     @property
-    def empty_at(self) -> float:
+    def empty_below(self) -> float:
         """Tank pressure below which it counts as empty, Pa: ``empty_pressure``, or by
         default the regulator pressure, or 10 % of the initial pressure without one."""
         if self.empty_pressure is not None:
@@ -272,7 +272,7 @@ class TankSettings(Settings):
     @property
     def usable_mass(self) -> float:
         """Gas mass between the initial and the empty pressure, kg."""
-        return self.initial_mass - self.mass_at(self.empty_at)
+        return self.initial_mass - self.mass_at(self.empty_below)
 
 
 #: Shortest span the tank's thrust factor cuts, s (a tank that empties within milliseconds is
@@ -296,7 +296,7 @@ class Tank:
         self.impulse = 0.0
         #: time the pressure first fell below the empty pressure, s (``None``: not yet)
         self.empty_at: float | None = None
-        self._empty_mass = settings.mass_at(settings.empty_at)
+        self._empty_mass = settings.mass_at(settings.empty_below)
 
     @property
     def pressure(self) -> float:

@@ -431,15 +431,17 @@ def _seeded_sections(scenario: Scenario, sampled: Any = ()) -> list[str]:
 
 
 #: Sampled numeric fields up to which every corner of the sampled box goes through the whole
-#: scenario's checks (2^6 = 64 scenarios, about 2 s on the real robot's, whose Kalman filter
-#: and controllers are checked each time); beyond, the ends and a seeded sample of corners.
-SCENARIO_CORNER_FIELDS = 6
+#: scenario's checks (2^4 = 16 scenarios, 0.4-1 s on the real robot's, whose Kalman filter
+#: and controllers are checked each time: a campaign file loads in about a second); beyond,
+#: the ends and a seeded sample of corners. Rules between fields of one section are checked
+#: at every corner of the section (below), which is cheap.
+SCENARIO_CORNER_FIELDS = 4
 #: Sampled numeric fields of one section up to which every corner of the section's box goes
 #: through the section's own checks (2^12 settings objects, well under a second); beyond, a
 #: seeded sample of this many corners.
 SECTION_CORNER_FIELDS = 12
 #: Corners of the seeded samples (fixed seed: the same check on every load).
-SAMPLED_CORNERS = {"scenario": 64, "section": 2**12}
+SAMPLED_CORNERS = {"scenario": 16, "section": 2**12}
 
 
 def _corners(k: int, limit: int, sample: int) -> list[tuple[int, ...]]:

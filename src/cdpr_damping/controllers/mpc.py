@@ -403,11 +403,15 @@ def ontime_command(v: np.ndarray, Ts: float, parity: int, info: dict[str, float]
 
     A pulse that opens the valve is commanded ``delta = delay_close - delay_open`` shorter
     than its physical on-time ``v Ts`` (the delays lengthen it by ``delta``): ``tau = v Ts -
-    delta``, and a full one ``[delta, Ts)``. A pulse that continues an opening (the valve
-    was left open at the end of the last period, ``open_at_start``: a start-aligned or a
-    full pulse after an end-aligned or a full one) is not trimmed again, so a merged opening
-    lasts the sum of its parts. No edge at the boundary
-    (:func:`cdpr_damping.valves.command_edges`).
+    delta``, and a full one ``[delta, Ts)`` (``[0, Ts)`` when ``delta < 0``: it cannot start
+    before its period, and is ``|delta|`` short). A pulse that continues an opening (the
+    valve was left open at the end of the last period, ``open_at_start``: a start-aligned or
+    a full pulse after an end-aligned or a full one) is not trimmed again, so a merged
+    opening lasts the sum of its parts. The valves' edges keep ``min_on`` and ``min_off``
+    (:func:`ontime_bounds`) when their delays are the effective ones, i.e. with equal rise
+    and fall times (a ramp that rises slower than it falls shifts the effective opening by
+    half the difference, and the driver may then stretch a gap by that much). No edge at a
+    merged boundary (:func:`cdpr_damping.valves.command_edges`).
 
     Parameters
     ----------
@@ -1083,6 +1087,7 @@ class MPCController:
         parity = self._k
         self._k += 1
         if self.problem is None:  # no valve left to plan with
+            self._open_end[:] = False  # every valve commanded closed
             return ValveCommand.from_states(u0, self.Ts, {"status": float(
                 STATUS_CODES["error"])})
         self.last_cpu_time = float("nan")
