@@ -154,6 +154,20 @@ def test_wrench_cone(planar, spatial):
     assert not any(wrench_cone(np.delete(Ws, i, axis=1)).spans for i in range(8))
 
 
+def test_wrench_cone_is_kept_per_matrix_and_read_only(planar):
+    """The cone is kept per matrix (a campaign file's check asks it once per corner and
+    controller): the same matrix, however built, gives the same read-only answer; another
+    matrix is computed afresh."""
+    W = W_ax(planar, planar.x_e)[:, [1, 2, 3]]
+    a = wrench_cone(W)
+    assert wrench_cone(np.array(W, order="F")) is a
+    with pytest.raises(ValueError):
+        a.missing[0] = 1.0
+    other = wrench_cone(W_ax(planar, planar.x_e)[:, [0, 2, 3]])
+    assert other is not a and not np.allclose(other.missing, a.missing)
+    assert np.all(W_ax(planar, planar.x_e)[:, [0, 2, 3]].T @ other.missing <= 1e-9)
+
+
 def test_learn_time_is_checked():
     from cdpr_damping.errors import SettingsError
 

@@ -13,6 +13,7 @@ named, e.g. after a valve failed.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.optimize import linprog
@@ -74,11 +75,21 @@ def wrench_cone(W: np.ndarray, tol: float = 1e-9) -> WrenchCone:
     -------
     WrenchCone
     """
-    W = np.asarray(W, float)
+    W = np.ascontiguousarray(W, dtype=float)
+    return _wrench_cone(W.shape, W.tobytes(), float(tol))
+
+
+@lru_cache(maxsize=256)
+def _wrench_cone(shape: tuple[int, ...], data: bytes, tol: float) -> WrenchCone:
+    """:func:`wrench_cone` of the matrix with these bytes, kept: checking a campaign file
+    builds a scenario per corner of its sampled box, each controller asking again of the
+    same few matrices (a linear programme each). The result is read-only."""
+    W = np.frombuffer(data, dtype=float).reshape(shape)
     n = W.shape[0]
     if W.shape[1] == 0:
         d = np.zeros(n)
         d[0] = 1.0
+        d.setflags(write=False)
         return WrenchCone(0, False, d)
     scale = max(1.0, float(np.abs(W).max()))
     rank = int(np.linalg.matrix_rank(W, tol * scale * max(W.shape)))
@@ -93,4 +104,6 @@ def wrench_cone(W: np.ndarray, tol: float = 1e-9) -> WrenchCone:
         # rank deficient: any vector orthogonal to every column is missing
         _, _, Vt = np.linalg.svd(W.T)
         d = Vt[-1]
-    return WrenchCone(rank, False, d / np.linalg.norm(d))
+    missing = d / np.linalg.norm(d)
+    missing.setflags(write=False)  # shared by every caller of the same matrix
+    return WrenchCone(rank, False, missing)
