@@ -19,26 +19,26 @@ from .conftest import DX0_PLANAR
 from .test_solvers import check_solution, mpc_instance, mpc_states
 
 
-def _spin(stop) -> None:  # pragma: no cover - runs in the neighbour process
+def _spin() -> None:  # pragma: no cover - runs in the neighbour process
     x = 0
-    while not stop.is_set():
-        for _ in range(100_000):
-            x += 1
+    while True:
+        x += 1
 
 
 @pytest.fixture
 def cpu_burner():
-    """A neighbour process keeping one core busy for the duration of the test."""
+    """A neighbour process keeping one core busy for the duration of the test (a test may
+    kill it sooner). It shares nothing with this process: stopping it is a kill, so no lock
+    can be left held (an Event it polled hung the teardown once, when a test killed it while
+    it held the Event's lock)."""
     ctx = mp.get_context("fork")
-    stop = ctx.Event()
-    proc = ctx.Process(target=_spin, args=(stop,), daemon=True)
+    proc = ctx.Process(target=_spin, daemon=True)
     proc.start()
     time.sleep(0.05)
     yield proc
-    stop.set()
+    if proc.is_alive():
+        proc.kill()
     proc.join(5.0)
-    if proc.is_alive():  # pragma: no cover
-        proc.terminate()
 
 
 @pytest.fixture(scope="module")
