@@ -486,9 +486,11 @@ def effort(log: RunLog, tol: Sequence[float] | np.ndarray, t_disturbance: float,
     vt, vs = log.valve_times, log.valve_states
     supply = gas_supply_end(log)  # gas until then (the tank emptied), switches to the end
     open_damp, n_damp = window_usage(vt, vs, 0.0, cut)  # asked of the valves, fed or not
-    _, n_hold = window_usage(vt, vs, cut, T + 1.0)
-    g_damp = window_usage(vt, vs, 0.0, min(cut, supply))[0]
-    g_hold = window_usage(vt, vs, cut, max(cut, min(T + 1.0, supply)))[0]
+    g_hold, n_hold = window_usage(vt, vs, cut, T + 1.0)
+    g_damp = open_damp
+    if math.isfinite(supply):  # the tank emptied: gas only until then
+        g_damp = window_usage(vt, vs, 0.0, min(cut, supply))[0]
+        g_hold = window_usage(vt, vs, cut, max(cut, min(T + 1.0, supply)))[0]
     hold_s = T - cut
     fed_s = max(min(T, supply) - cut, 0.0)  # the holding while the tank gave gas
     thrust = np.broadcast_to(np.asarray(T_max, float), g_damp.shape)

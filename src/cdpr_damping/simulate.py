@@ -227,14 +227,14 @@ def check_run_combinations(t_end: float, Ts: float, valves: ValveSettings,
                             "type = \"kalman\", or remove [sensor]")
     # every controller with a horizon (the MPC, the continuous MPC) plans its thrust with
     # the mean of the valves' effective delays: a horizon shorter than it sees no thrust
-    d_on, d_off = valves.told().effective_delays()
+    told = valves.told()
+    d_on, d_off = told.effective_delays()
     delay = 0.5 * (d_on + d_off)
     for name, N in horizons:
         if N is not None and delay >= N * Ts - 1e-12:
             raise SettingsError(name, f"a horizon of {N} x Ts = {N * Ts:g} s ends before the "
                                 f"valves act (mean delay {delay:g} s): the controller would "
                                 f"never fire; use N > {delay / Ts:g}", N)
-    told = valves.told()
     for name, min_pulse in ontime:
         try:
             ontime_bounds(Ts, min_pulse, told.min_on, told.min_off, d_on, d_off)

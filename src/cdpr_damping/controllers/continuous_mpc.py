@@ -47,6 +47,7 @@ from .mpc import (
     delayed_input_matrices,
     hold_coasting,
     in_hold_band,
+    moves_in_flight,
     planned_inputs,
 )
 
@@ -358,8 +359,7 @@ class ContinuousMPCController:
             # every valve closed, no solve (no status); the modulator forgets its memory (a
             # PWPF filter would otherwise keep a valve open): the valves are left alone
             self._u_prev = np.zeros(self.n_plan)
-            if self._past.size:
-                self._past = np.concatenate([self._past[self.n_plan:], self._u_prev])
+            self._past = moves_in_flight(self._past, self._u_prev)
             self.modulator.clear()
             return ValveCommand.from_states(duty, self.Ts, {
                 "hold": 1.0, "step_time": time.perf_counter() - t0})
@@ -372,8 +372,7 @@ class ContinuousMPCController:
             info["status"] = float(STATUS_CODES["optimal" if flag == 1 else "error"])
             duty[self._free] = move
             self._u_prev = move
-            if self._past.size:
-                self._past = np.concatenate([self._past[self.n_plan:], move])
+            self._past = moves_in_flight(self._past, move)
         T = np.asarray(self.actuators.T_max, float)
         cmd = self.modulator(duty * np.where(T > 0, T, 1.0))
         info["step_time"] = time.perf_counter() - t0

@@ -66,7 +66,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["INPUTS", "CondensedMPC", "MPCController", "MPCSettings", "condense",
            "ontime_bounds", "ontime_command", "ontime_model_error", "ontime_response",
            "ontime_round",
-           "prediction_matrices"]
+           "moves_in_flight", "prediction_matrices"]
 
 #: Reference weights (the paper's Table 2 converted to SI, docs/reference.md).
 Q_REF = (1e7, 4e7, 1e7)  # per m^2, m^2, rad^2
@@ -764,6 +764,22 @@ def constant_input_response(Ad: np.ndarray, B_const: np.ndarray, N: int) -> np.n
     return X
 
 
+def moves_in_flight(past: np.ndarray, move: np.ndarray) -> np.ndarray:
+    """The moves still acting through the input delay once ``move`` is sent: ``past``
+    (``[u_{-p}; ...; u_{-1}]``) shifted by one move, ``move`` last; empty without a delay.
+
+    Parameters
+    ----------
+    past : ndarray, shape (p n,)
+    move : ndarray, shape (n,)
+
+    Returns
+    -------
+    ndarray, shape (p n,)
+    """
+    return np.concatenate([past[len(move):], move]) if past.size else past
+
+
 class Coasting:
     """The free response of a discrete linear model over ``N`` steps: no new move, the moves
     already sent acting through the input delay, a known constant input (a valve stuck open).
@@ -1117,8 +1133,7 @@ class MPCController:
                 info["hold"] = 0.0
         u0[self._free] = move
         self._u_prev = move
-        if self._past.size:
-            self._past = np.concatenate([self._past[self.n_plan:], move])
+        self._past = moves_in_flight(self._past, move)
         info["step_time"] = time.perf_counter() - t0
         if self.settings.input == "on-time":
             a = self.actuators
