@@ -242,3 +242,37 @@ def test_loading_a_scenario_compiles_no_kernels():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
     assert out.strip() == "False"
+
+
+def test_the_on_time_mpc_on_the_real_robot_with_a_fault_a_kick_and_a_tank():
+    """Features together: motion capture and a Kalman filter, the real valves (delays, 2 ms
+    minimum pulse and gap), a tank, a valve stuck open found by the detector (the MPC is
+    rebuilt for it), and a kick. The run ends with finite states, the fault is found, and
+    the commands the on-time MPC sent, replayed through the plant's valve driver, needed no
+    minimum pulse or gap enforced (the same edges as a driver that enforces none), across
+    the reconfiguration too."""
+    from cdpr_damping.controllers.base import ValveCommand
+    from cdpr_damping.disturbances import Kick
+    from cdpr_damping.experiment import run_controller, with_budget
+    from cdpr_damping.scenario import load_scenario
+    from cdpr_damping.valves import FaultSettings
+
+    sc = load_scenario("real-robot").replace(
+        t_end=2.5, faults=(FaultSettings(valve=2, kind="stuck_open", t=0.9),),
+        kicks=(Kick(t=1.6, duration=0.02, wrench=(10.0, -10.0, 0.5)),))
+    assert sc.tank is not None and sc.valves.min_off > 0
+    log = run_controller(sc, with_budget(sc.controller("MPC-ot"), "work"))
+    assert np.all(np.isfinite(log.x))
+    assert any(x.valve == 2 for x in log.fdi.detections), log.fdi.detections
+    told = sc.valves.told()
+    drv = ValveDriver(sc.robot.n_a, told)
+    free = ValveDriver(sc.robot.n_a, told.replace(min_on=0.0, min_off=0.0))
+    for k in range(log.cmd_open.shape[0]):
+        cmd = ValveCommand(log.cmd_open[k], log.cmd_close[k], {})
+        for d in (drv, free):
+            d.command(k * sc.Ts, k * sc.Ts, sc.Ts, cmd)
+    fired = 0
+    for i in range(sc.robot.n_a):
+        assert drv.times[i] == free.times[i] and drv.states[i] == free.states[i], i
+        fired += len(drv.times[i])
+    assert fired > 20  # the MPC fired (a test of nothing would pass too)
